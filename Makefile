@@ -1,0 +1,23 @@
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test install clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[rl,dev,fast]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	SDL_VIDEODRIVER=dummy $(VENV)/bin/omni-nav demo --out out
+
+test: $(STAMP)
+	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(PY) -m pytest
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,107 @@
+"""Robot parameters: wheels, motors, encoders and IR sensors, as frozen dataclasses.
+
+Defaults follow SimTwo's ``Omni3.xml`` (DESIGN section 4) and the paper's sensor fit (section III).
+Lengths in metres, angles in radians, times in seconds, speeds in m/s at the wheel rim.
+The robot file loader (``omni_env.robot_xml.load_robot``) fills these from XML.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["WheelParams", "IRParams", "RobotParams", "default_sensors", "default_robot"]
+
+
+@dataclass(frozen=True)
+class WheelParams:
+    """The three omni wheels, their motors and encoders."""
+
+    radius: float = 0.04  # [m] wheel radius
+    center_dist: float = 0.09  # [m] L, wheel contact distance from the robot centre (eq. 13)
+    angles: tuple[float, float, float] = (
+        math.radians(-60.0),
+        math.radians(60.0),
+        math.radians(180.0),
+    )  # [rad] b_i, wheel position angles in the robot frame (SimTwo Omni3)
+    ppr: int = 1000  # [counts/rev] encoder resolution
+    max_speed: float = 1.0  # [m/s] rim speed limit
+    max_accel: float = 4.0  # [m/s^2] rim acceleration limit of the speed loop
+    motor_tau: float = 0.03  # [s] first-order motor lag time constant
+    loop_dt: float = 0.01  # [s] wheel speed loop period
+    slip_std: float = 0.0  # [-] relative std of per-wheel slip noise on each loop step
+
+    @property
+    def angles_array(self) -> np.ndarray:
+        """Wheel angles b_i as a (3,) float64 array [rad]."""
+        return np.asarray(self.angles, dtype=np.float64)
+
+    @property
+    def metres_per_count(self) -> float:
+        """Rim travel of one encoder count [m]."""
+        return 2.0 * math.pi * self.radius / self.ppr
+
+
+@dataclass(frozen=True)
+class IRParams:
+    """One Sharp GP2D120 sensor: mounting in the robot frame and its model (section III)."""
+
+    x: float  # [m] position in the robot frame (x forward)
+    y: float  # [m] position in the robot frame (y left)
+    angle: float  # [rad] beam direction in the robot frame
+    k1: float = 0.1881  # [1/V] eq. 2 offset (SimTwo "offset")
+    k2: float = 4.6779  # [1/(V m)] eq. 2 gain (SimTwo "gain")
+    var_k: float = 3e-5  # [V^2] voltage variance, constant term
+    var_d: float = 3e-5  # [V^2/m] voltage variance, term proportional to distance
+    vref: float = 2.56  # [V] ADC reference voltage (eq. 1)
+    adc_bits: int = 8  # ADC resolution
+    samples: int = 10  # ADC samples summed per control period (eq. 1, n)
+    d_min: float = 0.07  # [m] minimum valid distance
+    d_max: float = 1.0  # [m] maximum valid distance
+
+    @property
+    def adc_max(self) -> int:
+        """Full-scale count of one ADC sample (255 for 8 bits)."""
+        return (1 << self.adc_bits) - 1
+
+
+def default_sensors(
+    mount_radius: float = 0.08, half_spacing: float = 0.03
+) -> tuple[IRParams, ...]:
+    """Three pairs facing 0, +120 and -120 degrees; in pair k sensor 2k sits at +Ls (left of the
+    pair axis) and sensor 2k+1 at -Ls, both beams parallel to the pair axis."""
+    sensors = []
+    for axis_deg in (0.0, 120.0, -120.0):
+        a = math.radians(axis_deg)
+        cx, cy = mount_radius * math.cos(a), mount_radius * math.sin(a)
+        for side in (+1.0, -1.0):
+            ox, oy = -side * half_spacing * math.sin(a), side * half_spacing * math.cos(a)
+            sensors.append(IRParams(x=cx + ox, y=cy + oy, angle=a))
+    return tuple(sensors)
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """The whole robot. ``pairs`` lists sensor index pairs (left, right) used by the localizer."""
+
+    name: str = "omni3"
+    wheels: WheelParams = field(default_factory=WheelParams)
+    body_radius: float = 0.09  # [m] collision circle
+    sensors: tuple[IRParams, ...] = field(default_factory=default_sensors)
+    pairs: tuple[tuple[int, int], ...] = ((0, 1), (2, 3), (4, 5))
+    period: float = 0.04  # [s] control period T (25 Hz)
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.sensors)
+
+    def sensor_array(self) -> np.ndarray:
+        """Sensor mounts as an (n, 3) array of (x, y, angle) in the robot frame [m, m, rad]."""
+        return np.array([(s.x, s.y, s.angle) for s in self.sensors], dtype=np.float64)
+
+
+def default_robot() -> RobotParams:
+    """The defaults of DESIGN section 4; ``worlds/robots/omni3.xml`` carries the same values."""
+    return RobotParams()
