@@ -1,0 +1,266 @@
+"""The Sharp GP2D120 infra-red distance sensor model (paper section III, DESIGN section 5).
+
+All functions work over arrays whose last dimension is the sensor index (n sensors, each with its
+own constants in an :class:`IRModel`); leading dimensions (robots, time) broadcast. Distances in
+metres, voltages in volts (at the ADC input, after the divider), variances in V^2 and m^2.
+
+The chain from a true distance to a reading:
+
+1. ``voltage(d)``: ``v = 1 / (k2 d + k1)`` (eq. 2 inverted) on [d_min, inf); below d_min the
+   fold-back curve, a Gaussian bump ``v_p exp(-(d - d_peak)^2 / (2 w^2))`` peaking at d_peak
+   (0.06 m) and joined to eq. 2 at d_min with equal value and slope. A wall closer than d_peak
+   gives a voltage that falls again, so it reads as farther (at 0.03 m: about 0.12 m). No hit
+   (``d = inf``) gives 0 V; beyond d_max the eq. 2 curve continues (a low voltage, read as > d_max,
+   i.e. invalid, except that noise can carry a reading just beyond d_max back inside the range, as
+   with the real sensor).
+2. ``adc_sums(d, model, rng)``: each of the ``samples`` (10) ADC samples per period is the voltage
+   plus Gaussian noise, quantized to ``adc_bits`` (8) against Vref (2.56 V): ``round(v / Vref *
+   255)``, clipped to [0, 255]; the robot sends the sum. Noise choice: the paper's ``var_v`` (and
+   SimTwo's ``var_v = var_d d + var_k``) is the variance of the voltage ``v`` of eq. 1, the
+   average of the n samples, measured over 256 periods. So each sample gets independent noise of
+   variance ``n var_v`` and the average has variance ``var_v``. Quantization then adds about
+   ``q^2 / (12 n)`` (q = Vref / 255, the noise dithers it): :func:`quantization_variance`.
+   Rounding (not truncation) makes eq. 1 an unbiased inverse.
+3. ``adc_to_distance(sums, model)``: eq. 1 then eq. 2; NaN outside [d_min, d_max] (invalid).
+
+``adc_sums_fast`` replaces step 2 by one moment-matched normal per reading (10x fewer random
+numbers) for large vector envs.
+
+The localizer weights a reading by :func:`distance_variance` (eq. 4, 5) at the measured distance;
+``inf`` for an invalid (NaN) reading.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .robot import IRParams
+
+__all__ = [
+    "FOLD_PEAK",
+    "IRModel",
+    "adc_sums",
+    "adc_sums_fast",
+    "adc_to_distance",
+    "distance_variance",
+    "quantization_variance",
+    "slope",
+    "sums_to_voltage",
+    "voltage",
+    "voltage_to_distance",
+    "voltage_variance",
+]
+
+FOLD_PEAK = 0.06  # [m] distance of the voltage peak of the fold-back curve (below d_min)
+
+
+@dataclass(frozen=True, eq=False)
+class IRModel:
+    """Per-sensor constants of the GP2D120 model as (n,) arrays (see IRParams for the meaning).
+
+    ``fold_v`` [V] and ``fold_w`` [m] are the derived fold-back curve parameters (peak voltage and
+    width), computed by :meth:`from_params` so the curve joins eq. 2 smoothly at d_min.
+    """
+
+    k1: np.ndarray  # [1/V]
+    k2: np.ndarray  # [1/(V m)]
+    var_k: np.ndarray  # [V^2]
+    var_d: np.ndarray  # [V^2/m]
+    vref: np.ndarray  # [V]
+    adc_max: np.ndarray  # [counts] full scale of one sample (255)
+    samples: np.ndarray  # [-] samples summed per period (int)
+    d_min: np.ndarray  # [m]
+    d_max: np.ndarray  # [m]
+    d_peak: np.ndarray  # [m] fold-back peak
+    fold_v: np.ndarray  # [V] fold-back peak voltage
+    fold_w: np.ndarray  # [m] fold-back width
+
+    def __post_init__(self) -> None:
+        n = None
+        for f in fields(self):
+            dtype = np.int64 if f.name in ("adc_max", "samples") else np.float64
+            a = np.array(getattr(self, f.name), dtype=dtype).reshape(-1)
+            if n is None:
+                n = len(a)
+            elif len(a) != n:
+                raise ValueError(f"IRModel.{f.name} has {len(a)} entries, expected {n}")
+            a.setflags(write=False)
+            object.__setattr__(self, f.name, a)
+
+    @property
+    def n(self) -> int:
+        return len(self.k1)
+
+    @property
+    def count_volts(self) -> np.ndarray:
+        """(n,) voltage of one ADC count, Vref / 255 [V]."""
+        return self.vref / self.adc_max
+
+    @classmethod
+    def from_params(
+        cls, sensors: Sequence[IRParams] | IRParams, d_peak: float = FOLD_PEAK
+    ) -> IRModel:
+        """Pack the sensors' constants (``robot.sensors``) into arrays."""
+        if isinstance(sensors, IRParams):
+            sensors = [sensors]
+        sensors = list(sensors)
+        if not sensors:
+            raise ValueError("IRModel.from_params needs at least one sensor")
+
+        def col(name: str) -> np.ndarray:
+            return np.array([getattr(s, name) for s in sensors], dtype=np.float64)
+
+        k1, k2, d_min = col("k1"), col("k2"), col("d_min")
+        if np.any(d_min <= d_peak):
+            raise ValueError(f"d_min must exceed the fold-back peak {d_peak} m")
+        # fold-back Gaussian through (d_min, v0) with slope m0 = -k2 v0^2 (eq. 4) there
+        v0 = 1.0 / (k2 * d_min + k1)
+        x = d_min - d_peak
+        w2 = x / (k2 * v0)  # from m0 = -v0 x / w^2
+        fold_v = v0 * np.exp(x * x / (2.0 * w2))
+        return cls(
+            k1=k1,
+            k2=k2,
+            var_k=col("var_k"),
+            var_d=col("var_d"),
+            vref=col("vref"),
+            adc_max=np.array([s.adc_max for s in sensors]),
+            samples=np.array([s.samples for s in sensors]),
+            d_min=d_min,
+            d_max=col("d_max"),
+            d_peak=np.full(len(sensors), d_peak),
+            fold_v=fold_v,
+            fold_w=np.sqrt(w2),
+        )
+
+
+def voltage(d: np.ndarray, model: IRModel) -> np.ndarray:
+    """Noise-free sensor voltage [V] at true distance d [m] (..., n).
+
+    ``1 / (k2 d + k1)`` for d >= d_min (eq. 2 inverted); the fold-back curve below; 0 V for
+    d = inf (no wall) and NaN; negative d is treated as 0.
+    """
+    d = np.asarray(d, dtype=np.float64)
+    d = np.where(d >= 0.0, d, np.where(np.isnan(d), np.inf, 0.0))
+    with np.errstate(over="ignore"):
+        v = 1.0 / (model.k2 * d + model.k1)  # eq. 2 inverted
+    z = (d - model.d_peak) / model.fold_w
+    fold = model.fold_v * np.exp(-0.5 * z * z)
+    return np.where(d < model.d_min, fold, v)
+
+
+def slope(d: np.ndarray, model: IRModel) -> np.ndarray:
+    """Voltage derivative m = dv/dd [V/m] of the eq. 2 fit (eq. 4): ``-k2 / (d k2 + k1)^2``."""
+    d = np.asarray(d, dtype=np.float64)
+    return -model.k2 / (d * model.k2 + model.k1) ** 2  # eq. 4
+
+
+def voltage_variance(d: np.ndarray, model: IRModel) -> np.ndarray:
+    """Variance of the averaged voltage v of eq. 1 [V^2]: SimTwo's ``var_d d + var_k``."""
+    d = np.asarray(d, dtype=np.float64)
+    return model.var_d * d + model.var_k
+
+
+def quantization_variance(d: np.ndarray, model: IRModel) -> np.ndarray:
+    """Variance [V^2] the 8-bit quantization adds to the averaged voltage: ``q^2 / (12 n)``,
+    q = Vref / 255 (valid while the per-sample noise, std ``sqrt(n var_v)`` >= 2 counts here,
+    dithers the quantizer). Broadcast to the shape of d."""
+    d = np.asarray(d, dtype=np.float64)
+    q = model.count_volts
+    shape = np.broadcast_shapes(d.shape, q.shape)
+    return np.broadcast_to(q * q / (12.0 * model.samples), shape).copy()
+
+
+def distance_variance(
+    d: np.ndarray, model: IRModel, include_quantization: bool = False
+) -> np.ndarray:
+    """Distance variance [m^2] at distance d (eq. 5): ``var_v / m^2`` with m from eq. 4.
+
+    ``include_quantization`` adds :func:`quantization_variance` to var_v (the variance of an
+    actual ADC reading). Non-finite d (an invalid reading, NaN) gives ``inf``.
+    """
+    d = np.asarray(d, dtype=np.float64)
+    dd = np.where(np.isfinite(d), d, 0.0)
+    var_v = voltage_variance(dd, model)
+    if include_quantization:
+        var_v = var_v + quantization_variance(dd, model)
+    var = var_v / slope(dd, model) ** 2  # eq. 5
+    return np.where(np.isfinite(d), var, np.inf)
+
+
+def adc_sums(
+    d_true: np.ndarray, model: IRModel, rng: np.random.Generator | None
+) -> np.ndarray:
+    """The robot's ADC sums (..., n) int64 for true distances (..., n) [m] (eq. 1 chain).
+
+    Each of ``samples`` samples: voltage + N(0, samples * var_v) noise (so the average has the
+    paper's var_v), ``round(v / Vref * 255)`` clipped to [0, 255]; the samples are summed.
+    ``rng=None``: noise-free (every sample equals the quantized voltage).
+    """
+    d = np.asarray(d_true, dtype=np.float64)
+    if d.shape[-1:] != (model.n,):
+        raise ValueError(f"adc_sums: last dimension must be the {model.n} sensors, got {d.shape}")
+    v = voltage(d, model)
+    scale = model.adc_max / model.vref  # counts per volt
+    if rng is None:
+        counts = np.clip(np.rint(v * scale), 0, model.adc_max)
+        return (counts * model.samples).astype(np.int64)
+    s_max = int(model.samples.max())
+    std = np.sqrt(model.samples * voltage_variance(np.where(np.isfinite(d), d, 0.0), model))
+    x = rng.standard_normal(d.shape + (s_max,))  # in place from here: one big temporary
+    x *= (std * scale)[..., None]
+    x += (v * scale)[..., None]
+    np.rint(x, out=x)
+    np.clip(x, 0, model.adc_max[:, None], out=x)
+    if np.any(model.samples != s_max):
+        x *= np.arange(s_max) < model.samples[:, None]
+    return x.sum(axis=-1).astype(np.int64)
+
+
+def adc_sums_fast(
+    d_true: np.ndarray, model: IRModel, rng: np.random.Generator | None
+) -> np.ndarray:
+    """A moment-matched approximation of :func:`adc_sums` with one normal per reading.
+
+    The exact chain's sum has mean ``n * v / q`` counts and variance ``n (sigma_s^2 + 1/12)``
+    (sigma_s = per-sample noise in counts, the quantizer dithered by it); here the sum is
+    ``rint(n v / q + sqrt(n sigma_s^2 + (n - 1) / 12) z)`` clipped to [0, n * 255] (the final
+    rounding adds the last 1/12). Valid while sigma_s >= about 1 count (1.8-2.5 counts with the
+    defaults); 10 times fewer random numbers, for big vector envs. ``rng=None``: identical to
+    :func:`adc_sums`. Consumes ``rng`` differently from :func:`adc_sums`.
+    """
+    if rng is None:
+        return adc_sums(d_true, model, None)
+    d = np.asarray(d_true, dtype=np.float64)
+    if d.shape[-1:] != (model.n,):
+        raise ValueError(f"adc_sums_fast: last dimension must be the {model.n} sensors, got "
+                         f"{d.shape}")
+    scale = model.adc_max / model.vref  # counts per volt
+    n = model.samples
+    var_s = n * voltage_variance(np.where(np.isfinite(d), d, 0.0), model) * scale**2
+    x = rng.standard_normal(d.shape)
+    x *= np.sqrt(n * var_s + (n - 1) / 12.0)
+    x += n * scale * voltage(d, model)
+    np.rint(x, out=x)
+    np.clip(x, 0, n * model.adc_max, out=x)
+    return x.astype(np.int64)
+
+
+def sums_to_voltage(sums: np.ndarray, model: IRModel) -> np.ndarray:
+    """Eq. 1: ``v = Vref * sum / (n * 255)`` [V] from ADC sums (..., n)."""
+    return model.vref * np.asarray(sums, dtype=np.float64) / (model.samples * model.adc_max)
+
+
+def voltage_to_distance(v: np.ndarray, model: IRModel) -> np.ndarray:
+    """Eq. 2: ``d = (1/v - k1) / k2`` [m], without the validity check (inf for v = 0)."""
+    with np.errstate(divide="ignore"):
+        return (1.0 / np.asarray(v, dtype=np.float64) - model.k1) / model.k2  # eq. 2
+
+
+def adc_to_distance(sums: np.ndarray, model: IRModel) -> np.ndarray:
+    """Distances [m] (..., n) from ADC sums (eq. 1 then eq. 2); NaN outside [d_min, d_max]."""
+    d = voltage_to_distance(sums_to_voltage(sums, model), model)
+    return np.where((d >= model.d_min) & (d <= model.d_max), d, np.nan)

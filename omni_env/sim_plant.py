@@ -1,0 +1,610 @@
+"""The in-process simulator: motors, encoders, ground motion, collisions and IR sensors.
+
+``SimPlant`` produces, every control period (40 ms), exactly what the real robot sends: a
+``RobotFrame`` with encoder increments, IR ADC sums and distances, a timestamp, the collision flag
+and the ground-truth pose beside it. It is the N = 1 case of a batched core that the vector env
+reuses, so there is one copy of the physics.
+
+Batched core (for the vector env)
+---------------------------------
+- :class:`PlantParams` (frozen): everything the step needs, derived once from a ``RobotParams``
+  (``PlantParams.from_robot(robot, slip_std=None, pose_substeps=1, slide=False,
+  fast_adc=False)``; ``fast_adc=True`` draws one normal per reading instead of ten, see
+  ``ir_sensor.adc_sums_fast``).
+- :class:`PlantState` (mutable arrays, N robots): ``pose (N, 3)`` true (x, y, theta) world frame
+  [m, m, rad]; ``wheel (N, 3)`` actual rim speeds [m/s]; ``enc_rem (N, 3)`` fractional encoder
+  counts carried [0, 1); ``t (N,)`` time [s]; ``seq (N,)`` frame counters; ``ir_delay (N, n)``
+  true distances of the previous frame (used only with ``ir_latency``). ``PlantState.zeros(N, n)``.
+- :func:`reset_rows(state, rows, poses, walls, params)`: put robots ``rows`` at ``poses``, wheels
+  stopped, counters zeroed.
+- :func:`plant_step_batch(state, refs (N, 3), walls, params, slip_rng, sensor_rng, ir_latency)`:
+  advances every robot by one period **in place** and returns a :class:`PlantOutput`
+  (``encoders (N, 3)``, ``ir_true``, ``ir_adc``, ``ir (N, n)``, ``collision (N,)``). ``slip_rng``
+  / ``sensor_rng`` = None switch slip / sensor noise off.
+- :func:`advance_motion(state, refs, walls, params, slip)`: only the motion part (steps 1-5
+  below), returning the period's rim travel (N, 3) and collision flags.
+- :func:`sense(pose, walls, params, rng)`: the IR readings at poses (ray cast + sensor model).
+- ``walls`` is a ``WallMap`` shared by all robots or a ``raycast.WallBatch`` of N maps (one per
+  robot, padded); everything else is identical.
+- ``backend="auto"`` runs the motion as one fused numba kernel (all robots, all ticks; parallel
+  from 256 robots unless ``raycast.set_numba_parallel(False)`` or OMNI_NAV_NUMBA_PARALLEL=0) when
+  numba is importable, else the numpy loop below; both are tested equal.
+- Random numbers per period: first the slip factors, one ``(loop_steps, N, 3)`` draw from
+  ``slip_rng`` (only when slip is on), then the ADC noise, one ``(N, n, samples)`` draw from
+  ``sensor_rng`` (``ir_sensor.adc_sums``; ``(N, n)`` with ``fast_adc``). Same streams, same order: same frames.
+
+One period, per robot (``loop_steps`` = period / loop_dt = 4 speed-loop ticks of 10 ms):
+
+1. ``motors.motor_step``: lag, acceleration limit, saturation (per wheel, the reference is not
+   rescaled: that is the controller's ``kinematics.clip_wheels``).
+2. Rim travel of the tick ``speed * loop_dt``: what the encoders count.
+3. Ground travel = rim travel * slip factor (``1 + slip_std N(0, 1)`` per wheel and tick, from
+   ``slip_rng``): slip makes the ground motion deviate from what the encoders report.
+4. Robot-frame displacement by the inverse of eq. 13, integrated with the midpoint heading
+   (``kinematics.motion_model``) in ``pose_substeps`` substeps per tick.
+5. Collisions: the robot is a circle of ``body_radius``; each substep's translation is swept
+   against the wall lines (``raycast.sweep_circle``, continuous, so nothing tunnels through a
+   wall at any speed). On contact the robot stops touching the wall: the rest of that substep's
+   translation is removed (``slide=False``, the default), or its component along the wall is kept
+   (``slide=True``, one extra sweep). Rotation is never blocked (the body is a circle). The wheels
+   keep turning against the floor while the robot is blocked, so the encoders go on counting:
+   odometry drifts at a wall, as on the real robot, and the frame's ``collision`` flag is set.
+
+After the ticks: encoder increments (``motors.encoder_counts``, remainder carried), ``seq += 1``,
+``t = seq * period``, then the IR: exact distances by ``raycast.cast_rays`` from the true pose,
+ADC sums by ``ir_sensor.adc_sums`` (noise from ``sensor_rng``), distances by
+``ir_sensor.adc_to_distance``.
+With ``ir_latency`` the reading is of the previous frame's distances (the GP2D120 needs ~38 ms per
+measurement, about one period).
+
+Single robot
+------------
+``SimPlant(world, rng, sensor_noise=True, slip=True, ir_latency=False)`` spawns two independent
+streams from ``rng`` (sensor noise, slip): the same seed gives the same frames. ``slip`` uses
+``robot.wheels.slip_std`` (0 by default: pass ``slip_std=`` to set it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .frames import RobotFrame
+from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
+from .kinematics import motion_model, wheel_matrix_robot
+from .motors import encoder_counts, lag_gain, motor_step, slip_factors
+from .raycast import (
+    CONTACT_SKIN,
+    HAVE_NUMBA,
+    WallBatch,
+    _line_selection,
+    _resolve_backend,
+    _sweep_sel,
+    cast_rays,
+    jit_pair,
+    sensor_rays,
+    sweep_circle,
+    use_parallel,
+)
+from .robot import RobotParams, WheelParams
+from .wallmap import WallMap
+from .world import World
+
+__all__ = [
+    "PlantOutput",
+    "PlantParams",
+    "PlantState",
+    "SimPlant",
+    "advance_motion",
+    "move_robots",
+    "plant_step_batch",
+    "reset_rows",
+    "sense",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class PlantParams:
+    """Constants of the simulated robot, derived from RobotParams.
+
+    Attributes:
+        wheels: motors and encoders (lag, limits, loop period).
+        wheel_inv: (3, 3) robot-frame inverse of eq. 13: body (vx, vy, w) = wheel_inv @ rims.
+        metres_per_count: rim travel per encoder count [m].
+        period: control period T [s].
+        loop_steps: speed-loop ticks per period.
+        pose_substeps: pose/collision substeps per tick.
+        body_radius: collision circle [m].
+        mounts: (n, 3) sensor mounts (x, y, angle) in the robot frame [m, m, rad].
+        ir: the sensor model.
+        slip_std: relative std of the per-tick wheel slip [-].
+        slide: keep the motion along a wall after contact instead of stopping.
+        fast_adc: draw the ADC noise with ``ir_sensor.adc_sums_fast`` (one normal per reading,
+            moment-matched) instead of the exact 10-sample chain.
+    """
+
+    wheels: WheelParams
+    wheel_inv: np.ndarray
+    metres_per_count: float
+    period: float
+    loop_steps: int
+    pose_substeps: int
+    body_radius: float
+    mounts: np.ndarray
+    ir: IRModel
+    slip_std: float
+    slide: bool = False
+    fast_adc: bool = False
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.mounts)
+
+    @classmethod
+    def from_robot(
+        cls,
+        robot: RobotParams,
+        slip_std: float | None = None,
+        pose_substeps: int = 1,
+        slide: bool = False,
+        fast_adc: bool = False,
+    ) -> PlantParams:
+        w = robot.wheels
+        steps = robot.period / w.loop_dt
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(f"period {robot.period} s is not a multiple of loop_dt {w.loop_dt} s")
+        if pose_substeps < 1:
+            raise ValueError(f"pose_substeps must be >= 1, got {pose_substeps}")
+        inv = np.linalg.inv(wheel_matrix_robot(w.angles_array, w.center_dist))
+        inv.setflags(write=False)
+        mounts = robot.sensor_array()
+        mounts.setflags(write=False)
+        return cls(
+            wheels=w,
+            wheel_inv=inv,
+            metres_per_count=w.metres_per_count,
+            period=robot.period,
+            loop_steps=round(steps),
+            pose_substeps=int(pose_substeps),
+            body_radius=robot.body_radius,
+            mounts=mounts,
+            ir=IRModel.from_params(robot.sensors),
+            slip_std=w.slip_std if slip_std is None else float(slip_std),
+            slide=slide,
+            fast_adc=fast_adc,
+        )
+
+
+@dataclass(eq=False)
+class PlantState:
+    """Mutable state of N simulated robots (see the module docstring)."""
+
+    pose: np.ndarray  # (N, 3) [m, m, rad] world frame
+    wheel: np.ndarray  # (N, 3) [m/s] actual rim speeds
+    enc_rem: np.ndarray  # (N, 3) [counts] fractional encoder counts in [0, 1)
+    t: np.ndarray  # (N,) [s]
+    seq: np.ndarray  # (N,) int64 frame counter
+    ir_delay: np.ndarray  # (N, n) [m] true distances of the previous frame (ir_latency)
+
+    @classmethod
+    def zeros(cls, n_envs: int, n_sensors: int) -> PlantState:
+        return cls(
+            pose=np.zeros((n_envs, 3)),
+            wheel=np.zeros((n_envs, 3)),
+            enc_rem=np.zeros((n_envs, 3)),
+            t=np.zeros(n_envs),
+            seq=np.zeros(n_envs, dtype=np.int64),
+            ir_delay=np.full((n_envs, n_sensors), np.inf),
+        )
+
+    @property
+    def n_envs(self) -> int:
+        return len(self.pose)
+
+
+@dataclass(eq=False)
+class PlantOutput:
+    """What one period produced for N robots."""
+
+    encoders: np.ndarray  # (N, 3) int64 increments [counts]
+    ir_true: np.ndarray  # (N, n) exact distances at the new pose [m] (inf = no wall)
+    ir_adc: np.ndarray  # (N, n) int64 ADC sums
+    ir: np.ndarray  # (N, n) distances from the sums [m], NaN = invalid
+    collision: np.ndarray  # (N,) bool, touched a wall during the period
+
+
+def _true_distances(
+    pose: np.ndarray, walls: WallMap | WallBatch, params: PlantParams, backend: str = "auto"
+) -> np.ndarray:
+    origins, angles = sensor_rays(pose, params.mounts)
+    return cast_rays(origins, angles, walls, backend=backend)[0]
+
+
+def sense(
+    pose: np.ndarray,
+    walls: WallMap | WallBatch,
+    params: PlantParams,
+    rng: np.random.Generator | None,
+    true_dist: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IR readings at poses (N, 3): (exact distances, ADC sums, distances) each (N, n).
+
+    ``true_dist`` replaces the ray cast (used for the delayed reading); rng None = noise-free.
+    """
+    d = _true_distances(pose, walls, params) if true_dist is None else true_dist
+    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, rng)
+    return d, sums, adc_to_distance(sums, params.ir)
+
+
+def reset_rows(
+    state: PlantState,
+    rows: np.ndarray | slice,
+    poses: np.ndarray,
+    walls: WallMap | WallBatch,
+    params: PlantParams,
+) -> None:
+    """Place robots ``rows`` at ``poses`` (k, 3) at rest, with counters and time zeroed."""
+    state.pose[rows] = poses
+    state.wheel[rows] = 0.0
+    state.enc_rem[rows] = 0.0
+    state.t[rows] = 0.0
+    state.seq[rows] = 0
+    if isinstance(walls, WallBatch):  # per-robot maps: cast for all rows to keep them aligned
+        state.ir_delay[rows] = _true_distances(state.pose, walls, params)[rows]
+    else:
+        state.ir_delay[rows] = _true_distances(state.pose[rows], walls, params)
+
+
+def move_robots(
+    pose: np.ndarray,
+    delta_robot: np.ndarray,
+    walls: WallMap | WallBatch,
+    radius: float,
+    slide: bool = False,
+) -> np.ndarray:
+    """Move robots (N, 3) in place by robot-frame displacements (N, 3) with collisions.
+
+    The displacement is integrated with the midpoint heading (``kinematics.motion_model``); the
+    translation is swept against the walls and stops at contact (or slides along the wall).
+    Returns (N,) bool: contact happened.
+    """
+    target = motion_model(pose, delta_robot)
+    dp = target[:, :2] - pose[:, :2]
+    t, normal = sweep_circle(pose[:, :2], dp, radius, walls)
+    hit = t < 1.0
+    pose[:, :2] += t[:, None] * dp
+    if slide and hit.any():
+        rest = (1.0 - t)[:, None] * dp
+        into = np.minimum(np.sum(rest * normal, axis=1), 0.0)
+        rest -= into[:, None] * normal
+        t2, _ = sweep_circle(pose[:, :2], rest, radius, walls)
+        pose[:, :2] += t2[:, None] * rest
+    pose[:, 2] = target[:, 2]
+    return hit
+
+
+def advance_motion(
+    state: PlantState,
+    refs: np.ndarray,
+    walls: WallMap | WallBatch,
+    params: PlantParams,
+    slip: np.ndarray | None = None,
+    backend: str = "auto",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``loop_steps`` speed-loop ticks of one period, in place on ``state.pose`` and
+    ``state.wheel`` (steps 1-5 of the module docstring).
+
+    Args:
+        refs: (N, 3) rim speed references [m/s].
+        slip: (loop_steps, N, 3) ground-slip factors, or None for no slip.
+
+    Returns:
+        rim travel (N, 3) over the period [m] (what the encoders count) and collision (N,) bool.
+    """
+    n = state.n_envs
+    if np.shape(refs) != (n, 3):
+        raise ValueError(f"refs must be ({n}, 3) wheel speeds [m/s], got {np.shape(refs)}")
+    if slip is not None and np.shape(slip) != (params.loop_steps, n, 3):
+        raise ValueError(f"slip must be ({params.loop_steps}, {n}, 3), got {np.shape(slip)}")
+    if isinstance(walls, WallBatch) and walls.n_envs != n:
+        raise ValueError(f"a WallBatch of {walls.n_envs} maps for {n} robots")
+    if _resolve_backend(backend) == "numba":
+        lines, sel, nsel = _line_selection(walls)
+        travel = np.empty((n, 3))
+        collision = np.empty(n, dtype=bool)
+        kernel = _motion_par if use_parallel(n, 256) else _motion_ser
+        w = params.wheels
+        kernel(
+            state.pose, state.wheel, np.ascontiguousarray(refs, dtype=np.float64),
+            np.ones((1, 1, 3)) if slip is None else np.ascontiguousarray(slip), slip is not None,
+            params.loop_steps, w.max_speed, w.max_accel * w.loop_dt,
+            lag_gain(w.loop_dt, w.motor_tau), w.loop_dt,
+            np.ascontiguousarray(params.wheel_inv / params.pose_substeps), params.pose_substeps,
+            params.body_radius, params.slide, lines, sel, nsel, int(isinstance(walls, WallBatch)),
+            np.empty((n, max(lines.shape[1], 1)), dtype=np.int64), travel, collision,
+        )
+        return travel, collision
+    dt = params.wheels.loop_dt
+    travel = np.zeros((n, 3))
+    collision = np.zeros(n, dtype=bool)
+    inv_t = (params.wheel_inv / params.pose_substeps).T
+    for k in range(params.loop_steps):
+        motor_step(state.wheel, refs, params.wheels, out=state.wheel)
+        rim = state.wheel * dt
+        travel += rim  # what the encoders see
+        ground = rim * slip[k] if slip is not None else rim
+        delta = ground @ inv_t  # inverse of eq. 13, robot frame, per substep
+        for _ in range(params.pose_substeps):
+            collision |= move_robots(state.pose, delta, walls, params.body_radius, params.slide)
+    return travel, collision
+
+
+def _wheel_tick_impl(wheel, refs, r, j, vmax, dv_max, gain):  # pragma: no cover
+    # numba twin of motors.motor_step for one wheel; updates wheel[r, j], returns the new speed
+    target = min(max(refs[r, j], -vmax), vmax)
+    dv = (target - wheel[r, j]) * gain
+    dv = min(max(dv, -dv_max), dv_max)
+    v = min(max(wheel[r, j] + dv, -vmax), vmax)
+    wheel[r, j] = v
+    return v
+
+
+def _motion_impl(pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt, inv_s,
+                 substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
+                 collision):  # pragma: no cover
+    # numba twin of the numpy loop in advance_motion (same arithmetic, one robot per iteration)
+    n = pose.shape[0]
+    for r in _prange(n):
+        g = r * per_env  # per_env: 1 with one map per robot, 0 with a shared map
+        x = pose[r, 0]
+        y = pose[r, 1]
+        th = pose[r, 2]
+        # broad phase once per period: the lines this robot can reach in the whole period. The
+        # lag approaches the target without overshoot, so |speed| <= max(|now|, |target|); with
+        # the largest slip factor that bounds the substep's |dx_r| + |dy_r|; the world-frame
+        # |dx| + |dy| is at most sqrt 2 times that (1.5 here).
+        smax = 1.0
+        if has_slip:
+            for k in range(ticks):
+                for j in range(3):
+                    smax = max(smax, abs(slip[k, r, j]))
+        step = 0.0
+        for j in range(3):
+            vj = max(abs(wheel[r, j]), min(abs(refs[r, j]), vmax))
+            step += vj * dt * smax * (abs(inv_s[0, j]) + abs(inv_s[1, j]))
+        reach = radius + 2.0 * CONTACT_SKIN + 1.5 * ticks * substeps * step
+        cand = scratch[r]
+        ncand = 0
+        for m in range(nsel[g]):
+            k = sel[g, m]
+            if lines[g, k, 0] == 0.0:
+                pn, pa = y, x
+            else:
+                pn, pa = x, y
+            if abs(pn - lines[g, k, 1]) <= reach and lines[g, k, 2] - reach <= pa <= \
+                    lines[g, k, 3] + reach:
+                cand[ncand] = k
+                ncand += 1
+        tr0 = 0.0  # scalars: no allocation inside the loop
+        tr1 = 0.0
+        tr2 = 0.0
+        hit = False
+        for k in range(ticks):
+            u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
+            u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
+            u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
+            tr0 += u0
+            tr1 += u1
+            tr2 += u2
+            if has_slip:
+                u0 *= slip[k, r, 0]
+                u1 *= slip[k, r, 1]
+                u2 *= slip[k, r, 2]
+            d0 = u0 * inv_s[0, 0] + u1 * inv_s[0, 1] + u2 * inv_s[0, 2]
+            d1 = u0 * inv_s[1, 0] + u1 * inv_s[1, 1] + u2 * inv_s[1, 2]
+            d2 = u0 * inv_s[2, 0] + u1 * inv_s[2, 1] + u2 * inv_s[2, 2]
+            for _sub in range(substeps):
+                mid = th + 0.5 * d2  # motion_model: midpoint heading
+                c = np.cos(mid)
+                s = np.sin(mid)
+                dpx = (x + c * d0 - s * d1) - x
+                dpy = (y + s * d0 + c * d1) - y
+                t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
+                if t < 1.0:
+                    hit = True
+                x += t * dpx
+                y += t * dpy
+                if slide and t < 1.0:
+                    rx = (1.0 - t) * dpx
+                    ry = (1.0 - t) * dpy
+                    into = min(rx * nx + ry * ny, 0.0)
+                    rx -= into * nx
+                    ry -= into * ny
+                    t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
+                    x += t2 * rx
+                    y += t2 * ry
+                a = th + d2
+                th = np.pi - np.mod(np.pi - a, 2.0 * np.pi)  # wrap_angle
+        pose[r, 0] = x
+        pose[r, 1] = y
+        pose[r, 2] = th
+        travel[r, 0] = tr0
+        travel[r, 1] = tr1
+        travel[r, 2] = tr2
+        collision[r] = hit
+
+
+if HAVE_NUMBA:
+    import numba as _numba
+
+    _prange = _numba.prange
+    _wheel_tick = _numba.njit(cache=True)(_wheel_tick_impl)
+    _motion_ser, _motion_par = jit_pair(_motion_impl)
+else:  # pragma: no cover
+    _prange = range
+    _wheel_tick = _motion_ser = _motion_par = None
+
+
+def plant_step_batch(
+    state: PlantState,
+    refs: np.ndarray,
+    walls: WallMap | WallBatch,
+    params: PlantParams,
+    slip_rng: np.random.Generator | None = None,
+    sensor_rng: np.random.Generator | None = None,
+    ir_latency: bool = False,
+    backend: str = "auto",
+) -> PlantOutput:
+    """Advance N robots by one control period in place (see the module docstring).
+
+    Args:
+        state: the robots; modified in place.
+        refs: (N, 3) rim speed references [m/s].
+        walls: WallMap or WallBatch of N maps.
+        params: the robot constants.
+        slip_rng: slip noise stream (None or ``params.slip_std == 0``: no slip).
+        sensor_rng: IR noise stream (None: noise-free readings).
+        ir_latency: report the previous frame's distances (one-period sensor delay).
+        backend: "auto" (numba when importable), "numpy" or "numba", for the motion and the
+            ray cast.
+    """
+    refs = np.asarray(refs, dtype=np.float64)
+    n = state.n_envs
+    if refs.shape != (n, 3):
+        raise ValueError(f"refs must be ({n}, 3) wheel speeds [m/s], got {refs.shape}")
+    if not np.all(np.isfinite(refs)):
+        raise ValueError("wheel speed references must be finite")
+    slipping = slip_rng is not None and params.slip_std > 0.0
+    slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std) if slipping else None
+    travel, collision = advance_motion(state, refs, walls, params, slip, backend)
+    counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
+    state.seq += 1
+    state.t[:] = state.seq * params.period  # after seq += 1: no drift from summing T
+    d_now = _true_distances(state.pose, walls, params, backend)
+    if ir_latency:
+        d_read = state.ir_delay.copy()
+        state.ir_delay[:] = d_now
+    else:
+        d_read = d_now
+    _, sums, dist = sense(state.pose, walls, params, sensor_rng, true_dist=d_read)
+    return PlantOutput(counts, d_now, sums, dist, collision)
+
+
+class SimPlant:
+    """The simulated robot as a plant: ``reset(pose) -> RobotFrame``, ``step(refs) -> RobotFrame``.
+
+    Args:
+        world: walls, robot and default start pose.
+        rng: the only source of randomness; two child streams (sensor noise, slip) are spawned.
+        sensor_noise: add the GP2D120 noise (quantization always applies).
+        slip: apply wheel slip with ``slip_std`` (default ``robot.wheels.slip_std``).
+        ir_latency: IR readings one period late.
+        robot: overrides ``world.robot``.
+        slip_std: overrides the robot's slip std [-].
+        pose_substeps: pose/collision substeps per 10 ms speed-loop tick.
+        slide: slide along walls on contact instead of stopping.
+        backend: "auto", "numpy" or "numba" for the physics kernels.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        rng: np.random.Generator,
+        sensor_noise: bool = True,
+        slip: bool = True,
+        ir_latency: bool = False,
+        *,
+        robot: RobotParams | None = None,
+        slip_std: float | None = None,
+        pose_substeps: int = 1,
+        slide: bool = False,
+        backend: str = "auto",
+    ) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self.world = world
+        self.robot = world.robot if robot is None else robot
+        self.params = PlantParams.from_robot(self.robot, slip_std, pose_substeps, slide)
+        self.walls = world.walls
+        self.sensor_noise = sensor_noise
+        self.slip = slip
+        self.ir_latency = ir_latency
+        self.backend = _resolve_backend(backend)
+        self._sensor_rng, self._slip_rng = rng.spawn(2)
+        self._state = PlantState.zeros(1, self.params.n_sensors)
+        self._ir_true = np.full(self.params.n_sensors, np.inf)
+        self._started = False
+
+    @property
+    def period(self) -> float:
+        return self.params.period
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(3,) true pose (x, y, theta) [m, m, rad], a copy."""
+        return self._state.pose[0].copy()
+
+    @property
+    def ir_true(self) -> np.ndarray:
+        """(n,) exact distances [m] at the last frame's pose (inf = no wall within range)."""
+        return self._ir_true.copy()
+
+    @property
+    def wheel_speeds(self) -> np.ndarray:
+        """(3,) actual rim speeds [m/s], a copy."""
+        return self._state.wheel[0].copy()
+
+    @property
+    def state(self) -> PlantState:
+        """The N = 1 batched state (live, not a copy)."""
+        return self._state
+
+    def reset(self, pose: np.ndarray | None = None) -> RobotFrame:
+        """Put the robot at ``pose`` (default ``world.start``) at rest; return the first frame
+        (zero encoder increments, readings at that pose, t = 0, seq = 0)."""
+        p = self.world.start if pose is None else np.asarray(pose, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"pose must be a finite (3,) (x, y, theta), got {p!r}")
+        reset_rows(self._state, slice(None), p[None], self.walls, self.params)
+        rng = self._sensor_rng if self.sensor_noise else None
+        d, sums, dist = sense(self._state.pose, self.walls, self.params, rng)
+        self._started = True
+        return self._frame(np.zeros(3, dtype=np.int64), d[0], sums[0], dist[0], False)
+
+    def step(self, wheel_refs: np.ndarray) -> RobotFrame:
+        """Advance one period (``robot.period``) with rim speed references (3,) [m/s]."""
+        if not self._started:
+            raise RuntimeError("SimPlant.step() before reset()")
+        refs = np.asarray(wheel_refs, dtype=np.float64)
+        if refs.shape != (3,):
+            raise ValueError(f"wheel_refs must be (3,) rim speeds [m/s], got shape {refs.shape}")
+        out = plant_step_batch(
+            self._state,
+            refs[None],
+            self.walls,
+            self.params,
+            slip_rng=self._slip_rng if self.slip else None,
+            sensor_rng=self._sensor_rng if self.sensor_noise else None,
+            ir_latency=self.ir_latency,
+            backend=self.backend,
+        )
+        return self._frame(out.encoders[0], out.ir_true[0], out.ir_adc[0], out.ir[0],
+                           bool(out.collision[0]))
+
+    def close(self) -> None:
+        """Nothing to release (plant interface)."""
+
+    def _frame(self, enc, d_true, sums, dist, collision) -> RobotFrame:
+        self._ir_true = np.array(d_true, dtype=np.float64)
+        s = self._state
+        return RobotFrame(
+            t=float(s.t[0]),
+            seq=int(s.seq[0]),
+            encoders=np.array(enc, dtype=np.int64),
+            ir_adc=np.array(sums, dtype=np.int64),
+            ir=np.array(dist, dtype=np.float64),
+            collision=collision,
+            true_pose=s.pose[0].copy(),
+        )
+
