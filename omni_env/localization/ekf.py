@@ -1,0 +1,262 @@
+"""The pose EKF (paper section V, eq. 14-21): filterpy for one robot, pure numpy for a batch.
+
+State ``x = (x, y, theta)`` in the world frame [m, m, rad], always a 1-D array (3,) (batched:
+(N, 3)); covariance ``P`` (3, 3) (batched: (N, 3, 3)).
+
+Predict (eq. 14-18): ``x <- motion_model(x, delta)`` (the odometry displacement integrated over
+the period with the midpoint rule), ``P <- F P F^T + Q`` with ``F = motion_jacobian(x, delta)``,
+the true Jacobian of that model (the printed eq. 15 drops the wheel-speed factors; see
+docs/localization.md).
+
+Q (the model, documented in docs/localization.md): the odometry displacement is
+``delta = M^-1 s`` (inverse of eq. 13, ``s`` = wheel rim travel over the period), and each wheel's
+travel is uncertain by encoder quantization (one count, uniform: ``count^2 / 12``) and by slip
+proportional to the travel (``(slip * |s_i|)^2``), independently per wheel:
+
+    W = diag(count^2 / 12 + (slip * |s_i|)^2)
+    Q = G M^-1 W M^-T G^T + diag(q_xy^2, q_xy^2, q_theta^2)
+
+with ``G = motion_jacobian_delta(x, delta)`` and a small constant process noise for what the
+midpoint model leaves out (speed changes inside the period).
+
+Update (eq. 19-21): H = I restricted to the components of the fused absolute pose with finite
+variance (R and H shrink to those rows and columns; R is the fused pose's covariance, whose
+off-diagonal terms carry the position-angle correlation of each pair); the heading innovation is
+wrapped (filterpy's ``residual`` hook), the heading is wrapped after the update, and P is updated
+in Joseph form (filterpy's ``update`` does: ``P = (I-KH) P (I-KH)^T + K R K^T``) and
+symmetrized.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from ..kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wrap_angle
+from ..robot import WheelParams
+
+__all__ = [
+    "OdometryNoise",
+    "PoseEKF",
+    "ekf_predict",
+    "ekf_update",
+    "odometry_covariance",
+    "process_noise",
+]
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Parameters of the process noise Q (see the module docstring)."""
+
+    count: float  # [m] rim travel of one encoder count (quantization step)
+    slip: float = 0.0  # [-] std of wheel slip relative to the wheel's travel in the period
+    q_xy: float = 5e-5  # [m] std of unmodelled motion per period, x and y
+    q_theta: float = 1e-4  # [rad] std of unmodelled rotation per period
+
+    def __post_init__(self) -> None:
+        if not (self.count > 0 and self.slip >= 0 and self.q_xy >= 0 and self.q_theta >= 0):
+            raise ValueError(f"invalid odometry noise {self}")
+
+    @classmethod
+    def for_wheels(cls, wheels: WheelParams, **kw: float) -> OdometryNoise:
+        return cls(count=wheels.metres_per_count, **kw)
+
+
+def odometry_covariance(
+    travel: np.ndarray, inv_wheel_matrix: np.ndarray, noise: OdometryNoise
+) -> np.ndarray:
+    """(..., 3, 3) covariance of the robot-frame displacement ``delta = M^-1 s`` from the wheel
+    travel ``s`` (..., 3) [m]: ``M^-1 W M^-T`` with ``W = diag(count^2/12 + (slip |s_i|)^2)``."""
+    s = np.asarray(travel, dtype=np.float64)
+    w = noise.count**2 / 12.0 + (noise.slip * s) ** 2
+    Minv = np.asarray(inv_wheel_matrix, dtype=np.float64)
+    return np.einsum("ij,...j,kj->...ik", Minv, w, Minv)
+
+
+def process_noise(
+    pose: np.ndarray,
+    delta: np.ndarray,
+    travel: np.ndarray,
+    inv_wheel_matrix: np.ndarray,
+    noise: OdometryNoise,
+) -> np.ndarray:
+    """Q (..., 3, 3) for one period: ``G cov(delta) G^T + diag(q_xy^2, q_xy^2, q_theta^2)``."""
+    G = motion_jacobian_delta(pose, delta)
+    C = odometry_covariance(travel, inv_wheel_matrix, noise)
+    Q = G @ C @ np.swapaxes(G, -1, -2)
+    Q = Q + np.diag([noise.q_xy**2, noise.q_xy**2, noise.q_theta**2])
+    return 0.5 * (Q + np.swapaxes(Q, -1, -2))
+
+
+def _sym(P: np.ndarray) -> np.ndarray:
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def _check_state(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(x, dtype=np.float64)
+    P = np.asarray(P, dtype=np.float64)
+    if x.shape[-1:] != (3,) or P.shape != x.shape + (3,):
+        raise ValueError(f"state must be (..., 3) with P (..., 3, 3), got {x.shape}, {P.shape}")
+    return x, P
+
+
+def ekf_predict(
+    x: np.ndarray, P: np.ndarray, delta: np.ndarray, Q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched EKF predict (eq. 14-18): ``(motion_model(x, delta), F P F^T + Q)``.
+
+    Args:
+        x: (N, 3) states [m, m, rad]; P: (N, 3, 3); delta: (N, 3) robot-frame odometry displacement
+        [m, m, rad]; Q: (N, 3, 3) process noise. Leading dimensions broadcast.
+    """
+    x, P = _check_state(x, P)
+    F = motion_jacobian(x, delta)  # eq. 15-17, the true Jacobian of the model integrated
+    x_new = motion_model(x, delta)  # eq. 14
+    P_new = F @ P @ np.swapaxes(F, -1, -2) + Q  # eq. 18
+    return x_new, _sym(P_new)
+
+
+def ekf_update(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched EKF update (eq. 19-21) with H = I restricted to the components with finite ``r``.
+
+    Args:
+        x: (N, 3) prior states; P: (N, 3, 3) prior covariances.
+        z: (N, 3) measured poses (NaN allowed where the variance is inf).
+        r: (N, 3) measurement variances, or (N, 3, 3) a full measurement covariance (the fused
+            pose's, with cross terms); an ``inf`` variance = component not measured (skipped
+            exactly: its row and column of R are ignored).
+
+    Equivalent to the update with the shrunk H (m x 3) and R (m x m): the selection M = diag(mask)
+    embeds it in 3 x 3 form, ``S~ = M (P + R) M + (I - M)``, ``K = P M S~^-1 M``; the skipped rows
+    get zero gain. Joseph form, heading innovation and result wrapped, P symmetrized.
+    """
+    x, P = _check_state(x, P)
+    z = np.asarray(z, dtype=np.float64)
+    Rin = _as_covariance(r, x.shape)
+    mask = np.isfinite(np.diagonal(Rin, axis1=-2, axis2=-1))
+    m = mask.astype(np.float64)
+    eye = np.eye(3)
+    M = m[..., :, None] * eye
+    R = np.where(mask[..., :, None] & mask[..., None, :], Rin, 0.0)
+    S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
+    K = P @ M @ np.linalg.inv(S) @ M  # eq. 19
+    y = np.where(mask, z - x, 0.0)
+    y[..., 2] = np.where(mask[..., 2], wrap_angle(y[..., 2]), 0.0)
+    x_new = x + np.einsum("...ij,...j->...i", K, y)  # eq. 21
+    x_new[..., 2] = wrap_angle(x_new[..., 2])
+    IKH = eye - K @ M
+    P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)  # eq. 20, Joseph
+    return x_new, _sym(P_new)
+
+
+def _as_covariance(r: np.ndarray, state_shape: tuple[int, ...]) -> np.ndarray:
+    """(..., 3, 3) measurement covariance from variances (..., 3) or a covariance (..., 3, 3)."""
+    r = np.asarray(r, dtype=np.float64)
+    if r.shape == state_shape:
+        return np.where(np.eye(3, dtype=bool), r[..., :, None], 0.0)
+    if r.shape == state_shape + (3,):
+        return r
+    raise ValueError(
+        f"r must be {state_shape} variances or {state_shape + (3,)} covariance, got {r.shape}"
+    )
+
+
+class _MotionFilter(ExtendedKalmanFilter):
+    """filterpy's EKF with the state prediction replaced by the odometry motion model."""
+
+    def predict_x(self, u: np.ndarray = 0) -> None:  # type: ignore[override]
+        self.x = motion_model(self.x, u)  # eq. 14
+
+
+class PoseEKF:
+    """One robot's pose EKF on filterpy's ``ExtendedKalmanFilter`` (never ``predict_update``:
+    it evaluates the Jacobian before predicting).
+
+    The state is kept 1-D (3,): filterpy initialises ``x`` as (3, 1), and a (3, 1) state plus a 1-D
+    correction ``K @ y`` broadcasts silently to (3, 3); we overwrite it with a (3,) array and check
+    the shape after every step.
+    """
+
+    def __init__(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        self._f = _MotionFilter(dim_x=3, dim_z=3)
+        self.reset(x0, P0)
+
+    def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        x0 = np.asarray(x0, dtype=np.float64)
+        P0 = np.asarray(P0, dtype=np.float64)
+        if x0.shape != (3,) or P0.shape != (3, 3):
+            raise ValueError(f"x0 must be (3,) and P0 (3, 3), got {x0.shape}, {P0.shape}")
+        if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(P0)):
+            raise ValueError("x0 and P0 must be finite")
+        self._f.x = np.array([x0[0], x0[1], wrap_angle(x0[2])])
+        self._f.P = _sym(P0.copy())
+        self._check()
+
+    @property
+    def x(self) -> np.ndarray:
+        """State (3,) (x [m], y [m], theta [rad]), a copy."""
+        return self._f.x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance (3, 3), a copy."""
+        return self._f.P.copy()
+
+    @property
+    def filter(self) -> ExtendedKalmanFilter:
+        """The underlying filterpy object (for inspection)."""
+        return self._f
+
+    def _check(self) -> None:
+        if self._f.x.shape != (3,) or self._f.P.shape != (3, 3):
+            raise RuntimeError(f"EKF state shape broke: x {self._f.x.shape}, P {self._f.P.shape}")
+
+    def predict(self, delta: np.ndarray, Q: np.ndarray) -> None:
+        """Eq. 14-18 with the robot-frame odometry displacement ``delta`` (3,) [m, m, rad]."""
+        delta = np.asarray(delta, dtype=np.float64)
+        if delta.shape != (3,) or np.shape(Q) != (3, 3):
+            raise ValueError(f"delta must be (3,) and Q (3, 3), got {delta.shape}, {np.shape(Q)}")
+        f = self._f
+        f.F = motion_jacobian(f.x, delta)  # at the prior state, before the state moves
+        f.Q = np.asarray(Q, dtype=np.float64)
+        f.predict(u=delta)  # x = motion_model(x, delta); P = F P F^T + Q  (eq. 18)
+        f.P = _sym(f.P)
+        self._check()
+
+    def update(self, z: np.ndarray, r: np.ndarray) -> bool:
+        """Eq. 19-21 with the fused absolute pose ``z`` (3,) and its variances ``r`` (3,) or
+        covariance (3, 3); components with infinite variance are left out (H and R shrink to the
+        others). Returns False if nothing was updated."""
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (3,):
+            raise ValueError(f"z must be (3,), got {z.shape}")
+        Rfull = _as_covariance(r, (3,))
+        var = np.diagonal(Rfull)
+        mask = np.isfinite(var)
+        if not mask.any():
+            return False
+        if np.any(var[mask] <= 0) or not np.all(np.isfinite(z[mask])):
+            raise ValueError(f"measured components need finite z and r > 0, got z={z}, r={r}")
+        H = np.eye(3)[mask]
+        R = Rfull[np.ix_(mask, mask)]
+        theta_row = int(mask.sum()) - 1 if mask[2] else -1
+
+        def residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            y = np.asarray(a, dtype=np.float64) - b
+            if theta_row >= 0:
+                y[theta_row] = wrap_angle(y[theta_row])
+            return y
+
+        f = self._f
+        # filterpy: K = P H^T (H P H^T + R)^-1 (eq. 19), x += K residual(z, H x) (eq. 21),
+        # P = (I - K H) P (I - K H)^T + K R K^T (eq. 20 in Joseph form)
+        f.update(z[mask], HJacobian=lambda _x: H, Hx=lambda x: x[mask], R=R, residual=residual)
+        f.x[2] = wrap_angle(f.x[2])
+        f.P = _sym(f.P)
+        self._check()
+        return True
