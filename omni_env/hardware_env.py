@@ -1,0 +1,149 @@
+"""``OmniEnv/Hardware-v0``: the navigation env on the real robot, through the serial gate.
+
+The same class as the simulated env (``OmniNavEnv``: spaces, localizer, observation, reward and
+therefore agents are shared), with the simulator swapped for a ``SerialPlant`` (Fig. 5): every
+``step`` sends the wheel references and returns when the robot's next 25 Hz telemetry frame is in.
+
+- Ground truth is the global-vision pose beside each frame (``vision_port``); without vision the
+  task falls back to the EKF estimate. Collisions are not sensed (``collision`` is always False).
+- ``reset()`` starts the EKF at ``options["pose"]`` or else at the current vision pose (a real
+  robot is not teleported: put it at the start, or give the pose where it stands).
+- A pre-flight check runs before the first episode: it holds the wheels still for a second and
+  prints the frame rate, the CRC error rate, the vision rate and age, and the sensor readings; it
+  raises ``PreflightError`` when any is off (``PreflightLimits``).
+- Link loss (no frame within ``timeout``, the port failing) or a stalled robot (wheels still while
+  commanded) end the episode: ``truncated=True`` and ``info["reason"]``; the wheels are stopped.
+- ``info["link"]`` carries the link statistics (frames, CRC errors, partial frames, sequence gaps,
+  lost and estimated frames, watchdog frames) at every step.
+- ``close()`` stops the wheels and closes the port.
+
+Example (with ``omni-nav robot-emulator --world worlds/paper_maze.xml --vision-port 9900``)::
+
+    env = gym.make("OmniEnv/Hardware-v0", port="/dev/pts/3", vision_port=9900,
+                   world="worlds/paper_maze.xml")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .env import OmniNavEnv, resolve_robot, resolve_world
+from .plants.errors import LinkError
+from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
+from .robot import RobotParams
+from .task import TERMS, TaskParams
+from .world import World
+
+__all__ = ["HardwareEnv", "PreflightError"]
+
+
+class PreflightError(RuntimeError):
+    """The pre-flight check failed; ``report`` has the figures."""
+
+    def __init__(self, report: PreflightReport) -> None:
+        super().__init__("pre-flight check failed: " + "; ".join(report.problems)
+                         + "\n" + report.table())
+        self.report = report
+
+
+class HardwareEnv(OmniNavEnv):
+    """``OmniNavEnv`` on a ``SerialPlant`` (see the module docstring).
+
+    Args:
+        port: serial device of the robot (or of ``omni-nav robot-emulator``).
+        vision_port: UDP port of the global-vision pose (None: no ground truth).
+        world: the world the robot is in (walls for the localizer, route for the task).
+        robot: robot parameters or file; None keeps the world's.
+        action_mode, obs_mode, render_mode, task: as ``OmniNavEnv``.
+        preflight: run the pre-flight check before the first episode.
+        preflight_limits: its thresholds.
+        timeout: [s] link loss after this long without a valid frame.
+        stall_time: [s] stalled after this long with still wheels while commanded.
+        baudrate: serial speed.
+        verbose: print the pre-flight table.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        vision_port: int | None = None,
+        world: World | str | Path | None = None,
+        robot: RobotParams | str | Path | None = None,
+        action_mode: str = "wheels",
+        obs_mode: str = "vector",
+        render_mode: str | None = None,
+        task: TaskParams | None = None,
+        preflight: bool = True,
+        preflight_limits: PreflightLimits | None = None,
+        timeout: float = 0.2,
+        stall_time: float = 0.5,
+        baudrate: int = 115200,
+        verbose: bool = True,
+    ) -> None:
+        w = resolve_world(world, resolve_robot(robot))
+        plant = SerialPlant(port, w.robot, vision_port, baudrate, timeout, stall_time)
+        try:
+            super().__init__(world=w, action_mode=action_mode, obs_mode=obs_mode,
+                             terminate_on_collision=False, render_mode=render_mode,
+                             plant=plant, task=task)
+        except Exception:
+            plant.close()
+            raise
+        try:  # build (and import) the localizer now: a slow first reset would starve the robot
+            self._make_localizer()
+        except Exception:
+            plant.close()
+            raise
+        self.preflight_limits = preflight_limits or PreflightLimits()
+        self.preflight_report: PreflightReport | None = None
+        self._preflight_pending = bool(preflight)
+        self.verbose = verbose
+        self.reason: str | None = None
+
+    def run_preflight(self) -> PreflightReport:
+        """Measure the link; print the table; ``PreflightError`` on failure."""
+        report = self.plant.preflight(self.preflight_limits)
+        self.preflight_report = report
+        if self.verbose:
+            print("pre-flight check:\n" + report.table(), flush=True)
+        if not report.ok:
+            raise PreflightError(report)
+        self._preflight_pending = False
+        return report
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        if self._preflight_pending:
+            self.run_preflight()
+        options = dict(options or {})
+        if "pose" not in options:
+            pose = self.plant.vision_pose(wait=0.5)
+            if pose is None:
+                raise RuntimeError("no vision pose to start the EKF from: give a vision_port, "
+                                   "or reset(options={'pose': (x, y, theta)})")
+            options["pose"] = pose
+        self.reason = None
+        obs, info = super().reset(seed=seed, options=options)
+        info["link"] = self.plant.stats.as_dict()
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self._frame is None:
+            raise RuntimeError("call reset() before step()")
+        try:
+            obs, reward, terminated, truncated, info = super().step(action)
+        except LinkError as e:  # link lost or robot stalled: end the episode, stop the wheels
+            self.plant.stop()
+            self.reason = e.reason
+            info = self._info(self._frame, {k: 0.0 for k in TERMS})
+            info["reason"] = e.reason
+            info["link"] = self.plant.stats.as_dict()
+            return self._observation(self._frame), 0.0, False, True, info
+        info["link"] = self.plant.stats.as_dict()
+        return obs, reward, terminated, truncated, info
+
+    def stop(self) -> None:
+        """Stop the wheels now (the env stays usable)."""
+        self.plant.stop()

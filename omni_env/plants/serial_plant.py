@@ -1,0 +1,369 @@
+"""``SerialPlant``: the robot (or its emulator) on a serial port, as a plant; the paper's Gate.
+
+Telemetry frames (``omni_env.protocol.serial_link``) become RobotFrames: encoder increments as
+sent, IR distances from the ADC sums by eq. 1-2 (``ir_sensor.adc_to_distance``), the robot's
+timestamp, and, beside the frame as ``true_pose``, the newest global-vision pose
+(``omni_env.vision``; None without a vision port). The robot paces the loop: ``step(refs)`` sends
+one command frame and returns when the next telemetry frame has arrived.
+
+- Frames that arrived together (the caller was late) are merged: increments summed, the newest
+  readings kept (``stats.merged``).
+- Frames lost on the wire (sequence gaps of at most ``fill_limit``) have their increments
+  estimated as those of the next frame received (constant speed over the gap; ``stats.filled``),
+  so odometry does not silently drop distance. Longer gaps are not filled.
+- Link loss: no valid telemetry for ``timeout`` seconds, or the port failing (unplugged, emulator
+  gone), raises ``LinkLost``; the wheels not turning for ``stall_time`` while the references ask
+  for at least ``stall_speed`` raises ``RobotStalled``. Both are ``LinkError``; the plant stays
+  lost afterwards (``lost`` holds the reason).
+- ``preflight()`` measures frame rate, CRC error rate, vision presence and the sensor readings.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..frames import RobotFrame
+from ..ir_sensor import IRModel, adc_to_distance
+from ..protocol import serial_link as sl
+from ..robot import RobotParams, default_robot
+from .errors import LinkError, LinkLost, RobotStalled
+
+__all__ = ["LinkStats", "PreflightLimits", "PreflightReport", "SerialPlant"]
+
+
+@dataclass
+class LinkStats:
+    """Counters of the gate side of the link (the decoder's are in ``decoder``)."""
+
+    frames: int = 0  # telemetry frames received
+    commands: int = 0  # command frames sent
+    merged: int = 0  # frames merged into another (arrived together)
+    filled: int = 0  # lost frames whose increments were estimated
+    watchdog_frames: int = 0  # telemetry frames with the watchdog flag set
+    decoder: sl.DecoderStats = field(default_factory=sl.DecoderStats)
+
+    def as_dict(self) -> dict[str, int | float]:
+        d = {k: v for k, v in self.__dict__.items() if k != "decoder"}
+        d.update(self.decoder.as_dict())
+        d["crc_error_rate"] = self.decoder.crc_error_rate
+        return d
+
+
+@dataclass(frozen=True)
+class PreflightLimits:
+    """What the pre-flight check demands before the first episode."""
+
+    duration: float = 1.0  # [s] measuring time
+    min_rate: float = 20.0  # [Hz] telemetry frame rate (nominal 25)
+    max_crc_error_rate: float = 0.2  # [-] share of frames failing the CRC
+    max_vision_age: float = 0.25  # [s] newest vision pose at most this old (if vision is used)
+
+
+@dataclass(frozen=True)
+class PreflightReport:
+    rate: float  # [Hz]
+    crc_error_rate: float  # [-]
+    vision_rate: float | None  # [Hz], None without vision
+    vision_age: float | None  # [s]
+    adc_mean: tuple[float, ...]  # mean ADC sum per sensor
+    valid_share: tuple[float, ...]  # share of valid readings per sensor
+    problems: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def table(self) -> str:
+        v = "absent" if self.vision_rate is None else (
+            f"{self.vision_rate:.1f} Hz, newest {self.vision_age * 1000:.0f} ms old")
+        lines = [
+            f"  frame rate      {self.rate:6.1f} Hz",
+            f"  CRC error rate  {self.crc_error_rate * 100:6.1f} %",
+            f"  vision          {v}",
+            "  sensors         " + "  ".join(f"{a:6.0f}" for a in self.adc_mean) + "  (ADC sums)",
+            "  valid readings  " + "  ".join(f"{s * 100:5.0f}%" for s in self.valid_share),
+        ]
+        lines.append("  result          " + ("OK" if self.ok else "FAILED: " + "; ".join(
+            self.problems)))
+        return "\n".join(lines)
+
+
+class SerialPlant:
+    """A plant on the serial protocol (see the module docstring).
+
+    Args:
+        port: serial device or pyserial URL (``serial.serial_for_url``), e.g. a pty path.
+        robot: robot parameters (IR model, period); the default robot when None.
+        vision_port: UDP port of the global-vision datagrams (None: no vision, ``true_pose``
+            None).
+        baudrate: 115200 (ignored by ptys).
+        timeout: [s] longest wait for a telemetry frame before ``LinkLost``.
+        stall_time: [s] wheels still for this long while commanded -> ``RobotStalled``.
+        stall_speed: [m/s] references at least this large count as "commanded".
+        fill_limit: longest sequence gap whose increments are estimated.
+        vision_host: address the vision receiver binds.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        robot: RobotParams | None = None,
+        vision_port: int | None = None,
+        baudrate: int = 115200,
+        timeout: float = 0.2,
+        stall_time: float = 0.5,
+        stall_speed: float = 0.05,
+        fill_limit: int = 3,
+        vision_host: str = "127.0.0.1",
+    ) -> None:
+        import serial
+
+        self.robot = robot or default_robot()
+        self.period = self.robot.period
+        self.timeout, self.stall_time, self.stall_speed = timeout, stall_time, stall_speed
+        self.fill_limit = fill_limit
+        self.model = IRModel.from_params(self.robot.sensors)
+        self.port = port
+        try:
+            self.ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0)
+        except (serial.SerialException, OSError) as e:
+            raise LinkLost(f"cannot open serial port {port}: {e}") from None
+        self._serial_error = (serial.SerialException, OSError)
+        self.decoder = sl.StreamDecoder()
+        self.stats = LinkStats(decoder=self.decoder.stats)
+        self.vision = None
+        if vision_port is not None:
+            from ..vision import VisionReceiver
+
+            self.vision = VisionReceiver(vision_port, vision_host)
+        self._cmd_seq = 0
+        self._last_seq: int | None = None
+        self._refs = np.zeros(3)
+        self._still = 0.0  # [s] commanded but not turning
+        self.lost: str | None = None
+        self.last: sl.TelemetryFrame | None = None
+        self.arrivals: list[float] = []  # time.monotonic() of each telemetry frame
+        self.last_arrival: float | None = None
+        self.last_command_time: float | None = None
+        self.frame: RobotFrame | None = None
+
+    # -- low level -----------------------------------------------------------------------------
+    def _fail(self, reason: str) -> None:
+        self.lost = reason
+        raise LinkLost(reason)
+
+    def send(self, refs: np.ndarray, flags: int = sl.CMD_ENABLE) -> None:
+        """Send one command frame: rim speed references (3,) [m/s] and flags."""
+        if self.lost:
+            raise LinkLost(self.lost)
+        cmd = sl.CommandFrame.from_rim(self._cmd_seq, refs, flags)
+        self._cmd_seq = (self._cmd_seq + 1) & 0xFFFF
+        try:
+            self.ser.write(sl.encode_frame(cmd))
+        except self._serial_error as e:
+            self._fail(f"serial port {self.port} failed on write: {e}")
+        self.stats.commands += 1
+        self.last_command_time = time.monotonic()
+        self._refs = np.zeros(3) if (flags & sl.CMD_STOP or not flags & sl.CMD_ENABLE) else (
+            cmd.refs)
+
+    def _read(self) -> list[sl.TelemetryFrame]:
+        try:
+            data = self.ser.read(4096)
+        except self._serial_error as e:
+            self._fail(f"serial port {self.port} failed: {e}")
+        out = [f for f in self.decoder.feed(data) if isinstance(f, sl.TelemetryFrame)]
+        if out:
+            now = time.monotonic()
+            self.arrivals.extend([now] * len(out))
+            if len(self.arrivals) > 10_000:
+                del self.arrivals[:5000]
+            self.last_arrival = now
+        return out
+
+    def poll(self) -> list[sl.TelemetryFrame]:
+        """Telemetry frames available now (non-blocking)."""
+        if self.lost:
+            raise LinkLost(self.lost)
+        return self._read()
+
+    def wait_frames(self, timeout: float | None = None) -> list[sl.TelemetryFrame]:
+        """Block until at least one telemetry frame arrived (and take all that are there);
+        ``LinkLost`` after ``timeout`` [s] (default ``self.timeout``)."""
+        if self.lost:
+            raise LinkLost(self.lost)
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        frames = self._read()
+        fd = self.ser.fileno()
+        while not frames:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._fail(f"no telemetry from {self.port} for {timeout * 1000:.0f} ms")
+            try:
+                select.select([fd], [], [], left)
+            except (OSError, ValueError) as e:
+                self._fail(f"serial port {self.port} failed: {e}")
+            frames = self._read()
+        time.sleep(0)  # let a frame being written right now complete
+        return frames + self._read()
+
+    def vision_pose(self, wait: float = 0.0) -> np.ndarray | None:
+        """The newest vision pose (x, y, theta), waiting up to ``wait`` [s] for a first one."""
+        if self.vision is None:
+            return None
+        end = time.monotonic() + wait
+        v = self.vision.poll()
+        while v is None and time.monotonic() < end:
+            time.sleep(0.005)
+            v = self.vision.poll()
+        return None if v is None else v.pose
+
+    def to_robot_frame(self, frames: list[sl.TelemetryFrame]) -> RobotFrame:
+        """One RobotFrame from consecutive telemetry frames (merged, lost increments filled)."""
+        enc = np.zeros(3, dtype=np.int64)
+        for f in frames:
+            e = np.asarray(f.encoders, dtype=np.int64)
+            gap = 0 if self._last_seq is None else (f.seq - self._last_seq - 1) & 0xFFFF
+            if 0 < gap <= self.fill_limit:
+                enc += gap * e
+                self.stats.filled += gap
+            enc += e
+            self._last_seq = f.seq
+            self.stats.frames += 1
+            if f.watchdog_tripped:
+                self.stats.watchdog_frames += 1
+        self.stats.merged += len(frames) - 1
+        last = frames[-1]
+        self.last = last
+        adc = np.asarray(last.adc, dtype=np.int64)
+        pose = self.vision_pose() if self.vision is not None else None
+        return RobotFrame(
+            t=last.t_ms / 1000.0,
+            seq=int(last.seq),
+            encoders=enc,
+            ir_adc=adc,
+            ir=adc_to_distance(adc, self.model),  # eq. 1-2
+            collision=False,
+            true_pose=None if pose is None else np.array(pose, dtype=np.float64),
+            flags=int(last.status),
+        )
+
+    def _check_stall(self, frame: RobotFrame) -> None:
+        # one period per step, whatever was merged: frames queued while the caller was late
+        # predate its command and must not count as "commanded but still"
+        commanded = np.max(np.abs(self._refs)) >= self.stall_speed
+        if commanded and not np.any(frame.encoders):
+            self._still += self.period
+        else:
+            self._still = 0.0
+        if self._still >= self.stall_time - 1e-9:
+            reason = (f"robot stalled: wheels still for {self._still:.2f} s with references up "
+                      f"to {np.max(np.abs(self._refs)):.2f} m/s")
+            self.lost = reason
+            raise RobotStalled(reason)
+
+    # -- plant interface -----------------------------------------------------------------------
+    def reset(self, pose: np.ndarray | None = None) -> RobotFrame:
+        """Zero references, discard what is queued, return the next frame. A real robot cannot be
+        teleported: ``pose`` is not sent (the env starts its estimate there)."""
+        self.send(np.zeros(3))
+        self._read()  # drop queued frames: the episode starts from a fresh one
+        self._still = 0.0
+        frames = self.wait_frames()
+        self._last_seq = None
+        self.frame = self.to_robot_frame(frames[-1:])
+        return self.frame
+
+    def step(self, wheel_refs: np.ndarray) -> RobotFrame:
+        """Send rim speed references (3,) [m/s]; the frame(s) of the next period."""
+        refs = np.asarray(wheel_refs, dtype=np.float64)
+        if refs.shape != (3,) or not np.all(np.isfinite(refs)):
+            raise ValueError(f"wheel_refs must be finite (3,) rim speeds [m/s], got {refs!r}")
+        self.send(refs)
+        frames = self.wait_frames()
+        self.frame = self.to_robot_frame(frames)
+        self._check_stall(self.frame)
+        return self.frame
+
+    def stop(self) -> None:
+        """Stop the wheels (best effort, also on a failing link)."""
+        try:
+            if not self.ser.is_open:
+                return
+            for _ in range(2):
+                cmd = sl.CommandFrame(self._cmd_seq, (0, 0, 0), sl.CMD_STOP)
+                self._cmd_seq = (self._cmd_seq + 1) & 0xFFFF
+                self.ser.write(sl.encode_frame(cmd))
+            self.ser.flush()
+        except Exception:  # noqa: BLE001 - stopping must never raise
+            pass
+        self._refs = np.zeros(3)
+
+    def close(self) -> None:
+        """Stop the wheels and close the port and the vision socket."""
+        self.stop()
+        try:
+            self.ser.close()
+        except Exception:  # noqa: BLE001
+            pass
+        if self.vision is not None:
+            self.vision.close()
+
+    def preflight(self, limits: PreflightLimits | None = None) -> PreflightReport:
+        """Hold the robot still for ``limits.duration`` and measure the link (see the report)."""
+        limits = limits or PreflightLimits()
+        crc0, ok0 = self.decoder.stats.crc_errors, self.decoder.stats.frames
+        if self.vision is not None:
+            self.vision.poll()  # count only what arrives during the check
+        vis0 = self.vision.received if self.vision is not None else 0
+        adc, valid = [], []
+        problems: list[str] = []
+        t0 = time.monotonic()
+        n = 0
+        try:
+            self._read()
+            while time.monotonic() - t0 < limits.duration:
+                self.send(np.zeros(3))
+                frames = self.wait_frames()
+                fr = self.to_robot_frame(frames)
+                n += len(frames)
+                adc.append(fr.ir_adc)
+                valid.append(fr.ir_valid)
+        except LinkError as e:
+            problems.append(str(e))
+        elapsed = max(time.monotonic() - t0, 1e-9)
+        self._last_seq = None
+        rate = n / elapsed
+        crc = self.decoder.stats.crc_errors - crc0
+        good = self.decoder.stats.frames - ok0
+        crc_rate = crc / (crc + good) if crc + good else 0.0
+        ns = self.robot.n_sensors
+        adc_a = np.array(adc).reshape(-1, ns) if adc else np.zeros((0, ns))
+        valid_a = np.array(valid).reshape(-1, ns) if valid else np.zeros((0, ns), bool)
+        adc_mean = tuple(float(v) for v in (adc_a.mean(0) if len(adc_a) else np.zeros(ns)))
+        valid_share = tuple(float(v) for v in (valid_a.mean(0) if len(valid_a) else
+                                                np.zeros(ns)))
+        if rate < limits.min_rate:
+            problems.append(f"frame rate {rate:.1f} Hz < {limits.min_rate:.0f} Hz")
+        if crc_rate > limits.max_crc_error_rate:
+            problems.append(f"CRC error rate {crc_rate:.1%} > {limits.max_crc_error_rate:.0%}")
+        vision_rate = vision_age = None
+        if self.vision is not None:
+            vision_rate = (self.vision.received - vis0) / elapsed
+            vision_age = self.vision.age()
+            if not vision_age <= limits.max_vision_age:
+                problems.append("no vision pose" if self.vision.latest is None else
+                                f"vision pose {vision_age * 1000:.0f} ms old")
+        if len(adc_a):
+            dead = [i for i in range(ns) if not np.any(adc_a[:, i] > 0)]
+            if dead:
+                problems.append(f"sensors {dead} read 0 (unplugged?)")
+            if not valid_a.any():
+                problems.append("no sensor gives a valid reading")
+        return PreflightReport(rate, crc_rate, vision_rate, vision_age, adc_mean, valid_share,
+                               tuple(problems))
