@@ -1,0 +1,145 @@
+"""The navigation task: follow a route of waypoints; reward as named, weighted terms; termination.
+
+Everything here is judged on the TRUE pose (ground truth travels beside the frame for reward and
+metrics, DESIGN section 1); the agent only ever sees the EKF estimate in its observation. A plant
+without ground truth (hardware without global vision) falls back to the estimate.
+
+Reward = sum of the weighted terms of ``TaskParams`` (defaults below), each also reported in
+``info["reward_terms"]`` already multiplied by its weight, so the terms add up to the reward:
+
+| term      | raw value                                                 | weight      | default |
+| --------- | --------------------------------------------------------- | ----------- | ------- |
+| progress  | decrease of the true distance to the current waypoint [m] | w_progress  | 10 /m   |
+| waypoint  | 1 when the current waypoint is reached this step          | w_waypoint  | 1       |
+| collision | 1 when the robot touched a wall during the step           | w_collision | -10     |
+| time      | 1 every step                                              | w_time      | -0.01   |
+
+A waypoint counts as reached when the true position is within ``waypoint_tolerance`` of it (one
+waypoint per step at most). The episode terminates when the last waypoint is reached, or on a
+collision when ``terminate_on_collision``; truncation by the step limit is the TimeLimit wrapper's
+(or the vector env's) job. All functions are batched: leading dimensions of the arrays broadcast;
+routes of a batch are padded to a common length with ``count`` giving each one's real length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "TERMS",
+    "TaskParams",
+    "advance_route",
+    "current_waypoint",
+    "reward_terms",
+    "route_fraction",
+    "terminated",
+]
+
+TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time")
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Weights of the reward terms and the waypoint tolerance."""
+
+    waypoint_tolerance: float = 0.10  # [m] true position within this of a waypoint = reached
+    w_progress: float = 10.0  # [1/m] per metre of progress toward the current waypoint
+    w_waypoint: float = 1.0  # [-] per waypoint reached
+    w_collision: float = -10.0  # [-] per step with a collision
+    w_time: float = -0.01  # [-] per step
+    terminate_on_collision: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.waypoint_tolerance > 0:
+            raise ValueError(f"waypoint_tolerance must be > 0, got {self.waypoint_tolerance}")
+
+    @property
+    def weights(self) -> dict[str, float]:
+        return {
+            "progress": self.w_progress,
+            "waypoint": self.w_waypoint,
+            "collision": self.w_collision,
+            "time": self.w_time,
+        }
+
+
+def current_waypoint(route: np.ndarray, count: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """(..., 2) the waypoint being sought: ``route[index]``, or the last one once the route is done.
+
+    Args:
+        route: (..., M, 2) waypoints, padded beyond ``count`` [m].
+        count: (...,) number of real waypoints (>= 1).
+        index: (...,) index of the next waypoint to reach (== count when the route is done).
+    """
+    route = np.asarray(route, dtype=np.float64)
+    i = np.minimum(np.asarray(index), np.asarray(count) - 1).astype(np.intp)
+    if route.ndim == 2:  # one route
+        return route[int(i)].copy()
+    lead = route.shape[:-2]
+    return route[(*np.indices(lead, sparse=True), np.broadcast_to(i, lead))]
+
+
+def route_fraction(count: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """(...,) fraction of the route done: waypoints reached / waypoints, in [0, 1]."""
+    return np.asarray(index, dtype=np.float64) / np.asarray(count, dtype=np.float64)
+
+
+def advance_route(
+    prev_xy: np.ndarray,
+    xy: np.ndarray,
+    route: np.ndarray,
+    count: np.ndarray,
+    index: np.ndarray,
+    tolerance: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Route progress over one step, judged on the true position.
+
+    Args:
+        prev_xy, xy: (..., 2) true position before and after the step [m].
+        route, count, index: as in ``current_waypoint`` (index before the step).
+        tolerance: a waypoint is reached within this distance [m].
+
+    Returns:
+        ``(new_index, reached, progress)``: the index after the step, whether the current
+        waypoint was reached (bool), and the decrease of the distance to it [m] (0 once done).
+    """
+    prev_xy = np.asarray(prev_xy, dtype=np.float64)
+    xy = np.asarray(xy, dtype=np.float64)
+    index = np.asarray(index)
+    count = np.asarray(count)
+    target = current_waypoint(route, count, index)
+    active = index < count
+    d_prev = np.hypot(target[..., 0] - prev_xy[..., 0], target[..., 1] - prev_xy[..., 1])
+    d_now = np.hypot(target[..., 0] - xy[..., 0], target[..., 1] - xy[..., 1])
+    reached = active & (d_now <= tolerance)
+    progress = np.where(active, d_prev - d_now, 0.0)
+    return index + reached.astype(index.dtype), reached, progress
+
+
+def reward_terms(
+    progress: np.ndarray, reached: np.ndarray, collision: np.ndarray, params: TaskParams
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The weighted reward terms (name -> (...,) float64) and their sum, the reward."""
+    progress = np.asarray(progress, dtype=np.float64)
+    raw = {
+        "progress": progress,
+        "waypoint": np.asarray(reached, dtype=np.float64),
+        "collision": np.asarray(collision, dtype=np.float64),
+        "time": np.ones(np.shape(progress)),
+    }
+    w = params.weights
+    terms = {k: w[k] * raw[k] for k in TERMS}
+    reward = terms["progress"] + terms["waypoint"] + terms["collision"] + terms["time"]
+    return terms, reward
+
+
+def terminated(
+    index: np.ndarray, count: np.ndarray, collision: np.ndarray, params: TaskParams
+) -> np.ndarray:
+    """(...,) bool: the route is done, or a collision when ``params.terminate_on_collision``."""
+    done = np.asarray(index) >= np.asarray(count)
+    if params.terminate_on_collision:
+        done = done | np.asarray(collision, dtype=bool)
+    return done
