@@ -1,0 +1,66 @@
+"""The agent interface: stable-baselines3's ``PolicyPredictor`` protocol plus ``reset()``.
+
+Every agent maps observations of the env (the 17-float layout of ``docs/architecture.md``: EKF
+pose, its standard deviations, the six IR distances, the next waypoint in the robot frame) to
+actions in ``[-1, 1]^3``. ``predict`` takes one observation ``(17,)`` or a batch ``(n, 17)`` as a
+vector env gives, and returns actions of shape ``(3,)`` or ``(n, 3)``; SB3's ``evaluate_policy``
+and ``omni-nav evaluate`` accept any agent. Agents never see the env's ``info`` (ground truth).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["OBS_SIZE", "Agent", "ObsIndex", "as_batch"]
+
+OBS_SIZE = 17
+
+
+class ObsIndex:
+    """Indices into the vector observation (docs/architecture.md)."""
+
+    X, Y, COS, SIN = 0, 1, 2, 3  # EKF pose, world frame [m], heading as cos / sin
+    STD = slice(4, 7)  # EKF std of x, y [m] and theta [rad]
+    IR = slice(7, 13)  # six IR distances as measured [m]; invalid = d_max
+    WAYPOINT = slice(13, 15)  # next waypoint relative to the EKF pose, robot frame [m]
+    WP_DIST = 15  # distance to the next waypoint [m]
+    PROGRESS = 16  # fraction of the route done [0, 1]
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """SB3's predictor protocol (``stable_baselines3.common.type_aliases.PolicyPredictor``)."""
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for one observation (17,) or a batch (n, 17); the next agent state."""
+        ...
+
+    def reset(self) -> None:
+        """Forget any internal state (call at the start of a new run)."""
+        ...
+
+
+def as_batch(observation: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``(n, 17)`` float64 view of one observation or a batch, and whether it was a single one.
+
+    Raises ValueError for a wrong trailing size or non-finite values.
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    single = obs.ndim == 1
+    obs = obs.reshape(1, -1) if single else obs
+    if obs.ndim != 2 or obs.shape[1] != OBS_SIZE:
+        raise ValueError(
+            f"expected an observation of shape ({OBS_SIZE},) or (n, {OBS_SIZE}), "
+            f"got {np.shape(observation)}"
+        )
+    if not np.all(np.isfinite(obs)):
+        raise ValueError("observation contains NaN or inf")
+    return obs, single

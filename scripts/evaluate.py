@@ -1,0 +1,478 @@
+"""``omni-nav evaluate``: compare agents on a suite of worlds, one harness for every agent.
+
+    omni-nav evaluate --agents waypoint,ppo --suite test --episodes 5 --out out/evaluate
+
+For every agent, world and seed it runs one episode of ``OmniEnv/Nav-v0`` and measures, from the
+env's ``info`` (ground truth; the agents never see it): success (route done without a collision),
+collisions, time to goal [s], true path length over the planned route length, minimum true IR
+distance [m] and minimum body clearance to the walls [m], EKF position RMSE [m] and heading RMSE
+[rad] against the true pose. Writes ``episodes.csv``, ``summary.json``, ``summary.md`` (the table),
+``trajectories.png`` (true paths over the mazes, ``draw_world``) and ``errors.png`` (EKF error
+over time).
+
+Suites: ``test``, ``train`` (``worlds/suites/<name>/*.xml``), ``worlds`` (``worlds/*.xml`` and
+the micromouse mazes ``worlds/mazes/*.txt``),
+``paper`` (``worlds/paper_maze.xml``), ``all`` (all of them), or a comma list; a path to a world
+file or a directory of them also works.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tyro
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLDS = ROOT / "worlds"
+DEFAULT_MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
+
+__all__ = [
+    "Args",
+    "EpisodeResult",
+    "evaluate",
+    "format_table",
+    "main",
+    "make_agent",
+    "plot_errors",
+    "plot_trajectories",
+    "run_episode",
+    "suite_worlds",
+    "summarize",
+    "world_label",
+]
+
+
+@dataclass
+class Args:
+    """Options of ``omni-nav evaluate``."""
+
+    agents: str = "waypoint,ppo"
+    """comma list of agents: waypoint, waypoint-body (the navigator in body action mode), ppo"""
+    suite: str = "test"
+    """test | train | worlds | paper | all, a comma list of them, or a world file / directory"""
+    episodes: int = 5
+    """episodes (seeds) per world"""
+    seed: int = 0
+    """first seed; episode k of a world uses seed + k"""
+    max_worlds: int | None = None
+    """use only the first N worlds of the suite (None = all)"""
+    model: Path = DEFAULT_MODEL
+    """the PPO model zip for the ppo agent (loading unpickles it: use only trusted files)"""
+    max_steps: int = 3000
+    """step limit per episode (25 Hz: 3000 steps = 120 s)"""
+    out: Path = Path("out/evaluate")
+    """output directory"""
+    plots: bool = True
+    """write trajectories.png and errors.png"""
+    plot_worlds: int = 6
+    """worlds shown in trajectories.png"""
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics of one episode (SI units) and, optionally, its trajectory."""
+
+    agent: str
+    world: str
+    seed: int
+    success: bool
+    collisions: int
+    steps: int
+    time_to_goal: float  # [s], NaN unless success
+    path_length: float  # [m] true path
+    route_length: float  # [m] start -> planned waypoints
+    path_ratio: float  # path_length / route_length
+    min_ir_true: float  # [m] smallest true IR distance seen
+    min_clearance: float  # [m] smallest distance from the body (circle) to a wall
+    pos_rmse: float  # [m] EKF position vs true
+    heading_rmse: float  # [rad] EKF heading vs true
+    waypoints_reached: int
+    waypoints: int
+    trace: dict[str, np.ndarray] | None = field(default=None, repr=False)
+
+    def row(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("trace")
+        return d
+
+
+def suite_worlds(suite: str) -> list[Path]:
+    """World files of a suite name (see the module docstring), in a stable order."""
+    paths: list[Path] = []
+    for name in [s.strip() for s in suite.split(",") if s.strip()]:
+        if name in ("test", "train"):
+            found = sorted((WORLDS / "suites" / name).glob("*.xml"))
+        elif name == "worlds":
+            found = sorted(WORLDS.glob("*.xml")) + sorted(WORLDS.glob("mazes/*.txt"))
+        elif name == "paper":
+            found = [WORLDS / "paper_maze.xml"]
+        elif name == "all":
+            found = suite_worlds("worlds,train,test")
+        else:
+            p = Path(name)
+            found = sorted(p.glob("*.xml")) if p.is_dir() else [p]
+        missing = [p for p in found if not p.is_file()]
+        if not found or missing:
+            raise FileNotFoundError(f"suite {name!r}: no world files ({missing or 'none found'})")
+        paths += [p for p in found if p not in paths]
+    return paths
+
+
+def world_label(path: Path) -> str:
+    """A unique short name: ``test/maze_000`` for suite mazes, the file stem otherwise."""
+    p = Path(path).resolve()
+    try:
+        rel = p.relative_to(WORLDS / "suites")
+        return str(rel.with_suffix(""))
+    except ValueError:
+        return p.stem
+
+
+def model_config(model: Path) -> dict[str, Any]:
+    """The JSON written beside a model zip by ``omni-nav train`` ({} when absent)."""
+    meta = Path(model).with_suffix(".json")
+    return json.loads(meta.read_text()) if meta.is_file() else {}
+
+
+def make_agent(name: str, model: Path = DEFAULT_MODEL, robot: Any = None) -> tuple[Any, str]:
+    """An agent by name and the env action mode it drives: ``waypoint`` / ``waypoint-body`` (the
+    navigator in wheels / body mode) or ``ppo`` (``LearnedPolicy.load(model)``)."""
+    from baselines.waypoint import WaypointNavigator
+
+    if name == "waypoint":
+        return WaypointNavigator(robot, action_mode="wheels"), "wheels"
+    if name == "waypoint-body":
+        return WaypointNavigator(robot, action_mode="body"), "body"
+    if name == "ppo":
+        from baselines.learned import LearnedPolicy
+
+        mode = model_config(model).get("config", {}).get("action_mode", "wheels")
+        return LearnedPolicy.load(model), mode
+    raise ValueError(f"unknown agent {name!r}: use waypoint, waypoint-body or ppo")
+
+
+def _polyline_length(points: np.ndarray) -> float:
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return float(np.sum(np.hypot(*np.diff(p, axis=0).T))) if len(p) > 1 else 0.0
+
+
+def run_episode(
+    agent: Any,
+    env: Any,
+    seed: int,
+    agent_name: str = "agent",
+    world_name: str = "world",
+    record: bool = False,
+) -> EpisodeResult:
+    """One episode of ``agent`` on ``env`` (a Gymnasium env of this package) from ``seed``.
+
+    The agent gets only observations; metrics come from ``info``. ``record`` keeps the trace:
+    ``t`` (n,) [s], ``true`` and ``est`` (n, 3) poses, ``std`` (n, 3) EKF standard deviations,
+    ``route`` (m, 2).
+    """
+    base = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    agent.reset()
+    true, est, std, ir_min = [], [], [], []
+    collisions = 0
+    steps = 0
+    period = float(getattr(getattr(base, "robot", None), "period", 0.04))
+    body = float(base.robot.body_radius) if hasattr(base, "robot") else 0.0
+    world = getattr(base, "world", None)  # after reset: a random-maze env draws a new one
+
+    def log(info: dict[str, Any]) -> None:
+        true.append(np.asarray(info["true_pose"], dtype=np.float64))
+        est.append(np.asarray(info["pose_estimate"], dtype=np.float64))
+        std.append(np.sqrt(np.clip(np.diag(info["pose_cov"]), 0.0, None)))
+        ir = np.asarray(info["ir_true"], dtype=np.float64)
+        ir_min.append(float(np.min(ir)) if np.any(np.isfinite(ir)) else math.inf)
+
+    log(info)
+    route = np.asarray(info["route"], dtype=np.float64)
+    episode_start = np.ones(1, dtype=bool)
+    state = None
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action, state = agent.predict(obs, state=state, episode_start=episode_start,
+                                      deterministic=True)
+        episode_start = np.zeros(1, dtype=bool)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        collisions += int(bool(info["collision"]))
+        log(info)
+    true_a, est_a, std_a = np.array(true), np.array(est), np.array(std)
+    reached = int(info["waypoint_index"])
+    success = reached >= len(route) and collisions == 0
+    if world is not None:
+        clear_m = float(np.min(world.clearance(true_a[:, :2]))) - body
+    else:
+        clear_m = math.nan
+    err = est_a - true_a
+    dth = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    route_len = _polyline_length(np.vstack([true_a[:1, :2], route]))
+    path_len = _polyline_length(true_a[:, :2])
+    trace = None
+    if record:
+        trace = {"t": np.arange(len(true_a)) * period, "true": true_a, "est": est_a,
+                 "std": std_a, "route": route}
+    return EpisodeResult(
+        agent=agent_name,
+        world=world_name,
+        seed=seed,
+        success=bool(success),
+        collisions=collisions,
+        steps=steps,
+        time_to_goal=steps * period if success else math.nan,
+        path_length=path_len,
+        route_length=route_len,
+        path_ratio=path_len / route_len if route_len > 0 else math.nan,
+        min_ir_true=float(np.min(ir_min)),
+        min_clearance=clear_m,
+        pos_rmse=float(np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))),
+        heading_rmse=float(np.sqrt(np.mean(dth**2))),
+        waypoints_reached=min(reached, len(route)),
+        waypoints=len(route),
+        trace=trace,
+    )
+
+
+def evaluate(
+    agents: list[str],
+    worlds: list[Path],
+    episodes: int,
+    seed: int = 0,
+    model: Path = DEFAULT_MODEL,
+    max_steps: int = 3000,
+    record_worlds: int = 6,
+    progress: bool = True,
+    ppo_action_mode: str | None = None,
+) -> list[EpisodeResult]:
+    """Run every agent on every world for ``episodes`` seeds; traces kept for the first seed of
+    the first ``record_worlds`` worlds. ``ppo_action_mode`` overrides the action mode read from
+    the model's JSON."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import omni_env  # noqa: F401  (registers the ids)
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    results: list[EpisodeResult] = []
+    bar = tqdm(total=len(agents) * len(worlds) * episodes, desc="evaluate", unit="ep",
+               disable=not progress)
+    for name in agents:
+        agent, mode = make_agent(name, model)
+        if name == "ppo" and ppo_action_mode is not None:
+            mode = ppo_action_mode
+        for wi, path in enumerate(worlds):
+            env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode,
+                           max_episode_steps=max_steps)
+            for k in range(episodes):
+                res = run_episode(agent, env, seed + k, name, world_label(path),
+                                  record=(k == 0 and wi < record_worlds))
+                results.append(res)
+                bar.update(1)
+                ok = np.mean([r.success for r in results if r.agent == name])
+                bar.set_postfix(agent=name, ok=f"{ok:.2f}")
+            env.close()
+    bar.close()
+    return results
+
+
+def _nanmean(x: list[float]) -> float:
+    a = np.asarray(x, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if len(a) else math.nan
+
+
+def summarize(results: list[EpisodeResult]) -> dict[str, dict[str, float]]:
+    """Per agent: episodes, success rate, collisions (total and episodes with one), mean time to
+    goal [s] and path ratio over successes, min IR / body clearance [m] (worst episode), mean EKF
+    position RMSE [m] and heading RMSE [rad]."""
+    out: dict[str, dict[str, float]] = {}
+    for name in dict.fromkeys(r.agent for r in results):
+        rs = [r for r in results if r.agent == name]
+        ok = [r for r in rs if r.success]
+        out[name] = {
+            "episodes": len(rs),
+            "success_rate": len(ok) / len(rs),
+            "collisions": int(sum(r.collisions for r in rs)),
+            "collision_episodes": int(sum(r.collisions > 0 for r in rs)),
+            "mean_time_to_goal_s": _nanmean([r.time_to_goal for r in ok]),
+            "path_ratio": _nanmean([r.path_ratio for r in ok]),
+            "min_ir_true_m": float(np.min([r.min_ir_true for r in rs])),
+            "min_clearance_m": float(np.nanmin([r.min_clearance for r in rs])),
+            "pos_rmse_m": _nanmean([r.pos_rmse for r in rs]),
+            "heading_rmse_rad": _nanmean([r.heading_rmse for r in rs]),
+        }
+    return out
+
+
+COLUMNS = (
+    ("episodes", "episodes", "{:d}"),
+    ("success_rate", "success", "{:.1%}"),
+    ("collision_episodes", "collision eps", "{:d}"),
+    ("mean_time_to_goal_s", "time to goal [s]", "{:.1f}"),
+    ("path_ratio", "path / route", "{:.3f}"),
+    ("min_ir_true_m", "min IR (true) [m]", "{:.3f}"),
+    ("min_clearance_m", "min clearance [m]", "{:.3f}"),
+    ("pos_rmse_m", "EKF pos RMSE [m]", "{:.4f}"),
+    ("heading_rmse_rad", "EKF heading RMSE [rad]", "{:.4f}"),
+)
+
+
+def format_table(summary: dict[str, dict[str, float]]) -> str:
+    """The summary as a markdown table, one row per agent."""
+    head = "| agent | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    rule = "|---" * (len(COLUMNS) + 1) + "|"
+    rows = []
+    for name, s in summary.items():
+        cells = []
+        for key, _, fmt in COLUMNS:
+            v = s[key]
+            cells.append(fmt.format(int(v)) if fmt == "{:d}" else fmt.format(v))
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join([head, rule, *rows])
+
+
+def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Path,
+                      max_worlds: int = 6) -> Path:
+    """True trajectories of every agent (first recorded seed) over the mazes, with the route."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from omni_env.plot_world import draw_world
+    from omni_env.world_xml import load_world
+
+    shown = [w for w in worlds
+             if any(r.trace is not None and r.world == world_label(w) for r in results)]
+    shown = shown[:max_worlds]
+    if not shown:
+        raise ValueError("no recorded trajectories to plot")
+    n = len(shown)
+    cols = min(3, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    agents = list(dict.fromkeys(r.agent for r in results))
+    for ax, wpath in zip(axes.flat, shown):
+        world = load_world(wpath)
+        draw_world(ax, world)
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()  # one legend for the figure, below
+        status = []
+        for ai, name in enumerate(agents):
+            for r in results:
+                if r.agent == name and r.world == world_label(wpath) and r.trace is not None:
+                    tr = r.trace
+                    if not len(world.route):  # a planned route: draw_world does not know it
+                        rt = np.vstack([tr["true"][:1, :2], tr["route"]])
+                        ax.plot(rt[:, 0], rt[:, 1], "k--", lw=0.8, label="planned route")
+                    ax.plot(tr["true"][:, 0], tr["true"][:, 1], color=colors[ai % len(colors)],
+                            lw=1.4, label=f"{name} (true path)")
+                    status.append(f"{name} {'ok' if r.success else 'FAIL'}")
+                    break
+        ax.set_title(f"{world_label(wpath)}: " + ", ".join(status), fontsize=9)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(re.sub(r" \([0-9][^)]*\)", "", label), h)  # drop counts, lengths
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.legend(list(handles.values()), list(handles), loc="lower center",
+               ncol=min(4, len(handles)), fontsize=8)
+    fig.tight_layout(rect=(0, 0.02 + 0.03 * math.ceil(len(handles) / 4), 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(results: list[EpisodeResult], path: Path) -> Path:
+    """EKF position and heading error over time for every recorded episode, one colour per agent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_p, ax_h) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    agents = list(dict.fromkeys(r.agent for r in results))
+    for ai, name in enumerate(agents):
+        first = True
+        for r in results:
+            if r.agent != name or r.trace is None:
+                continue
+            tr = r.trace
+            err = tr["est"] - tr["true"]
+            dth = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            c = colors[ai % len(colors)]
+            ax_p.plot(tr["t"], np.hypot(err[:, 0], err[:, 1]), color=c, lw=0.8, alpha=0.8,
+                      label=name if first else None)
+            ax_h.plot(tr["t"], np.degrees(dth), color=c, lw=0.8, alpha=0.8)
+            first = False
+    ax_p.set_ylabel("EKF position error [m]")
+    ax_h.set_ylabel("EKF heading error [deg]")
+    ax_h.set_xlabel("time [s]")
+    ax_p.legend()
+    ax_p.set_title("EKF error against the true pose (first seed of each plotted world)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(results: list[EpisodeResult], worlds: list[Path], out: Path, meta: dict,
+                  plots: bool = True, plot_worlds: int = 6) -> dict[str, Any]:
+    """episodes.csv, summary.json, summary.md and (optionally) the two PNGs; returns the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [r.row() for r in results]
+    with open(out / "episodes.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = summarize(results)
+    (out / "summary.json").write_text(json.dumps({"meta": meta, "summary": summary}, indent=2))
+    table = format_table(summary)
+    (out / "summary.md").write_text(table + "\n")
+    if plots:
+        plot_trajectories(results, worlds, out / "trajectories.png", plot_worlds)
+        plot_errors(results, out / "errors.png")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = tyro.cli(Args, args=argv, prog="omni-nav evaluate")
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    worlds = suite_worlds(args.suite)
+    if args.max_worlds is not None:
+        worlds = worlds[: args.max_worlds]
+    t0 = time.perf_counter()
+    results = evaluate(agents, worlds, args.episodes, args.seed, args.model, args.max_steps,
+                       record_worlds=args.plot_worlds if args.plots else 0)
+    meta = {"agents": agents, "suite": args.suite, "worlds": [world_label(w) for w in worlds],
+            "episodes_per_world": args.episodes, "seed": args.seed,
+            "model": str(args.model) if "ppo" in agents else None,
+            "wall_time_s": round(time.perf_counter() - t0, 1)}
+    summary = write_outputs(results, worlds, args.out, meta, args.plots, args.plot_worlds)
+    print(format_table(summary))
+    failed = [f"{r.agent}:{r.world}:seed{r.seed}" for r in results if not r.success]
+    if failed:
+        print(f"\n{len(failed)} failed episodes: " + ", ".join(failed[:20])
+              + (" ..." if len(failed) > 20 else ""))
+    print(f"\nwrote {args.out}/episodes.csv, summary.json, summary.md"
+          + (", trajectories.png, errors.png" if args.plots else ""))
+    return 0

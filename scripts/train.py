@@ -1,0 +1,304 @@
+"""``omni-nav train``: PPO (stable-baselines3) on the native vector env.
+
+    omni-nav train --timesteps 2000000 --n-envs 16 --seed 0 --out out/train
+
+Trains on random mazes (``OmniEnv/RandomMaze-v0``, a new seeded maze each episode, its route
+planned by ``omni_env.planner``) through the SB3 adapter ``omni_env.sb3_vec``; every
+``eval_freq`` steps it runs the current policy on the first ``eval_worlds`` mazes of the
+evaluation suite (held out of training; seeds from ``eval_seed``) and keeps the model with the
+best success rate. At the end it evaluates the best model on the whole suite for
+``final_episodes`` seeds (0, 1, ...) and writes to ``out``:
+
+- ``model.zip``: the best model (``LearnedPolicy.load`` it); ``last.zip``: the final one;
+- ``model.json``: the command, the options, the learning curve and the final results;
+- ``learning_curve.png``: evaluation success rate and training episode return over steps.
+
+Loading a zip unpickles it: load only models you trust.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tyro
+
+__all__ = ["Args", "main", "train"]
+
+
+@dataclass
+class Args:
+    """Options of ``omni-nav train``."""
+
+    timesteps: int = 4_000_000
+    """total environment steps"""
+    n_envs: int = 32
+    """robots simulated in parallel (one process, the native vector env)"""
+    seed: int = 0
+    """seed of the mazes, the noise and the network initialisation"""
+    out: Path = Path("out/train")
+    """output directory"""
+    env_id: str = "OmniEnv/RandomMaze-v0"
+    """training env id"""
+    maze_rows: tuple[int, int] = (2, 8)
+    """random maze size range in cells (inclusive), rows"""
+    maze_cols: tuple[int, int] = (2, 8)
+    """random maze size range in cells (inclusive), columns"""
+    maze_loops: float = 0.1
+    """fraction of inner maze walls removed (loops), as in the suites (0 to 0.2)"""
+    max_episode_steps: int = 1500
+    """step limit of a training episode (25 Hz)"""
+    action_mode: str = "body"
+    """env action mode: body (robot-frame velocities) or wheels (rim speeds)"""
+    net: tuple[int, ...] = (64, 64)
+    """hidden layer sizes of the policy and value networks"""
+    n_steps: int = 256
+    """PPO rollout length per env"""
+    batch_size: int = 2048
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    log_std_init: float = -0.5
+    """initial log standard deviation of the Gaussian policy (exploration noise)"""
+    clip_range: float = 0.2
+    eval_freq: int = 250_000
+    """evaluate every this many environment steps (0 = never)"""
+    eval_suite: str = "test"
+    """suite for the periodic evaluation and the final one (see omni-nav evaluate)"""
+    eval_worlds: int = 10
+    """mazes of the suite in the periodic evaluation"""
+    eval_seed: int = 1000
+    """seed of the periodic evaluation episodes (the final one uses 0, 1, ...)"""
+    eval_max_steps: int = 3000
+    """step limit of an evaluation episode (25 Hz)"""
+    final_episodes: int = 5
+    """seeds per maze in the final evaluation of the best model on the whole suite (0 = skip)"""
+    max_minutes: float | None = None
+    """wall-clock budget of the training loop [min]: stop early (then evaluate and write)"""
+    torch_threads: int = 1
+    """torch CPU threads (the machine is shared)"""
+    progress_bar: bool = True
+    """SB3's progress bar"""
+
+
+def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str,
+                     max_steps: int) -> dict[str, float]:
+    import gymnasium as gym
+
+    from baselines.learned import LearnedPolicy
+
+    from .evaluate import run_episode, summarize, world_label
+
+    agent = LearnedPolicy(model)
+    results = []
+    for k, path in enumerate(worlds):
+        env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=action_mode,
+                       max_episode_steps=max_steps)
+        results.append(run_episode(agent, env, seed + k, "ppo", world_label(path)))
+        env.close()
+    return summarize(results)["ppo"]
+
+
+def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[str, Any]],
+                   on_eval: Any = None):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class SuccessEval(BaseCallback):
+        """Every ``eval_freq`` steps: success rate on the evaluation mazes; keep the best."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.best = -1.0
+            self.next_eval = args.eval_freq
+            self.stopped_early = False
+
+        def _record(self) -> None:
+            t0 = time.perf_counter()
+            s = _evaluate_policy(self.model, worlds, args.eval_seed, args.action_mode,
+                                 args.eval_max_steps)
+            buf = self.model.ep_info_buffer
+            ep_ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
+            ep_len = float(np.mean([e["l"] for e in buf])) if buf else math.nan
+            row = {"timesteps": int(self.num_timesteps), "success_rate": s["success_rate"],
+                   "collision_episodes": s["collision_episodes"],
+                   "train_ep_return": ep_ret, "train_ep_length": ep_len,
+                   "wall_time_s": round(time.perf_counter() - self.t_start, 1),
+                   "eval_time_s": round(time.perf_counter() - t0, 1)}
+            curve.append(row)
+            self.logger.record("eval/success_rate", s["success_rate"])
+            if s["success_rate"] >= self.best:  # ties: the later (longer trained) model
+                self.best = s["success_rate"]
+                self.model.save(out / "model.zip")
+            if on_eval is not None:
+                on_eval()
+
+        def _on_training_start(self) -> None:
+            self.t_start = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            if args.eval_freq > 0 and self.num_timesteps >= self.next_eval:
+                self.next_eval += args.eval_freq
+                self._record()
+            budget = args.max_minutes
+            if budget is not None and time.perf_counter() - self.t_start > 60.0 * budget:
+                self.stopped_early = True
+                return False
+            return True
+
+        def _on_training_end(self) -> None:
+            if not curve or curve[-1]["timesteps"] != self.num_timesteps:
+                self._record()
+
+    return SuccessEval()
+
+
+def plot_curve(curve: list[dict[str, Any]], path: Path, title: str) -> Path:
+    """Success rate (left axis) and training episode return (right axis) over steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([c["timesteps"] for c in curve], dtype=float)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(steps, [c["success_rate"] for c in curve], "o-", color="C0",
+            label="eval success rate (held-out mazes)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate [-]", color="C0")
+    ax.set_ylim(-0.02, 1.02)
+    ax2 = ax.twinx()
+    ax2.plot(steps, [c["train_ep_return"] for c in curve], "s--", color="C1",
+             label="training episode return")
+    ax2.set_ylabel("mean training episode return [-]", color="C1")
+    ax.set_title(title)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
+    """Train, evaluate, write the outputs; returns the JSON written to ``model.json``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from omni_env.sb3_vec import make_sb3_vec_env
+
+    from .evaluate import evaluate, suite_worlds, summarize
+
+    if args.timesteps < 1 or args.n_envs < 1:
+        raise ValueError("timesteps and n_envs must be >= 1")
+    if args.action_mode not in ("body", "wheels"):
+        raise ValueError(f"action_mode must be body or wheels, got {args.action_mode!r}")
+    torch.set_num_threads(max(1, args.torch_threads))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    suite = suite_worlds(args.eval_suite)
+    eval_worlds = suite[: args.eval_worlds]
+
+    env_kwargs: dict[str, Any] = {"action_mode": args.action_mode,
+                                  "max_episode_steps": args.max_episode_steps}
+    if args.env_id == "OmniEnv/RandomMaze-v0":
+        env_kwargs.update(rows=tuple(args.maze_rows), cols=tuple(args.maze_cols),
+                          maze_kwargs={"loops": args.maze_loops})
+    venv = VecMonitor(make_sb3_vec_env(args.env_id, num_envs=args.n_envs, seed=args.seed,
+                                       **env_kwargs))
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        ent_coef=args.ent_coef,
+        clip_range=args.clip_range,
+        policy_kwargs={"net_arch": list(args.net), "log_std_init": args.log_std_init},
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    curve: list[dict[str, Any]] = []
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
+    command = "omni-nav train " + shlex.join(sys.argv[1:] if argv is None else argv)
+    result: dict[str, Any] = {
+        "command": command,
+        "config": config,
+        "status": "training",
+        "machine": {"torch_threads": args.torch_threads, "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "learning_curve": curve,
+    }
+    t0 = time.perf_counter()
+
+    def write_progress() -> None:  # after every evaluation, so an interrupted run leaves a record
+        result["train_time_s"] = round(time.perf_counter() - t0, 1)
+        result["best_eval_success_rate"] = max(c["success_rate"] for c in curve)
+        (out / "model.json").write_text(json.dumps(result, indent=2))
+        plot_curve(curve, out / "learning_curve.png",
+                   f"PPO on {args.env_id}, {args.n_envs} envs, seed {args.seed}")
+
+    callback = _make_callback(args, eval_worlds, out, curve, write_progress)
+    model.learn(total_timesteps=args.timesteps, callback=callback,
+                progress_bar=args.progress_bar)
+    result["train_time_s"] = round(time.perf_counter() - t0, 1)
+    result["timesteps_trained"] = int(model.num_timesteps)
+    result["stopped_early"] = bool(callback.stopped_early)
+    model.save(out / "last.zip")
+    venv.close()
+    if not (out / "model.zip").is_file():
+        model.save(out / "model.zip")
+    result["best_eval_success_rate"] = max((c["success_rate"] for c in curve), default=None)
+    result["status"] = "evaluating"
+    if args.final_episodes > 0:
+        from baselines.learned import LearnedPolicy  # noqa: F401  (fail early if missing)
+
+        res = evaluate(["ppo"], suite, args.final_episodes, seed=0, model=out / "model.zip",
+                       max_steps=args.eval_max_steps, record_worlds=0, progress=args.progress_bar,
+                       ppo_action_mode=args.action_mode)
+        s = summarize(res)["ppo"]
+        result["final_eval"] = {
+            "suite": args.eval_suite,
+            "worlds": len(suite),
+            "episodes_per_world": args.final_episodes,
+            "seeds": f"0..{args.final_episodes - 1}",
+            **s,
+            "per_episode": [{"world": r.world, "seed": r.seed, "success": r.success,
+                             "steps": r.steps} for r in res],
+        }
+    result["status"] = "done"
+    (out / "model.json").write_text(json.dumps(result, indent=2))
+    if curve:
+        plot_curve(curve, out / "learning_curve.png",
+                   f"PPO on {args.env_id}, {args.n_envs} envs, seed {args.seed}")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = tyro.cli(Args, args=argv, prog="omni-nav train")
+    result = train(args, argv)
+    best = result.get("best_eval_success_rate")
+    print(f"trained {result['timesteps_trained']} steps in {result['train_time_s']:.0f} s; "
+          f"best periodic eval success {best if best is None else f'{best:.1%}'}")
+    if "final_eval" in result:
+        f = result["final_eval"]
+        print(f"final: {f['success_rate']:.1%} success on {f['worlds']} {args.eval_suite} mazes x "
+              f"{f['episodes_per_world']} seeds")
+    print(f"wrote {args.out}/model.zip, last.zip, model.json, learning_curve.png")
+    return 0

@@ -1,0 +1,46 @@
+"""The shipped PPO model (baselines/models/ppo_omni.zip) still does what its JSON claims."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+from conftest import ROOT
+
+import omni_env  # noqa: F401
+from baselines.learned import LearnedPolicy
+from scripts.evaluate import run_episode, suite_worlds, world_label
+
+MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
+META = MODEL.with_suffix(".json")
+N_WORLDS = 4  # the first test mazes, seed 0 (part of the claimed sweep: seeds 0..4)
+MARGIN = 0.25  # one episode of the four
+
+
+def test_shipped_model_is_small_and_documented():
+    assert MODEL.is_file() and META.is_file()
+    assert MODEL.stat().st_size < 2 * 1024 * 1024
+    meta = json.loads(META.read_text())
+    assert meta["command"].startswith("omni-nav train")
+    assert meta["final_eval"]["suite"] == "test"
+    assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
+
+
+def test_shipped_model_success_rate_holds():
+    meta = json.loads(META.read_text())
+    claimed = meta["final_eval"]["success_rate"]
+    mode = meta["config"]["action_mode"]
+    agent = LearnedPolicy.load(MODEL)
+    results = []
+    for path in suite_worlds("test")[:N_WORLDS]:
+        env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode)
+        results.append(run_episode(agent, env, seed=0, world_name=world_label(path)))
+        env.close()
+    rate = sum(r.success for r in results) / len(results)
+    detail = {(e["world"], e["seed"]): e["success"] for e in meta["reproduced"]["per_episode"]}
+    recorded = [detail[(r.world, 0)] for r in results]
+    assert rate >= claimed - MARGIN, (
+        f"shipped model: {rate:.0%} on {N_WORLDS} test mazes, claimed {claimed:.0%} "
+        f"(recorded on these episodes: {recorded})"
+    )
+

@@ -1,0 +1,40 @@
+"""omni-nav train, a few thousand steps: trains, saves, reloads through LearnedPolicy, evaluates."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+
+import omni_env  # noqa: F401
+from baselines.learned import LearnedPolicy
+from scripts.evaluate import run_episode, suite_worlds
+from scripts.train import Args, train
+
+
+def test_train_smoke(tmp_path):
+    args = Args(
+        timesteps=2048, n_envs=4, n_steps=128, batch_size=256, n_epochs=2, net=(16, 16),
+        maze_rows=(2, 3), maze_cols=(2, 3), eval_freq=1024, eval_worlds=1, eval_max_steps=100,
+        final_episodes=1, out=tmp_path, progress_bar=False,
+    )
+    result = train(args, ["--timesteps", "2048"])
+    for name in ("model.zip", "last.zip", "model.json", "learning_curve.png"):
+        assert (tmp_path / name).is_file(), name
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta == json.loads(json.dumps(result))
+    assert meta["command"] == "omni-nav train --timesteps 2048"
+    assert meta["config"]["action_mode"] == "body" and meta["config"]["net"] == [16, 16]
+    steps = [c["timesteps"] for c in meta["learning_curve"]]
+    assert steps[0] >= 1024 and steps == sorted(steps) and steps[-1] >= 2048
+    assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
+    assert meta["final_eval"]["episodes"] == len(suite_worlds("test"))
+
+    agent = LearnedPolicy.load(tmp_path / "model.zip")
+    assert agent.model.policy.mlp_extractor.policy_net[0].out_features == 16
+    env = gym.make("OmniEnv/Nav-v0", world=str(suite_worlds("test")[0]), action_mode="body",
+                   max_episode_steps=50)
+    r = run_episode(agent, env, seed=0)
+    env.close()
+    assert 1 <= r.steps <= 50 and np.isfinite(r.pos_rmse)
