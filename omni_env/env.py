@@ -317,7 +317,8 @@ class OmniNavEnv(gym.Env):
         )
         self.waypoint_index = int(index)
         obs = self._observation(frame)
-        terms, reward = reward_terms(progress, reached, frame.collision, self.task)
+        terms, reward = reward_terms(progress, reached, frame.collision, self.task,
+                                     self._ir_true())
         done = terminated(self.waypoint_index, len(self.route), frame.collision, self.task)
         terms = {k: float(v) for k, v in terms.items()}
         self._trail_true.append(self._true_pose.copy())

@@ -13,6 +13,14 @@ Reward = sum of the weighted terms of ``TaskParams`` (defaults below), each also
 | waypoint  | 1 when the current waypoint is reached this step          | w_waypoint  | 1       |
 | collision | 1 when the robot touched a wall during the step           | w_collision | -10     |
 | time      | 1 every step                                              | w_time      | -0.01   |
+| near      | how far the nearest true IR distance is inside ``near_distance``, | w_near | 0 (off) |
+|           | ``clip((near_distance - min ir_true) / near_distance, 0, 1)``  |             |         |
+
+The ``near`` term (opt-in, ``TaskParams(w_near=-0.05)``) penalises sensor faces closer to a wall
+than the GP2D120's minimum range (7 cm, where its curve folds back). The shipped PPO model was
+trained without it; one run with ``w_near=-0.05`` did not keep the policy farther from the walls
+(docs/results.md), so it stays off by default. A plant without ground truth (``ir_true`` NaN)
+gets no ``near`` term.
 
 A waypoint counts as reached when the true position is within ``waypoint_tolerance`` of it (one
 waypoint per step at most). The episode terminates when the last waypoint is reached, or on a
@@ -37,7 +45,7 @@ __all__ = [
     "terminated",
 ]
 
-TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time")
+TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time", "near")
 
 
 @dataclass(frozen=True)
@@ -49,11 +57,15 @@ class TaskParams:
     w_waypoint: float = 1.0  # [-] per waypoint reached
     w_collision: float = -10.0  # [-] per step with a collision
     w_time: float = -0.01  # [-] per step
+    w_near: float = 0.0  # [-] per step at full depth inside near_distance (off by default)
+    near_distance: float = 0.07  # [m] true IR distance below which ``near`` grows (sensor d_min)
     terminate_on_collision: bool = True
 
     def __post_init__(self) -> None:
         if not self.waypoint_tolerance > 0:
             raise ValueError(f"waypoint_tolerance must be > 0, got {self.waypoint_tolerance}")
+        if not self.near_distance > 0:
+            raise ValueError(f"near_distance must be > 0, got {self.near_distance}")
 
     @property
     def weights(self) -> dict[str, float]:
@@ -62,6 +74,7 @@ class TaskParams:
             "waypoint": self.w_waypoint,
             "collision": self.w_collision,
             "time": self.w_time,
+            "near": self.w_near,
         }
 
 
@@ -118,20 +131,44 @@ def advance_route(
     return index + reached.astype(index.dtype), reached, progress
 
 
+def near_wall(ir_true: np.ndarray | None, near_distance: float) -> np.ndarray | float:
+    """(...,) depth of the nearest true IR distance inside ``near_distance``, in [0, 1].
+
+    Args:
+        ir_true: (..., n) exact distances along the beams [m]; inf = nothing hit, NaN = unknown
+            (no ground truth: contributes nothing). None gives 0.
+        near_distance: the distance below which the term grows [m].
+    """
+    if ir_true is None:
+        return 0.0
+    d = np.asarray(ir_true, dtype=np.float64)
+    nearest = np.min(np.where(np.isnan(d), np.inf, d), axis=-1)
+    return np.clip((near_distance - nearest) / near_distance, 0.0, 1.0)
+
+
 def reward_terms(
-    progress: np.ndarray, reached: np.ndarray, collision: np.ndarray, params: TaskParams
+    progress: np.ndarray,
+    reached: np.ndarray,
+    collision: np.ndarray,
+    params: TaskParams,
+    ir_true: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """The weighted reward terms (name -> (...,) float64) and their sum, the reward."""
+    """The weighted reward terms (name -> (...,) float64) and their sum, the reward.
+
+    ``ir_true`` (..., n) are the exact beam distances [m] for the ``near`` term (None: no term).
+    """
     progress = np.asarray(progress, dtype=np.float64)
+    shape = np.shape(progress)
     raw = {
         "progress": progress,
         "waypoint": np.asarray(reached, dtype=np.float64),
         "collision": np.asarray(collision, dtype=np.float64),
-        "time": np.ones(np.shape(progress)),
+        "time": np.ones(shape),
+        "near": np.broadcast_to(near_wall(ir_true, params.near_distance), shape),
     }
     w = params.weights
     terms = {k: w[k] * raw[k] for k in TERMS}
-    reward = terms["progress"] + terms["waypoint"] + terms["collision"] + terms["time"]
+    reward = sum(terms[k] for k in TERMS)
     return terms, reward
 
 

@@ -335,3 +335,15 @@ def test_goal_only_world_follows_the_planned_route():
     assert len(world.route) == 0 and world.goal is not None
     np.testing.assert_allclose(info["route"], plan_route(world))
     np.testing.assert_allclose(info["route"][-1], world.goal, atol=0.05)
+
+
+def test_near_wall_term_by_hand():
+    p = tk.TaskParams(w_near=-0.05)  # near_distance 0.07 m
+    ir = np.array([[0.5, 0.035, np.inf, np.nan, 0.9, 0.2],  # nearest 0.035 m: half way in
+                   [0.5, 0.08, np.inf, 0.3, 0.9, 0.2],     # nearest 0.08 m: outside, no term
+                   [np.nan] * 6])                          # no ground truth: no term
+    np.testing.assert_allclose(tk.near_wall(ir, p.near_distance), [0.5, 0.0, 0.0])
+    terms, reward = tk.reward_terms(np.zeros(3), np.zeros(3, bool), np.zeros(3, bool), p, ir)
+    np.testing.assert_allclose(terms["near"], [-0.025, 0.0, 0.0])
+    np.testing.assert_allclose(reward, terms["time"] + terms["near"])
+    assert tk.near_wall(np.array([0.0, 1.0]), 0.07) == 1.0  # touching the sensor face

@@ -90,7 +90,8 @@ def test_show_and_demo_commands_write_pictures(tmp_path, capsys):
     from scripts import demo, show
 
     assert show.main([str(WORLDS / "mazes" / "classic_6x6.txt"), "-o", str(tmp_path / "m.png")]) == 0
-    assert demo.main(["--out", str(tmp_path / "out")]) == 0
+    assert demo.main(["--out", str(tmp_path / "out"), "--episodes", "1"]) == 0
+    assert (tmp_path / "out" / "report.md").is_file()
     out = capsys.readouterr().out
     assert "merged wall lines: 28" in out and "route: 4 waypoints, 4.800 m" in out
     for png in (tmp_path / "m.png", tmp_path / "out" / "paper_maze.png"):
