@@ -295,6 +295,7 @@ class OmniNavEnv(gym.Env):
         localizer = self._make_localizer()
         est = localizer.reset(pose)
         self._set_estimate(est, pose)
+        self._last_estimate, self._last_refs = est, np.zeros(3)
         self._trail_true = [self._true_pose.copy()]
         self._trail_est = [self._estimate_pose.copy()]
         zero_terms = {k: 0.0 for k in TERMS}
@@ -307,7 +308,9 @@ class OmniNavEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         refs = action_to_wheels(check_action(action), self.action_mode, self.robot)
         frame = self.plant.step(refs)
-        self._set_estimate(self.localizer.update(frame), None)
+        est = self.localizer.update(frame)
+        self._set_estimate(est, None)
+        self._last_estimate, self._last_refs = est, refs
         prev_xy = self._true_pose[:2]
         self._true_pose = self._truth(frame, self._estimate_pose)
         self._frame = frame
@@ -329,6 +332,24 @@ class OmniNavEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), bool(done), False, info
+
+    # -- what the last step saw (for recorders and diagnostics; read-only) -----------------------
+    @property
+    def last_frame(self) -> Any:
+        """The RobotFrame of the last reset or step (None before the first reset)."""
+        return self._frame
+
+    @property
+    def last_estimate(self) -> Any:
+        """The localizer's Estimate of the last reset or step (None before the first reset)."""
+        return getattr(self, "_last_estimate", None)
+
+    @property
+    def last_wheel_refs(self) -> np.ndarray | None:
+        """(3,) rim speed references sent to the plant by the last step [m/s] (zeros after a
+        reset, None before the first reset)."""
+        refs = getattr(self, "_last_refs", None)
+        return None if refs is None else np.array(refs, dtype=np.float64)
 
     # -- pieces of a step ----------------------------------------------------------------------
     def _set_estimate(self, est: Any, fallback_pose: np.ndarray | None) -> None:
