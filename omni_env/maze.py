@@ -21,6 +21,7 @@ from post to post (posts included, so corners are closed); posts that touch no w
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -277,6 +278,7 @@ def _first(text: str) -> int:
 # --- world ---------------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=8192)  # a maze repeats few coordinates; round() is slow
 def _r(x: float) -> float:
     """Coordinates rounded to 1e-9 m so that written XML reads back to the same floats."""
     return round(float(x), 9) + 0.0
@@ -375,13 +377,14 @@ def maze_to_world(
     from .world_xml import check_point
 
     s = centres[0]
-    for p, what in [(s, "start pose")] + [(p, "waypoint") for p in route]:
-        # only a cell too small for the robot body can fail here
-        check_point(path, line_of(start), p, what, robot.body_radius, boxes)
+    if not _points_clear([s, *route], boxes, robot.body_radius):
+        for p, what in [(s, "start pose")] + [(p, "waypoint") for p in route]:
+            # only a cell too small for the robot body can fail here
+            check_point(path, line_of(start), p, what, robot.body_radius, boxes)
     return World(
         name=name,
         blocks=blocks,
-        walls=walls_from_blocks(blocks),
+        walls=walls_from_blocks(boxes),  # the blocks' (xmin, ymin, xmax, ymax), as computed there
         robot=robot,
         start=np.array([s[0], s[1], heading]),
         route=np.array(route, dtype=np.float64).reshape(-1, 2),
@@ -396,6 +399,19 @@ def _heading(a: tuple[int, int], b: tuple[int, int]) -> float:
         if (di, dj) == (mi, mj):
             return heading
     raise ValueError(f"cells {a} and {b} are not neighbours")
+
+
+def _points_clear(points: list[np.ndarray], boxes: np.ndarray, radius: float) -> bool:
+    """Whether every point passes ``world_xml.check_point`` (the same tests, all points at once;
+    when one fails the caller runs check_point point by point for its error)."""
+    p = np.array([(float(q[0]), float(q[1])) for q in points])
+    x, y = p[:, 0:1], p[:, 1:2]
+    inside = ((boxes[:, 0].min() < x) & (x < boxes[:, 2].max()) & (boxes[:, 1].min() < y)
+              & (y < boxes[:, 3].max()))
+    dx = np.maximum(np.maximum(boxes[:, 0] - x, x - boxes[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(boxes[:, 1] - y, y - boxes[:, 3]), 0.0)
+    clearance = np.min(np.hypot(dx, dy), axis=1)
+    return bool(np.all(inside) and np.all(clearance >= radius - 1e-12))
 
 
 def _clearance(p: np.ndarray, boxes: np.ndarray) -> float:

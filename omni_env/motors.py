@@ -61,12 +61,25 @@ def motor_step(
 
 
 def slip_factors(
-    rng: np.random.Generator, shape: tuple[int, ...], slip_std: float
+    rng: np.random.Generator,
+    shape: tuple[int, ...],
+    slip_std: float,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Multiplicative ground-slip factors ``1 + slip_std * N(0, 1)`` of the given shape."""
+    """Multiplicative ground-slip factors ``1 + slip_std * N(0, 1)`` of the given shape.
+
+    ``out``: a float64 C-contiguous array of that shape to fill (one Generator call either way;
+    the same stream gives the same factors with or without it).
+    """
     if slip_std < 0.0:
         raise ValueError(f"slip_std must be >= 0, got {slip_std}")
-    f = rng.standard_normal(shape)
+    if out is None:
+        f = rng.standard_normal(shape)
+    else:
+        if out.shape != tuple(shape) or out.dtype != np.float64:
+            raise ValueError(f"out must be float64 of shape {tuple(shape)}, got {out.dtype} "
+                             f"{out.shape}")
+        f = rng.standard_normal(out=out)
     f *= slip_std
     f += 1.0
     return f

@@ -24,8 +24,11 @@ different mazes. With a ``WallBatch`` of B maps the inputs carry a leading dimen
 Backends: a numpy broadcasting version (rays x lines) and a numba ``@njit`` twin, chosen
 automatically (``backend="auto"``) when numba is importable; ``backend="numpy"`` / ``"numba"``
 force one. The two are tested equal. The numba kernels sort each map's lines once into four groups
-(horizontal/vertical x visible side), so a ray only visits lines it can see; prepared maps are
-cached per WallMap/WallBatch object.
+(horizontal/vertical x visible side), each in the order its beams meet the lines, so a ray only
+visits lines it can see and stops after its nearest hit; prepared maps are cached per
+WallMap/WallBatch object (``WallBatch.replace_rows`` carries them over to a batch in which only
+some environments got new maps). ``_cast_one`` (one beam) is shared with the fused plant kernel
+of ``omni_env.sim_plant``.
 """
 
 from __future__ import annotations
@@ -143,6 +146,56 @@ class WallBatch:
             valid[i, : len(m)] = True
         return cls(lines, vis, valid)
 
+    def replace_rows(self, rows: np.ndarray, maps: Sequence[WallMap]) -> WallBatch:
+        """A new batch with environments ``rows`` (k,) holding ``maps`` (k maps), the others
+        unchanged (the padding grows when a map is longer). Equal to restacking every map, but
+        O(k) in Python, and the numba kernels' prepared arrays of the unchanged rows are reused.
+        """
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        maps = list(maps)
+        if len(maps) != len(rows):
+            raise ValueError(f"replace_rows got {len(rows)} rows and {len(maps)} maps")
+        b, width = self.lines.shape[:2]
+        new_width = max([width] + [len(m) for m in maps])
+        lines, vis, valid = self.lines, self.visible_from_low, self.valid
+        if new_width > width:  # padding rows appended: the line indices stay those of each map
+            extra = new_width - width
+            lines = np.concatenate([lines, np.broadcast_to(_PAD_ROW, (b, extra, 4))], axis=1)
+            vis = np.concatenate([vis, np.zeros((b, extra), dtype=bool)], axis=1)
+            valid = np.concatenate([valid, np.zeros((b, extra), dtype=bool)], axis=1)
+        else:
+            lines, vis, valid = lines.copy(), vis.copy(), valid.copy()
+        if len(rows) == 0:
+            return WallBatch._trusted(lines, vis, valid)
+        new = WallBatch.stack(maps, n_lines=new_width)
+        lines[rows], vis[rows], valid[rows] = new.lines, new.visible_from_low, new.valid
+        out = WallBatch._trusted(lines, vis, valid)
+        if new_width == width:  # carry the kernels' per-row caches over
+            prep = _PREP_CACHE.get(self)
+            if prep is not None:
+                fresh = _prepared(new)
+                carried = tuple(a.copy() for a in prep)
+                for a, f in zip(carried, fresh):
+                    a[rows] = f
+                _PREP_CACHE[out] = carried
+            sel = _SEL_CACHE.get(self)
+            if sel is not None:
+                _, fsel, fn = _line_selection(new)
+                s2, n2 = sel[1].copy(), sel[2].copy()
+                s2[rows], n2[rows] = fsel, fn
+                _SEL_CACHE[out] = (out.lines, s2, n2)
+        return out
+
+    @classmethod
+    def _trusted(cls, lines: np.ndarray, vis: np.ndarray, valid: np.ndarray) -> WallBatch:
+        """A batch from arrays already in canonical form (padding rows set), not checked."""
+        out = object.__new__(cls)
+        for name, a in (("lines", lines), ("visible_from_low", vis), ("valid", valid)):
+            a = np.ascontiguousarray(a)
+            a.setflags(write=False)
+            object.__setattr__(out, name, a)
+        return out
+
     def map(self, i: int) -> WallMap:
         """Environment ``i``'s map without the padding."""
         v = self.valid[i]
@@ -150,6 +203,7 @@ class WallBatch:
 
 
 Walls = WallMap | WallBatch
+_PAD_ROW = np.array([0.0, 0.0, np.inf, -np.inf])  # a padding line: an empty extent
 
 
 # ---------------------------------------------------------------------------------------------
@@ -304,7 +358,8 @@ def _cast_numpy(
 
 # prepared maps for the numba kernels: per group g, lines sorted into four sets
 # [0] horizontal seen from below (beam +y), [1] horizontal seen from above (beam -y),
-# [2] vertical seen from the left (beam +x), [3] vertical seen from the right (beam -x);
+# [2] vertical seen from the left (beam +x), [3] vertical seen from the right (beam -x),
+# each in the order its beams meet them (c ascending for [0], [2], descending for [1], [3]);
 # arrays c, lo, hi, index (B, L) and offsets (B, 5).
 _PREP_CACHE: weakref.WeakKeyDictionary[object, tuple] = weakref.WeakKeyDictionary()
 
@@ -316,7 +371,12 @@ def _prepared(walls: Walls) -> tuple[np.ndarray, ...]:
         b, n = valid.shape
         horiz = lines[..., 0] == HORIZONTAL
         key = np.where(valid, 2 * (~horiz) + (~vis), 4)  # set 0-3, padding last
-        order = np.argsort(key, axis=1, kind="stable")  # keeps the row order within a set
+        # within a set, in the order a beam of that set meets the lines (c ascending for the
+        # beams towards +y / +x, descending for -y / -x; ties by row), so the cast can stop at
+        # the first line beyond its best hit
+        sc = np.where(key % 2 == 1, -lines[..., 1], lines[..., 1])
+        rows = np.broadcast_to(np.arange(n), (b, n))
+        order = np.lexsort((rows, np.where(valid, sc, 0.0), key), axis=-1)
         c = np.take_along_axis(lines[..., 1], order, 1)
         lo = np.take_along_axis(lines[..., 2], order, 1)
         hi = np.take_along_axis(lines[..., 3], order, 1)
@@ -330,46 +390,53 @@ def _prepared(walls: Walls) -> tuple[np.ndarray, ...]:
     return prep
 
 
+def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
+    """numba: (distance, line) of one beam of group g, no range limit (inf, -1 = no hit).
+
+    A ray visits, per axis, only the visibility set its direction selects, in the order it meets
+    those lines (see _prepared), and stops at the first line farther than its best hit (the
+    distance is monotonic in c, also in floating point). The nearest hit wins, an exact tie the
+    lower line index, whatever the visiting order. The two axes are written out (faster)."""
+    best = np.inf
+    bi = -1
+    # horizontal lines (y = c): across = y, along = x
+    if dy > PARALLEL_EPS or dy < -PARALLEL_EPS:
+        j = 0 if dy > 0.0 else 1
+        inv = 1.0 / dy
+        for k in range(off[g, j], off[g, j + 1]):
+            d = (c[g, k] - py) * inv  # eq. 7 (for y)
+            if d > best:
+                break
+            if d >= 0.0:
+                along = px + d * dx  # eq. 8 (for x)
+                inside = lo[g, k] - EXTENT_TOL <= along <= hi[g, k] + EXTENT_TOL
+                if inside and (d < best or idx[g, k] < bi):
+                    best = d
+                    bi = idx[g, k]
+    # vertical lines (x = c): across = x, along = y
+    if dx > PARALLEL_EPS or dx < -PARALLEL_EPS:
+        j = 2 if dx > 0.0 else 3
+        inv = 1.0 / dx
+        for k in range(off[g, j], off[g, j + 1]):
+            d = (c[g, k] - px) * inv  # eq. 7
+            if d > best:
+                break
+            if d >= 0.0:
+                along = py + d * dy  # eq. 8
+                inside = lo[g, k] - EXTENT_TOL <= along <= hi[g, k] + EXTENT_TOL
+                if inside and (d < best or idx[g, k] < bi):
+                    best = d
+                    bi = idx[g, k]
+    return best, bi
+
+
 def _cast_impl(ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist, line):  # pragma: no cover
-    # numba twin of _cast_numpy (same arithmetic). A ray visits, per axis, only the visibility
-    # set its direction selects (see _prepared); the two axes are written out (faster in numba).
+    # numba twin of _cast_numpy (same arithmetic), one ray per iteration
     nb, nr = ox.shape
     for q in _prange(nb * nr):
         g = q // nr
         r = q - g * nr
-        cg = c[g]
-        log = lo[g]
-        hig = hi[g]
-        idg = idx[g]
-        px = ox[g, r]
-        py = oy[g, r]
-        dx = ux[g, r]
-        dy = uy[g, r]
-        best = np.inf
-        bi = -1
-        # horizontal lines (y = c): across = y, along = x
-        if dy > PARALLEL_EPS or dy < -PARALLEL_EPS:
-            j = 0 if dy > 0.0 else 1
-            inv = 1.0 / dy
-            for k in range(off[g, j], off[g, j + 1]):
-                d = (cg[k] - py) * inv  # eq. 7 (for y)
-                if d >= 0.0 and d < best:  # strict: the lower index of a tie (sets ascend)
-                    along = px + d * dx  # eq. 8 (for x)
-                    if log[k] - EXTENT_TOL <= along <= hig[k] + EXTENT_TOL:
-                        best = d
-                        bi = idg[k]
-        # vertical lines (x = c): across = x, along = y; an exact tie goes to the lower index
-        if dx > PARALLEL_EPS or dx < -PARALLEL_EPS:
-            j = 2 if dx > 0.0 else 3
-            inv = 1.0 / dx
-            for k in range(off[g, j], off[g, j + 1]):
-                d = (cg[k] - px) * inv  # eq. 7
-                if d >= 0.0 and d <= best:
-                    along = py + d * dy  # eq. 8
-                    inside = log[k] - EXTENT_TOL <= along <= hig[k] + EXTENT_TOL
-                    if inside and (d < best or idg[k] < bi):
-                        best = d
-                        bi = idg[k]
+        best, bi = _cast_one(ox[g, r], oy[g, r], ux[g, r], uy[g, r], c, lo, hi, idx, off, g)
         if best <= max_range and bi >= 0:
             dist[g, r] = best
             line[g, r] = bi
@@ -629,9 +696,10 @@ def jit_pair(impl):
 
 if HAVE_NUMBA:
     _prange = _numba.prange
+    _cast_one = _numba.njit(cache=True)(_cast_one_impl)
     _cast_ser, _cast_par = jit_pair(_cast_impl)
     _sweep_sel = _numba.njit(cache=True)(_sweep_sel_impl)
     _sweep_ser, _sweep_par = jit_pair(_sweep_impl)
 else:  # pragma: no cover
     _prange = range
-    _cast_ser = _cast_par = _sweep_ser = _sweep_par = _sweep_sel = None
+    _cast_one = _cast_ser = _cast_par = _sweep_ser = _sweep_par = _sweep_sel = None

@@ -16,7 +16,7 @@ Batched core (for the vector env)
   counts carried [0, 1); ``t (N,)`` time [s]; ``seq (N,)`` frame counters; ``ir_delay (N, n)``
   true distances of the previous frame (used only with ``ir_latency``). ``PlantState.zeros(N, n)``.
 - :func:`reset_rows(state, rows, poses, walls, params)`: put robots ``rows`` at ``poses``, wheels
-  stopped, counters zeroed.
+  stopped, counters zeroed; only those robots are touched and ray-cast (with a WallBatch too).
 - :func:`plant_step_batch(state, refs (N, 3), walls, params, slip_rng, sensor_rng, ir_latency)`:
   advances every robot by one period **in place** and returns a :class:`PlantOutput`
   (``encoders (N, 3)``, ``ir_true``, ``ir_adc``, ``ir (N, n)``, ``collision (N,)``). ``slip_rng``
@@ -26,12 +26,19 @@ Batched core (for the vector env)
 - :func:`sense(pose, walls, params, rng)`: the IR readings at poses (ray cast + sensor model).
 - ``walls`` is a ``WallMap`` shared by all robots or a ``raycast.WallBatch`` of N maps (one per
   robot, padded); everything else is identical.
-- ``backend="auto"`` runs the motion as one fused numba kernel (all robots, all ticks; parallel
-  from 256 robots unless ``raycast.set_numba_parallel(False)`` or OMNI_NAV_NUMBA_PARALLEL=0) when
-  numba is importable, else the numpy loop below; both are tested equal.
+- ``backend="auto"`` runs the whole period as one fused numba kernel when numba is importable:
+  per robot the motion ticks with their swept collisions, the encoder counts, the sensor rays,
+  the ray cast and the ADC chain with its distances, in one pass (parallel over robots from 256
+  robots unless ``raycast.set_numba_parallel(False)`` or OMNI_NAV_NUMBA_PARALLEL=0). ``sense``
+  and ``reset_rows`` use the same kernel without the motion. ``backend="numpy"`` is the
+  reference path (``advance_motion``, ``raycast.cast_rays``, ``ir_sensor.adc_sums``); the two
+  are tested equal, noise included (tests/test_sim_plant.py).
 - Random numbers per period: first the slip factors, one ``(loop_steps, N, 3)`` draw from
   ``slip_rng`` (only when slip is on), then the ADC noise, one ``(N, n, samples)`` draw from
-  ``sensor_rng`` (``ir_sensor.adc_sums``; ``(N, n)`` with ``fast_adc``). Same streams, same order: same frames.
+  ``sensor_rng`` (``(N, n, 1)`` with ``fast_adc``), both by one Generator call into a reused
+  buffer. These are the draws ``ir_sensor.adc_sums`` / ``adc_sums_fast`` make, in the same
+  order, so both backends (and the code before the fused kernel) give the same frames for the
+  same streams.
 
 One period, per robot (``loop_steps`` = period / loop_dt = 4 speed-loop ticks of 10 ms):
 
@@ -66,6 +73,8 @@ streams from ``rng`` (sensor noise, slip): the same seed gives the same frames. 
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,7 +87,9 @@ from .raycast import (
     CONTACT_SKIN,
     HAVE_NUMBA,
     WallBatch,
+    _cast_one,
     _line_selection,
+    _prepared,
     _resolve_backend,
     _sweep_sel,
     cast_rays,
@@ -227,12 +238,30 @@ def sense(
     params: PlantParams,
     rng: np.random.Generator | None,
     true_dist: np.ndarray | None = None,
+    backend: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """IR readings at poses (N, 3): (exact distances, ADC sums, distances) each (N, n).
 
     ``true_dist`` replaces the ray cast (used for the delayed reading); rng None = noise-free.
+    The noise is one ``(N, n, samples)`` draw (``(N, n)`` with ``fast_adc``) as
+    ``ir_sensor.adc_sums``; the numba backend runs cast and ADC chain in one fused kernel.
     """
-    d = _true_distances(pose, walls, params) if true_dist is None else true_dist
+    if _resolve_backend(backend) == "numba":
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        if not pose.flags.writeable:  # one numba type signature for every launch
+            pose = pose.copy()
+        if pose.ndim != 2 or pose.shape[1] != 3:
+            raise ValueError(f"pose must be (N, 3), got {pose.shape}")
+        n = len(pose)
+        d = np.empty((n, params.n_sensors))
+        if true_dist is not None:
+            d[:] = true_dist
+        elif isinstance(walls, WallBatch) and walls.n_envs != n:
+            raise ValueError(f"a WallBatch of {walls.n_envs} maps for {n} robots")
+        out = _run_plant(None, pose, None, walls, params, None, rng, False, d,
+                         do_motion=False, do_cast=true_dist is None)
+        return d, out.ir_adc, out.ir
+    d = _true_distances(pose, walls, params, "numpy") if true_dist is None else true_dist
     sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, rng)
     return d, sums, adc_to_distance(sums, params.ir)
 
@@ -243,17 +272,34 @@ def reset_rows(
     poses: np.ndarray,
     walls: WallMap | WallBatch,
     params: PlantParams,
+    backend: str = "auto",
 ) -> None:
-    """Place robots ``rows`` at ``poses`` (k, 3) at rest, with counters and time zeroed."""
-    state.pose[rows] = poses
-    state.wheel[rows] = 0.0
-    state.enc_rem[rows] = 0.0
-    state.t[rows] = 0.0
-    state.seq[rows] = 0
-    if isinstance(walls, WallBatch):  # per-robot maps: cast for all rows to keep them aligned
-        state.ir_delay[rows] = _true_distances(state.pose, walls, params)[rows]
-    else:
-        state.ir_delay[rows] = _true_distances(state.pose[rows], walls, params)
+    """Place robots ``rows`` at ``poses`` (k, 3) at rest, with counters and time zeroed.
+
+    Only those robots are touched (and ray-cast for ``ir_delay``), also with a WallBatch of N
+    maps (robot i is always cast against map i).
+    """
+    idx = np.arange(state.n_envs)[rows]
+    state.pose[idx] = poses
+    state.wheel[idx] = 0.0
+    state.enc_rem[idx] = 0.0
+    state.t[idx] = 0.0
+    state.seq[idx] = 0
+    if len(idx) == 0:
+        return
+    batch = isinstance(walls, WallBatch)
+    if batch and walls.n_envs != state.n_envs:
+        raise ValueError(f"a WallBatch of {walls.n_envs} maps for {state.n_envs} robots")
+    if _resolve_backend(backend) == "numba":
+        d = np.empty((len(idx), params.n_sensors))
+        pose = np.ascontiguousarray(state.pose[idx])
+        _run_plant(None, pose, None, walls, params, None, None, False, d, do_motion=False,
+                   do_cast=True, groups=idx if batch else None, adc=False)
+        state.ir_delay[idx] = d
+        return
+    if batch and len(idx) != state.n_envs:
+        walls = WallBatch(walls.lines[idx], walls.visible_from_low[idx], walls.valid[idx])
+    state.ir_delay[idx] = _true_distances(state.pose[idx], walls, params, "numpy")
 
 
 def move_robots(
@@ -350,89 +396,198 @@ def _wheel_tick_impl(wheel, refs, r, j, vmax, dv_max, gain):  # pragma: no cover
     return v
 
 
+def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt,
+                     inv_s, substeps, radius, slide, lines, sel, nsel, cand):  # pragma: no cover
+    # numba twin of the numpy loop in advance_motion for robot r against wall group g (same
+    # arithmetic); updates pose[r] and wheel[r], returns the rim travel and the contact flag
+    x = pose[r, 0]
+    y = pose[r, 1]
+    th = pose[r, 2]
+    # broad phase once per period: the lines this robot can reach in the whole period. The
+    # lag approaches the target without overshoot, so |speed| <= max(|now|, |target|); with
+    # the largest slip factor that bounds the substep's |dx_r| + |dy_r|; the world-frame
+    # |dx| + |dy| is at most sqrt 2 times that (1.5 here).
+    smax = 1.0
+    if has_slip:
+        for k in range(ticks):
+            for j in range(3):
+                smax = max(smax, abs(slip[k, r, j]))
+    step = 0.0
+    for j in range(3):
+        vj = max(abs(wheel[r, j]), min(abs(refs[r, j]), vmax))
+        step += vj * dt * smax * (abs(inv_s[0, j]) + abs(inv_s[1, j]))
+    reach = radius + 2.0 * CONTACT_SKIN + 1.5 * ticks * substeps * step
+    ncand = 0
+    for m in range(nsel[g]):
+        k = sel[g, m]
+        if lines[g, k, 0] == 0.0:
+            pn, pa = y, x
+        else:
+            pn, pa = x, y
+        if abs(pn - lines[g, k, 1]) <= reach and lines[g, k, 2] - reach <= pa <= \
+                lines[g, k, 3] + reach:
+            cand[ncand] = k
+            ncand += 1
+    tr0 = 0.0  # scalars: no allocation inside the loop
+    tr1 = 0.0
+    tr2 = 0.0
+    hit = False
+    for k in range(ticks):
+        u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
+        u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
+        u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
+        tr0 += u0
+        tr1 += u1
+        tr2 += u2
+        if has_slip:
+            u0 *= slip[k, r, 0]
+            u1 *= slip[k, r, 1]
+            u2 *= slip[k, r, 2]
+        d0 = u0 * inv_s[0, 0] + u1 * inv_s[0, 1] + u2 * inv_s[0, 2]
+        d1 = u0 * inv_s[1, 0] + u1 * inv_s[1, 1] + u2 * inv_s[1, 2]
+        d2 = u0 * inv_s[2, 0] + u1 * inv_s[2, 1] + u2 * inv_s[2, 2]
+        for _sub in range(substeps):
+            mid = th + 0.5 * d2  # motion_model: midpoint heading
+            c = np.cos(mid)
+            s = np.sin(mid)
+            dpx = (x + c * d0 - s * d1) - x
+            dpy = (y + s * d0 + c * d1) - y
+            t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
+            if t < 1.0:
+                hit = True
+            x += t * dpx
+            y += t * dpy
+            if slide and t < 1.0:
+                rx = (1.0 - t) * dpx
+                ry = (1.0 - t) * dpy
+                into = min(rx * nx + ry * ny, 0.0)
+                rx -= into * nx
+                ry -= into * ny
+                t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
+                x += t2 * rx
+                y += t2 * ry
+            a = th + d2
+            th = np.pi - np.mod(np.pi - a, 2.0 * np.pi)  # wrap_angle
+    pose[r, 0] = x
+    pose[r, 1] = y
+    pose[r, 2] = th
+    return tr0, tr1, tr2, hit
+
+
 def _motion_impl(pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt, inv_s,
                  substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
                  collision):  # pragma: no cover
-    # numba twin of the numpy loop in advance_motion (same arithmetic, one robot per iteration)
+    # numba twin of the numpy loop in advance_motion (one robot per iteration)
     n = pose.shape[0]
     for r in _prange(n):
         g = r * per_env  # per_env: 1 with one map per robot, 0 with a shared map
-        x = pose[r, 0]
-        y = pose[r, 1]
-        th = pose[r, 2]
-        # broad phase once per period: the lines this robot can reach in the whole period. The
-        # lag approaches the target without overshoot, so |speed| <= max(|now|, |target|); with
-        # the largest slip factor that bounds the substep's |dx_r| + |dy_r|; the world-frame
-        # |dx| + |dy| is at most sqrt 2 times that (1.5 here).
-        smax = 1.0
-        if has_slip:
-            for k in range(ticks):
-                for j in range(3):
-                    smax = max(smax, abs(slip[k, r, j]))
-        step = 0.0
-        for j in range(3):
-            vj = max(abs(wheel[r, j]), min(abs(refs[r, j]), vmax))
-            step += vj * dt * smax * (abs(inv_s[0, j]) + abs(inv_s[1, j]))
-        reach = radius + 2.0 * CONTACT_SKIN + 1.5 * ticks * substeps * step
-        cand = scratch[r]
-        ncand = 0
-        for m in range(nsel[g]):
-            k = sel[g, m]
-            if lines[g, k, 0] == 0.0:
-                pn, pa = y, x
-            else:
-                pn, pa = x, y
-            if abs(pn - lines[g, k, 1]) <= reach and lines[g, k, 2] - reach <= pa <= \
-                    lines[g, k, 3] + reach:
-                cand[ncand] = k
-                ncand += 1
-        tr0 = 0.0  # scalars: no allocation inside the loop
-        tr1 = 0.0
-        tr2 = 0.0
-        hit = False
-        for k in range(ticks):
-            u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
-            u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
-            u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
-            tr0 += u0
-            tr1 += u1
-            tr2 += u2
-            if has_slip:
-                u0 *= slip[k, r, 0]
-                u1 *= slip[k, r, 1]
-                u2 *= slip[k, r, 2]
-            d0 = u0 * inv_s[0, 0] + u1 * inv_s[0, 1] + u2 * inv_s[0, 2]
-            d1 = u0 * inv_s[1, 0] + u1 * inv_s[1, 1] + u2 * inv_s[1, 2]
-            d2 = u0 * inv_s[2, 0] + u1 * inv_s[2, 1] + u2 * inv_s[2, 2]
-            for _sub in range(substeps):
-                mid = th + 0.5 * d2  # motion_model: midpoint heading
-                c = np.cos(mid)
-                s = np.sin(mid)
-                dpx = (x + c * d0 - s * d1) - x
-                dpy = (y + s * d0 + c * d1) - y
-                t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
-                if t < 1.0:
-                    hit = True
-                x += t * dpx
-                y += t * dpy
-                if slide and t < 1.0:
-                    rx = (1.0 - t) * dpx
-                    ry = (1.0 - t) * dpy
-                    into = min(rx * nx + ry * ny, 0.0)
-                    rx -= into * nx
-                    ry -= into * ny
-                    t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
-                    x += t2 * rx
-                    y += t2 * ry
-                a = th + d2
-                th = np.pi - np.mod(np.pi - a, 2.0 * np.pi)  # wrap_angle
-        pose[r, 0] = x
-        pose[r, 1] = y
-        pose[r, 2] = th
+        tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax,
+                                         dv_max, gain, dt, inv_s, substeps, radius, slide,
+                                         lines, sel, nsel, scratch[r])
         travel[r, 0] = tr0
         travel[r, 1] = tr1
         travel[r, 2] = tr2
         collision[r] = hit
+
+
+# columns of the packed sensor constants (_plant_consts)
+_K1, _K2, _VK, _VD, _VREF, _AMAX, _NS, _DMIN, _DMAX, _DPEAK, _FV, _FW = range(12)
+
+
+def _adc_one_impl(d, irc, j, noise, r, mode):  # pragma: no cover
+    """numba twin of ir_sensor.adc_sums (mode 1: exact chain with noise[r, j, :samples]),
+    adc_sums_fast (mode 2: one normal noise[r, j, 0]) and the noise-free chain (mode 0) for one
+    reading of sensor j at true distance d [m]; returns (sum, distance [m] or NaN). Same
+    arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
+    may differ by an ulp, which moves a sum only on an exact rounding tie."""
+    k1 = irc[j, _K1]
+    k2 = irc[j, _K2]
+    amax = irc[j, _AMAX]
+    ns = irc[j, _NS]
+    # voltage(): negative -> 0, NaN -> inf (no wall)
+    if d >= 0.0:
+        dd = d
+    elif np.isnan(d):
+        dd = np.inf
+    else:
+        dd = 0.0
+    if dd < irc[j, _DMIN]:
+        z = (dd - irc[j, _DPEAK]) / irc[j, _FW]
+        v = irc[j, _FV] * np.exp(-0.5 * z * z)  # fold-back
+    else:
+        v = 1.0 / (k2 * dd + k1)  # eq. 2 inverted
+    scale = amax / irc[j, _VREF]  # counts per volt
+    if mode == 0:
+        cnt = min(max(np.rint(v * scale), 0.0), amax)
+        total = cnt * ns
+    else:
+        df = d if np.isfinite(d) else 0.0
+        var_v = irc[j, _VD] * df + irc[j, _VK]  # voltage_variance
+        if mode == 1:
+            sd = np.sqrt(ns * var_v) * scale
+            vs = v * scale
+            total = 0.0
+            for k in range(int(ns)):
+                x = noise[r, j, k] * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+        else:
+            var_s = ns * var_v * scale ** 2
+            x = noise[r, j, 0] * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
+            total = min(max(np.rint(x), 0.0), ns * amax)
+    # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]
+    volts = irc[j, _VREF] * total / (ns * amax)  # eq. 1
+    dist = np.nan
+    if volts != 0.0:
+        dist = (1.0 / volts - k1) / k2  # eq. 2
+        if not (dist >= irc[j, _DMIN] and dist <= irc[j, _DMAX]):
+            dist = np.nan
+    return total, dist
+
+
+def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, do_motion, ticks,
+                vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, lines, sel, nsel, grp,
+                scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc, noise, mode,
+                latency, counts, ir_true, ir_adc, ir, collision):  # pragma: no cover
+    # the whole plant step for one robot per iteration: motion (steps 1-5), encoders, sensor
+    # rays, ray cast (eq. 6-8) and the ADC chain (eq. 1-2). With do_motion False only the
+    # readings at the current poses (sense); with do_cast False ir_true holds the distances.
+    n = pose.shape[0]
+    ns = mounts.shape[0]
+    for r in _prange(n):
+        g = grp[r]
+        if do_motion:
+            tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
+                                             vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                                             slide, lines, sel, nsel, scratch[r])
+            collision[r] = hit
+            for j in range(3):  # motors.encoder_counts
+                tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
+                acc = tr / mpc + enc_rem[r, j]
+                whole = np.floor(acc)
+                counts[r, j] = np.int64(whole)
+                enc_rem[r, j] = acc - whole
+            seq[r] += 1
+            t[r] = seq[r] * period  # after seq += 1: no drift from summing T
+        if do_cast:  # raycast.sensor_rays + cast_rays
+            x = pose[r, 0]
+            y = pose[r, 1]
+            th = pose[r, 2]
+            ct = np.cos(th)
+            st = np.sin(th)
+            for j in range(ns):
+                ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
+                oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
+                a = th + mounts[j, 2]
+                best, _bi = _cast_one(ox, oy, np.cos(a), np.sin(a), c, lo, hi, idx, off, g)
+                ir_true[r, j] = best
+        for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
+            d = ir_true[r, j]
+            if latency:
+                d = ir_delay[r, j]
+                ir_delay[r, j] = ir_true[r, j]
+            total, dist = _adc_one(d, irc, j, noise, r, mode)
+            ir_adc[r, j] = np.int64(total)
+            ir[r, j] = dist
 
 
 if HAVE_NUMBA:
@@ -440,10 +595,14 @@ if HAVE_NUMBA:
 
     _prange = _numba.prange
     _wheel_tick = _numba.njit(cache=True)(_wheel_tick_impl)
+    _motion_row = _numba.njit(cache=True)(_motion_row_impl)
+    _adc_one = _numba.njit(cache=True)(_adc_one_impl)
     _motion_ser, _motion_par = jit_pair(_motion_impl)
+    _plant_ser, _plant_par = jit_pair(_plant_impl)
 else:  # pragma: no cover
     _prange = range
-    _wheel_tick = _motion_ser = _motion_par = None
+    _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
+    _plant_ser = _plant_par = None
 
 
 def plant_step_batch(
@@ -476,6 +635,18 @@ def plant_step_batch(
     if not np.all(np.isfinite(refs)):
         raise ValueError("wheel speed references must be finite")
     slipping = slip_rng is not None and params.slip_std > 0.0
+    if _resolve_backend(backend) == "numba":
+        if isinstance(walls, WallBatch) and walls.n_envs != n:
+            raise ValueError(f"a WallBatch of {walls.n_envs} maps for {n} robots")
+        slip = None
+        if slipping:
+            slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std,
+                                out=_buffer("slip", (params.loop_steps, n, 3)))
+        if not refs.flags.writeable or not refs.flags.c_contiguous:  # one numba signature
+            refs = refs.copy()
+        return _run_plant(state, state.pose, refs, walls, params, slip,
+                          sensor_rng, ir_latency, np.empty((n, params.n_sensors)),
+                          do_motion=True, do_cast=True)
     slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std) if slipping else None
     travel, collision = advance_motion(state, refs, walls, params, slip, backend)
     counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
@@ -487,8 +658,129 @@ def plant_step_batch(
         state.ir_delay[:] = d_now
     else:
         d_read = d_now
-    _, sums, dist = sense(state.pose, walls, params, sensor_rng, true_dist=d_read)
+    _, sums, dist = sense(state.pose, walls, params, sensor_rng, true_dist=d_read,
+                          backend="numpy")
     return PlantOutput(counts, d_now, sums, dist, collision)
+
+
+# --- the fused numba plant step: constants, buffers, launch ------------------------------------
+
+_CONSTS: weakref.WeakKeyDictionary[PlantParams, tuple] = weakref.WeakKeyDictionary()
+_LOCAL = threading.local()  # scratch buffers per thread: plants in two threads never share one
+
+
+def _buffers() -> dict[tuple, np.ndarray]:
+    bufs = getattr(_LOCAL, "buffers", None)
+    if bufs is None:
+        bufs = _LOCAL.buffers = {}
+    return bufs
+
+
+def _buffer(name: str, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
+    """A reused scratch array (noise draws, candidate lists): never returned to callers."""
+    bufs = _buffers()
+    key = (name, shape, dtype)
+    buf = bufs.get(key)
+    if buf is None:
+        if len(bufs) > 16:  # many shapes in one process (tests): start over
+            bufs.clear()
+        buf = bufs[key] = np.empty(shape, dtype=dtype)
+    return buf
+
+
+def _index(name: str, n: int, per_env: bool) -> np.ndarray:
+    """Wall group of each robot: 0..n-1 with one map per robot, zeros with a shared map."""
+    bufs = _buffers()
+    key = (name, (n,), per_env)
+    g = bufs.get(key)
+    if g is None:
+        # writable like every other index array passed: one numba type signature
+        g = bufs[key] = np.arange(n, dtype=np.int64) if per_env else np.zeros(n, dtype=np.int64)
+    return g
+
+
+def _plant_consts(params: PlantParams) -> tuple:
+    """The kernel's constants of ``params`` (computed once per PlantParams object)."""
+    k = _CONSTS.get(params)
+    if k is None:
+        w, m = params.wheels, params.ir
+        irc = np.column_stack([m.k1, m.k2, m.var_k, m.var_d, m.vref, m.adc_max, m.samples,
+                               m.d_min, m.d_max, m.d_peak, m.fold_v, m.fold_w]).astype(np.float64)
+        k = (float(w.max_speed), float(w.max_accel * w.loop_dt),
+             float(lag_gain(w.loop_dt, w.motor_tau)), float(w.loop_dt),
+             np.ascontiguousarray(params.wheel_inv / params.pose_substeps),
+             np.array(params.mounts, dtype=np.float64), np.ascontiguousarray(irc),
+             int(m.samples.max()))
+        _CONSTS[params] = k
+    return k
+
+
+def _run_plant(
+    state: PlantState | None,
+    pose: np.ndarray,
+    refs: np.ndarray | None,
+    walls: WallMap | WallBatch,
+    params: PlantParams,
+    slip: np.ndarray | None,
+    sensor_rng: np.random.Generator | None,
+    ir_latency: bool,
+    ir_true: np.ndarray,
+    do_motion: bool,
+    do_cast: bool,
+    groups: np.ndarray | None = None,
+    adc: bool = True,
+) -> PlantOutput:
+    """Launch the fused kernel on ``pose`` (N, 3): the plant step (``do_motion``, on ``state``)
+    or only the readings (``ir_true`` holds the distances when not ``do_cast``; ``adc`` False:
+    only the distances, the other outputs are left unset)."""
+    n = len(pose)
+    ns = params.n_sensors
+    vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = _plant_consts(params)
+    per_env = isinstance(walls, WallBatch)
+    if groups is None:
+        groups = _index("groups", n, per_env)
+    if do_motion or do_cast:
+        lines, sel, nsel = _line_selection(walls)
+        c, lo, hi, idx, off = _prepared(walls)
+    else:
+        lines, sel, nsel, c, lo, hi, idx, off = _NO_WALLS
+    if do_motion:
+        scratch = _buffer("cand", (n, max(lines.shape[1], 1)), np.int64)
+        st = state
+    else:
+        scratch = np.zeros((1, 1), dtype=np.int64)
+        st = _DUMMY
+    if not adc:
+        mode, noise = -1, np.zeros((1, 1, 1))
+    elif sensor_rng is None:
+        mode, noise = 0, np.zeros((1, 1, 1))
+    else:
+        mode = 2 if params.fast_adc else 1
+        noise = _buffer("noise", (n, ns, 1 if params.fast_adc else s_max))
+        sensor_rng.standard_normal(out=noise)  # all of the period's ADC noise in one call
+    out = PlantOutput(np.zeros((n, 3), dtype=np.int64), ir_true,
+                      np.empty((n, ns), dtype=np.int64), np.empty((n, ns)),
+                      np.zeros(n, dtype=bool))
+    kernel = _plant_par if use_parallel(n, 256) else _plant_ser
+    kernel(
+        pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay,
+        _DUMMY.wheel if refs is None else refs,
+        np.ones((1, 1, 3)) if slip is None else slip, slip is not None, do_motion,
+        params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,
+        params.body_radius, params.slide, lines, sel, nsel, groups, scratch,
+        params.metres_per_count, params.period, do_cast, c, lo, hi, idx, off, mounts, irc,
+        noise, mode, bool(ir_latency and do_motion), out.encoders, out.ir_true, out.ir_adc,
+        out.ir, out.collision,
+    )
+    return out
+
+
+_DUMMY = PlantState.zeros(1, 1)  # placeholder state arrays for the readings-only launches
+# placeholder walls of the same numba types as the real ones (read-only lines, as WallMap's)
+_NO_WALLS = (np.zeros((1, 1, 4)), np.zeros((1, 1), dtype=np.int64), np.zeros(1, dtype=np.int64),
+             np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64),
+             np.zeros((1, 1), dtype=np.int64))
+_NO_WALLS[0].setflags(write=False)
 
 
 class SimPlant:
@@ -566,9 +858,10 @@ class SimPlant:
         p = self.world.start if pose is None else np.asarray(pose, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"pose must be a finite (3,) (x, y, theta), got {p!r}")
-        reset_rows(self._state, slice(None), p[None], self.walls, self.params)
+        reset_rows(self._state, slice(None), p[None], self.walls, self.params, self.backend)
         rng = self._sensor_rng if self.sensor_noise else None
-        d, sums, dist = sense(self._state.pose, self.walls, self.params, rng)
+        d, sums, dist = sense(self._state.pose, self.walls, self.params, rng,
+                              true_dist=self._state.ir_delay.copy(), backend=self.backend)
         self._started = True
         return self._frame(np.zeros(3, dtype=np.int64), d[0], sums[0], dist[0], False)
 

@@ -251,18 +251,11 @@ class OmniNavVectorEnv(VectorEnv):
         if changed and self._shared_world is None:
             self.walls = self._restack_walls(rows)
         self._set_routes(rows, routes)
-        walls = self.walls
-        if isinstance(walls, WallBatch) and len(rows) != n:
-            walls = WallBatch(walls.lines[rows], walls.visible_from_low[rows], walls.valid[rows])
-        # reset the rows on a sub-state (the ray cast runs for those robots only), write it back
-        sub = PlantState.zeros(len(rows), self.params.n_sensors)
-        reset_rows(sub, slice(None), poses, walls, self.params)
-        for f in dataclasses.fields(PlantState):
-            getattr(self.state, f.name)[rows] = getattr(sub, f.name)
-        # the first frame's readings; sub.ir_delay holds the exact distances at the reset poses
-        d, _sums, ir = sense(sub.pose, walls, self.params,
+        reset_rows(self.state, rows, poses, self.walls, self.params)  # casts these rows only
+        # the first frame's readings; ir_delay holds the exact distances at the reset poses
+        d, _sums, ir = sense(self.state.pose[rows], self.walls, self.params,
                              self._sensor_rng if self.sensor_noise else None,
-                             true_dist=sub.ir_delay)
+                             true_dist=self.state.ir_delay[rows])
         self._ir_true[rows] = d
         self._ir[rows] = ir
         self._collision[rows] = False
@@ -277,17 +270,9 @@ class OmniNavVectorEnv(VectorEnv):
     def _restack_walls(self, rows: np.ndarray) -> WallBatch:
         """The per-env WallBatch after envs ``rows`` got new mazes (only those rows rebuilt)."""
         old = self.walls
-        width = max(len(self.worlds[i].walls) for i in rows)
         if not isinstance(old, WallBatch) or len(rows) == self.num_envs:
             return WallBatch.stack([w.walls for w in self.worlds])
-        if width > old.lines.shape[1]:  # grow the padding for everyone
-            old = WallBatch.stack([old.map(i) for i in range(self.num_envs)], n_lines=width)
-        lines = old.lines.copy()
-        vis = old.visible_from_low.copy()
-        valid = old.valid.copy()
-        new = WallBatch.stack([self.worlds[i].walls for i in rows], n_lines=lines.shape[1])
-        lines[rows], vis[rows], valid[rows] = new.lines, new.visible_from_low, new.valid
-        return WallBatch(lines, vis, valid)
+        return old.replace_rows(rows, [self.worlds[i].walls for i in rows])
 
     def _set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
         m = max(max(len(r) for r in routes), int(self.count.max()) if self._started else 1)
@@ -329,7 +314,7 @@ class OmniNavVectorEnv(VectorEnv):
             self.task.waypoint_tolerance,
         )
         obs = self._observation()
-        terms, reward = reward_terms(progress, reached, out.collision, self.task)
+        terms, reward = reward_terms(progress, reached, out.collision, self.task, out.ir_true)
         term = terminated(self.index, self.count, out.collision, self.task)
         self.steps += 1
         if self.max_episode_steps is None:

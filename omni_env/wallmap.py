@@ -109,18 +109,45 @@ def walls_from_blocks(blocks) -> WallMap:
     """
     b = _block_boxes(blocks)
     rows: list[tuple[int, bool, float, float, float]] = []  # (axis, vis, c, lo, hi)
-    for i in range(len(b)):
-        x0, y0, x1, y1 = b[i]
-        others = np.delete(b, i, axis=0)
-        # (axis, visible_from_low, c, lo, hi, outward sign): bottom, top, left, right faces
-        for axis, vis, c, lo, hi, sign in (
-            (HORIZONTAL, True, y0, x0, x1, -1.0),
-            (HORIZONTAL, False, y1, x0, x1, +1.0),
-            (VERTICAL, True, x0, y0, y1, -1.0),
-            (VERTICAL, False, x1, y0, y1, +1.0),
-        ):
-            for lo_, hi_ in _visible_parts(others, axis, c, lo, hi, sign):
-                rows.append((axis, vis, c, lo_, hi_))
+    nb = len(b)
+    if nb:
+        # every face at once, per block: bottom, top, left, right, against every other block:
+        # the part of a face that a block covers on the face's outer side is removed
+        x0, y0, x1, y1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+        axis = np.tile([HORIZONTAL, HORIZONTAL, VERTICAL, VERTICAL], nb)
+        vis = np.tile([True, False, True, False], nb)
+        c = np.column_stack([y0, y1, x0, x1]).ravel()
+        lo = np.column_stack([x0, x0, y0, y0]).ravel()
+        hi = np.column_stack([x1, x1, y1, y1]).ravel()
+        up = np.tile([False, True, False, True], nb)[:, None]  # outward sign > 0
+        horiz = (axis == HORIZONTAL)[:, None]
+        n_lo = np.where(horiz, y0, x0)  # (faces, blocks): the others' extents across the face
+        n_hi = np.where(horiz, y1, x1)
+        t_lo = np.where(horiz, x0, y0)  # and along it
+        t_hi = np.where(horiz, x1, y1)
+        cc = c[:, None]
+        covers = np.where(up, (n_lo <= cc + TOL) & (n_hi > cc + TOL),
+                          (n_hi >= cc - TOL) & (n_lo < cc - TOL))
+        covers &= (t_hi > lo[:, None] + TOL) & (t_lo < hi[:, None] - TOL)
+        covers[np.arange(4 * nb), np.repeat(np.arange(nb), 4)] = False  # not by itself
+        # the covering intervals of each face in sorted (lo, hi) order, then the pieces of
+        # the face between them (the loop of _cut, vectorized: cur = the running max of the
+        # covered ends; a piece starts where a cut begins beyond it)
+        a_all = np.where(covers, t_lo, np.inf)
+        z_all = np.where(covers, t_hi, -np.inf)
+        order = np.lexsort((z_all, a_all), axis=-1)
+        a_s = np.take_along_axis(a_all, order, 1)
+        z_s = np.take_along_axis(z_all, order, 1)
+        lo_c, hi_c = lo[:, None], hi[:, None]
+        cur = np.concatenate([lo_c, np.maximum(lo_c, np.maximum.accumulate(z_s, axis=1))], 1)
+        live = cur < hi_c - TOL  # before the cut that reaches the end of the face
+        gap = np.isfinite(a_s) & live[:, :-1] & (a_s > cur[:, :-1] + TOL)
+        p_lo = cur  # piece k < nb: [cur_k, min(a_k, hi)]; the last slot: [cur_end, hi]
+        p_hi = np.concatenate([np.minimum(a_s, hi_c), hi_c], 1)
+        keep = np.concatenate([gap, live[:, -1:]], 1) & (p_hi - p_lo > TOL)
+        f, k = np.nonzero(keep)  # face order, then piece order, as the loop appends them
+        rows = list(zip(axis[f].tolist(), vis[f].tolist(), c[f].tolist(),
+                        p_lo[f, k].tolist(), p_hi[f, k].tolist()))
     merged = _merge(rows)
     if not merged:
         return WallMap(np.zeros((0, 4)), np.zeros(0, dtype=bool))
@@ -141,34 +168,6 @@ def _block_boxes(blocks) -> np.ndarray:
     if np.any(b[:, 2] - b[:, 0] <= TOL) or np.any(b[:, 3] - b[:, 1] <= TOL):
         raise ValueError("every block needs a positive size in x and y")
     return b
-
-
-def _visible_parts(
-    others: np.ndarray, axis: int, c: float, lo: float, hi: float, sign: float
-) -> list[tuple[float, float]]:
-    """Pieces of the face ``c, [lo, hi]`` not covered on its outer side (``sign``) by ``others``."""
-    if axis == HORIZONTAL:
-        n_lo, n_hi, t_lo, t_hi = others[:, 1], others[:, 3], others[:, 0], others[:, 2]
-    else:
-        n_lo, n_hi, t_lo, t_hi = others[:, 0], others[:, 2], others[:, 1], others[:, 3]
-    # the strip just outside the face is inside block k
-    if sign > 0:
-        covers = (n_lo <= c + TOL) & (n_hi > c + TOL)
-    else:
-        covers = (n_hi >= c - TOL) & (n_lo < c - TOL)
-    covers &= (t_hi > lo + TOL) & (t_lo < hi - TOL)
-    cuts = sorted(zip(t_lo[covers].tolist(), t_hi[covers].tolist()))
-    parts = []
-    cur = lo
-    for a, z in cuts:
-        if a > cur + TOL:
-            parts.append((cur, min(a, hi)))
-        cur = max(cur, z)
-        if cur >= hi - TOL:
-            break
-    if cur < hi - TOL:
-        parts.append((cur, hi))
-    return [(a, z) for a, z in parts if z - a > TOL]
 
 
 def _merge(rows: list[tuple[int, bool, float, float, float]]):

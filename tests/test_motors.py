@@ -105,3 +105,12 @@ def test_slip_factors() -> None:
     np.testing.assert_array_equal(slip_factors(np.random.default_rng(2), (2, 3), 0.0), 1.0)
     with pytest.raises(ValueError):
         slip_factors(np.random.default_rng(2), (2, 3), -0.1)
+
+
+def test_slip_factors_into_a_buffer() -> None:
+    buf = np.full((4, 7, 3), np.nan)
+    f = slip_factors(np.random.default_rng(3), (4, 7, 3), 0.05, out=buf)
+    assert f is buf
+    np.testing.assert_array_equal(f, slip_factors(np.random.default_rng(3), (4, 7, 3), 0.05))
+    with pytest.raises(ValueError):
+        slip_factors(np.random.default_rng(3), (4, 7, 3), 0.05, out=np.empty((4, 7)))

@@ -300,3 +300,36 @@ def test_sweep_numba_equals_numpy() -> None:
 def test_circle_clearance() -> None:
     c = circle_clearance(np.array([[1.0, 0.5], [0.3, 1.0], [0.7, 0.7], [1.0, 1.0]]), WALLS)
     np.testing.assert_allclose(c, [0.3, 0.3, math.hypot(0.1, 0.1), 0.2])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_wall_batch_replace_rows_equals_restacking(backend) -> None:
+    rng = np.random.default_rng(7)
+    small = WallMap.from_rows([(1.0, 0.0, 2.0, 1)], [(1.5, 0.0, 2.0, 0)])
+    big = WallMap(np.concatenate([WALLS.lines, [[1.0, 0.3, 0.0, 0.5]] * 3]),
+                  np.concatenate([WALLS.visible_from_low, [True, False, True]]))
+    maps = [WALLS, small, WallMap.from_rows(), small, WALLS]
+    old = WallBatch.stack(maps)
+    o, a = random_rays(rng, (5, 40))
+    cast_rays(o, a, old, backend=backend)  # fill the kernel caches of the old batch
+    sweep_circle(o, np.zeros_like(o), 0.1, old, backend=backend)
+    for rows, new_maps in (([1, 2], [WALLS, small]), ([0], [big]), ([], [])):
+        new = old.replace_rows(np.array(rows, dtype=np.int64), new_maps)
+        full = list(maps)
+        for i, m in zip(rows, new_maps):
+            full[i] = m
+        ref = WallBatch.stack(full, n_lines=max(old.lines.shape[1], *map(len, full)))
+        np.testing.assert_array_equal(new.lines, ref.lines)
+        np.testing.assert_array_equal(new.visible_from_low, ref.visible_from_low)
+        np.testing.assert_array_equal(new.valid, ref.valid)
+        d, k = cast_rays(o, a, new, backend=backend)
+        d_ref, k_ref = cast_rays(o, a, ref, backend=backend)
+        np.testing.assert_array_equal(k, k_ref)
+        np.testing.assert_array_equal(d, d_ref)
+        t, nrm = sweep_circle(o, o[::-1] - o, 0.1, new, backend=backend)
+        t_ref, nrm_ref = sweep_circle(o, o[::-1] - o, 0.1, ref, backend=backend)
+        np.testing.assert_array_equal(t, t_ref)
+        np.testing.assert_array_equal(nrm, nrm_ref)
+        assert not new.lines.flags.writeable
+    with pytest.raises(ValueError):
+        old.replace_rows(np.array([0, 1]), [WALLS])

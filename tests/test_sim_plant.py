@@ -268,3 +268,111 @@ def test_bad_inputs() -> None:
         p.reset(np.array([0.0, np.inf, 0.0]))
     with pytest.raises(TypeError):
         SimPlant(ROOM, 5)  # type: ignore[arg-type]
+
+
+def _numpy_chain(state, refs, walls, params, slip_rng, sensor_rng, ir_latency):
+    """The plant step composed from the numpy reference functions (module docstring order)."""
+    from omni_env.ir_sensor import adc_sums_fast, adc_to_distance
+    from omni_env.motors import encoder_counts, slip_factors
+    from omni_env.sim_plant import advance_motion
+
+    n = state.n_envs
+    slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std)
+    travel, collision = advance_motion(state, refs, walls, params, slip, backend="numpy")
+    counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
+    state.seq += 1
+    state.t[:] = state.seq * params.period
+    o, a = sensor_rays(state.pose, params.mounts)
+    d_now = cast_rays(o, a, walls, backend="numpy")[0]
+    d_read = state.ir_delay.copy() if ir_latency else d_now
+    state.ir_delay[:] = d_now if ir_latency else state.ir_delay
+    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d_read, params.ir, sensor_rng)
+    return counts, d_now, sums, adc_to_distance(sums, params.ir), collision
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("fast_adc, ir_latency, per_env, n",
+                         [(False, False, False, 5), (True, True, True, 300),
+                          (False, True, True, 7), (True, False, False, 260)])
+def test_fused_kernel_equals_numpy_chain_with_noise(fast_adc, ir_latency, per_env, n) -> None:
+    # the fused numba step (motion, encoders, rays, cast, ADC chain) against the numpy functions,
+    # both from the same state and the same random streams every period: the same noise draws
+    rng = np.random.default_rng(21)
+    params = PlantParams.from_robot(ROBOT, slip_std=0.05, slide=True, fast_adc=fast_adc)
+    walls = (WallBatch.stack([[ROOM, make_world(room(1.0))][i % 2].walls for i in range(n)])
+             if per_env else ROOM.walls)
+    start = np.column_stack([rng.uniform(0.12, 0.4, n), rng.uniform(0.12, 0.4, n),
+                             rng.uniform(-3, 3, n)])
+    fused = PlantState.zeros(n, params.n_sensors)
+    drive = rng.uniform(-1, 1, (n, 3))
+    reset_rows(fused, slice(None), start, walls, params, backend="numba")
+    hits = valid = 0
+    for k in range(30):
+        ref = dataclasses.replace(fused, **{f.name: getattr(fused, f.name).copy()
+                                            for f in dataclasses.fields(PlantState)})
+        refs = drive + rng.normal(scale=0.1, size=(n, 3))
+        out = plant_step_batch(fused, refs, walls, params, np.random.default_rng(k),
+                               np.random.default_rng(100 + k), ir_latency, backend="numba")
+        counts, d_now, sums, dist, collision = _numpy_chain(
+            ref, refs, walls, params, np.random.default_rng(k), np.random.default_rng(100 + k),
+            ir_latency)
+        np.testing.assert_allclose(fused.pose, ref.pose, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fused.ir_delay, ref.ir_delay, rtol=0, atol=1e-12)
+        for f in ("wheel", "enc_rem", "t", "seq"):
+            np.testing.assert_array_equal(getattr(fused, f), getattr(ref, f), err_msg=f)
+        np.testing.assert_array_equal(out.encoders, counts)
+        np.testing.assert_array_equal(out.collision, collision)
+        np.testing.assert_allclose(out.ir_true, d_now, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(out.ir_adc, sums)
+        np.testing.assert_array_equal(out.ir, dist)  # NaN where invalid
+        assert out.ir_adc.dtype == np.int64 and out.encoders.dtype == np.int64
+        hits += int(collision.sum())
+        valid += int(np.isfinite(dist).sum())
+    assert hits > 0 and valid > 0
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_sense_backends_agree_with_noise() -> None:
+    from omni_env.sim_plant import sense
+
+    params = PlantParams.from_robot(ROBOT)
+    pose = np.array([[1.0, 1.0, 0.3], [0.1, 0.5, 2.0], [1.95, 1.0, -1.0]])  # two near walls
+    outs = [sense(pose, ROOM.walls, params, np.random.default_rng(4), backend=b)
+            for b in ("numpy", "numba")]
+    np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+    np.testing.assert_array_equal(outs[0][2], outs[1][2])
+    d = np.array([[0.0, 0.03, 0.07, 0.5, 1.2, np.inf]])  # contact, fold-back, range ends
+    quiet = [sense(pose[:1], ROOM.walls, params, None, true_dist=d, backend=b)
+             for b in ("numpy", "numba")]
+    np.testing.assert_array_equal(quiet[0][1], quiet[1][1])
+    np.testing.assert_array_equal(quiet[0][2], quiet[1][2])
+    assert quiet[1][1][0, 5] == 0 and np.isnan(quiet[1][2][0, 5])  # no wall: 0 V, invalid
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if HAVE_NUMBA else []))
+def test_reset_rows_touches_only_those_rows(backend) -> None:
+    n = 6
+    params = PlantParams.from_robot(ROBOT)
+    worlds = [ROOM, make_world(room(1.0))]
+    walls = WallBatch.stack([worlds[i % 2].walls for i in range(n)])
+    state = PlantState.zeros(n, params.n_sensors)
+    start = np.tile([0.5, 0.5, 0.0], (n, 1))
+    reset_rows(state, slice(None), start, walls, params, backend=backend)
+    for _ in range(5):
+        plant_step_batch(state, np.tile(FORWARD * 0.3, (n, 1)), walls, params, backend=backend)
+    before = {f.name: getattr(state, f.name).copy() for f in dataclasses.fields(PlantState)}
+    rows = np.array([1, 4])
+    poses = np.array([[0.4, 0.3, 1.0], [0.6, 0.7, -2.0]])
+    reset_rows(state, rows, poses, walls, params, backend=backend)
+    keep = np.setdiff1d(np.arange(n), rows)
+    for name, old in before.items():
+        np.testing.assert_array_equal(getattr(state, name)[keep], old[keep], err_msg=name)
+    np.testing.assert_array_equal(state.pose[rows], poses)
+    assert np.all(state.wheel[rows] == 0) and np.all(state.seq[rows] == 0)
+    for k, i in enumerate(rows):  # each row cast against its own map
+        o, a = sensor_rays(poses[k], params.mounts)
+        np.testing.assert_allclose(state.ir_delay[i], cast_rays(o, a, worlds[i % 2].walls)[0],
+                                   rtol=0, atol=1e-12)
+    reset_rows(state, np.zeros(n, dtype=bool), np.zeros((0, 3)), walls, params, backend=backend)
+    np.testing.assert_array_equal(state.pose[rows], poses)
