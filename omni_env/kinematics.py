@@ -28,8 +28,17 @@ __all__ = [
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles [rad] to (-pi, pi]."""
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
-    return float(w) if np.ndim(w) == 0 else w
+    if isinstance(a, float):  # a Python float or np.float64: Python's % is np.mod for floats
+        return _PI - (_PI - float(a)) % _TWO_PI
+    w = np.subtract(np.pi, np.asarray(a, dtype=np.float64))
+    if w.ndim == 0:
+        return float(np.pi - np.mod(w, 2.0 * np.pi))
+    np.mod(w, 2.0 * np.pi, out=w)
+    return np.subtract(np.pi, w, out=w)
+
+
+_PI = float(np.pi)
+_TWO_PI = 2.0 * _PI
 
 
 def wheel_matrix_robot(angles: np.ndarray, L: float) -> np.ndarray:

@@ -252,3 +252,35 @@ def test_q_model():
         np.tile(pose, (2, 4, 1)), np.tile(delta, (2, 4, 1)), np.tile(travel, (2, 4, 1)), Minv, noise
     )
     assert Q.shape == (2, 4, 3, 3)
+
+
+def test_prepared_predict_and_cov_update_equal_the_plain_calls():
+    """PoseEKF.predict_prepared / update_cov (the Localizer's fast path) == predict / update."""
+    rng = np.random.default_rng(12)
+    a, b = PoseEKF(np.array([0.3, 0.2, 3.1]), P0), PoseEKF(np.array([0.3, 0.2, 3.1]), P0)
+    for _ in range(200):
+        delta, z, r = _random_step(rng)
+        z = z + a.x
+        Q = 1e-6 * np.eye(3)
+        a.predict(delta, Q)
+        b.predict_prepared(motion_jacobian(b.x, delta), Q, delta, motion_model(b.x, delta))
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.P, b.P)
+        R = np.where(np.eye(3, dtype=bool), r[:, None], 0.0)
+        assert a.update(z, r) == b.update_cov(z, R)
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.P, b.P)
+    with pytest.raises(ValueError, match="r > 0"):
+        b.update_cov(np.zeros(3), np.diag([0.0, np.inf, np.inf]))
+
+
+def test_closed_form_inverse():
+    from omni_env.localization.ekf import inv3
+
+    rng = np.random.default_rng(13)
+    A = rng.normal(size=(2, 50, 3, 3))
+    S = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(3)  # SPD, like the innovation covariance
+    Si = inv3(S)
+    np.testing.assert_allclose(Si @ S, np.broadcast_to(np.eye(3), S.shape), atol=1e-10)
+    np.testing.assert_allclose(Si, np.linalg.inv(S), rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(inv3(np.diag([2.0, 4.0, 0.5])), np.diag([0.5, 0.25, 2.0]))

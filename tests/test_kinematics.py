@@ -158,3 +158,35 @@ def _unwrapped_model(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     out = motion_model(pose, delta)
     out[2] = pose[2] + delta[2]  # the model's heading without the wrap
     return out
+
+
+def test_wrap_angle_scalar_fast_path_is_the_array_formula() -> None:
+    # floats take Python's % (fmod with the sign of the divisor, like np.mod): bit-identical
+    rng = np.random.default_rng(0)
+    k = np.arange(-20, 21) * math.pi
+    a = np.concatenate([rng.uniform(-50, 50, 5000), k, np.nextafter(k, 1), np.nextafter(k, -1),
+                        [0.0, -0.0, 1e-300, -1e-300, 1e12]])
+    ref = np.pi - np.mod(np.pi - a, 2.0 * np.pi)  # the original definition
+    np.testing.assert_array_equal(wrap_angle(a), ref)
+    for v, r in zip(a, ref):
+        for x in (float(v), np.float64(v)):
+            w = wrap_angle(x)
+            assert type(w) is float and w == r
+    assert math.isnan(wrap_angle(math.nan)) and type(wrap_angle(3)) is float
+    b = a.copy()
+    wrap_angle(b)
+    np.testing.assert_array_equal(a, b)  # the input is not modified
+
+
+def test_kernel_wrap_equals_wrap_angle_bit_for_bit() -> None:
+    from omni_env.localization import kernels
+
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    k = np.arange(-8, 9) * math.pi
+    a = np.concatenate([np.random.default_rng(1).uniform(-40, 40, 20000), k,
+                        np.nextafter(k, 10), np.nextafter(k, -10), [0.0, -0.0, 1e-300, 1e15]])
+    got = np.array([kernels._wrap(v) for v in a])
+    want = wrap_angle(a)
+    np.testing.assert_array_equal(got, want)
+    assert math.isnan(kernels._wrap(math.nan))

@@ -340,3 +340,60 @@ def test_eq12_cross_term_vs_numerical_jacobian():
     # square to the wall with equal variances: no correlation
     est = _estimate(0.3, 0.3, var=(2e-6, 2e-6))
     assert abs(est.cross[0]) < 1e-20
+
+
+@pytest.mark.parametrize("needs_angle", [True, False])
+def test_numba_kernel_equals_numpy_pairs_and_fusion(needs_angle):
+    """kernels.absolute_update (eq. 5, 9-12, 11) vs pair_estimates + fuse + fused_covariance on
+    random readings: invalid readings, corners, expectations out of range, all four walls."""
+    from omni_env.ir_sensor import distance_variance
+    from omni_env.localization import LocalizerConfig, LocalizerModel, kernels
+    from omni_env.localization.fusion import fuse, fused_covariance
+
+    robot = default_robot()
+    model = LocalizerModel.from_robot(
+        robot, LocalizerConfig(gates=PairGates(position_needs_angle=needs_angle))
+    )
+    walls = WallMap.from_rows(
+        horizontal=[(0.0, 0.0, 2.0, 1), (1.0, 0.0, 2.0, 0)],
+        vertical=[(0.0, 0.0, 1.0, 1), (2.0, 0.0, 1.0, 0)],
+    )
+    rng = np.random.default_rng(8)
+    n = 3000
+    exp = rng.uniform(0.02, 0.45, (n, 6))  # some below d_min, some above d_max
+    meas = exp + rng.normal(0, 0.01, exp.shape)
+    meas[rng.random(exp.shape) < 0.05] = np.nan
+    exp[rng.random(exp.shape) < 0.03] = np.inf
+    line = rng.integers(0, 4, (n, 6))
+    agree = rng.random((n, 3)) < 0.8
+    line[:, 1::2] = np.where(agree, line[:, 0::2], line[:, 1::2])  # pairs (0,1), (2,3), (4,5)
+    line[np.isinf(exp)] = -1
+    prior = rng.uniform([0.2, 0.2, -math.pi], [1.8, 0.8, math.pi], (n, 3))
+    # the numpy reference, as localizer.absolute_pose does it after the ray cast
+    ir = model.ir
+    in_range = (exp >= ir.d_min) & (exp <= ir.d_max)
+    var_d = distance_variance(meas, ir, include_quantization=True)
+    ref = pair_estimates(meas, var_d, np.where(in_range, exp, np.inf), line, walls,
+                         model.geometry, model.gates)
+    z, var = fuse(ref.z, ref.var, prior[:, 2])
+    cov = fused_covariance(ref.cov)
+    e = np.empty
+    out = [e((n, 3, 3)), e((n, 3, 3)), e((n, 3, 2), dtype=bool), e((n, 3), dtype=np.int64),
+           e((n, 3)), e((n, 3)), e((n, 3)), e((n, 3, 3)), e((n, 3)), e((n, 3, 3))]
+    P = np.tile(model.init_cov, (n, 1, 1))
+    kernels.absolute_update(prior, P, meas, exp, line, walls.lines[None],
+                            walls.visible_from_low[None], model.kernel_consts, False, *out)
+    pz, pvar, pacc, pline, pcross, fz, fvar, fcov = out[:8]
+    np.testing.assert_array_equal(pacc, ref.accept)
+    np.testing.assert_array_equal(pline, ref.line)
+    for got, want in ((pz, ref.z), (pvar, ref.var), (pcross, ref.cross), (fz, z), (fvar, var),
+                      (fcov, cov)):
+        assert np.array_equal(np.isnan(got), np.isnan(want))
+        assert np.array_equal(np.isinf(got), np.isinf(want))
+        ok = np.isfinite(want)
+        np.testing.assert_allclose(got[ok], want[ok], rtol=1e-12, atol=1e-18)
+    # every case occurred: both accepted, angle only (literal gates), rejected, x, y and theta
+    assert ref.accept[..., 0].any() and (~ref.accept).all(-1).any()
+    assert np.isfinite(ref.var[..., 0]).any() and np.isfinite(ref.var[..., 1]).any()
+    if not needs_angle:
+        assert (ref.accept[..., 1] & ~ref.accept[..., 0]).any()

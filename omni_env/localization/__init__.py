@@ -2,7 +2,8 @@
 
 Expected readings from the prior (eq. 6-8), absolute pose from IR pairs (eq. 9, 10, 12), fusion
 (eq. 11) and the pose EKF (eq. 14-21), for one robot (:class:`Localizer`, on filterpy) and for a
-batch (:func:`localize_step`, pure numpy). See ``docs/localization.md``.
+batch (:func:`localize_step`, fused numba kernels; :func:`localize_step_numpy` is its numpy
+reference). See ``docs/localization.md``.
 """
 
 from .ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, odometry_covariance, process_noise
@@ -16,6 +17,7 @@ from .localizer import (
     LocalizerModel,
     absolute_pose,
     localize_step,
+    localize_step_numpy,
     odometry,
 )
 from .pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
@@ -37,6 +39,7 @@ __all__ = [
     "expected_readings",
     "fuse",
     "localize_step",
+    "localize_step_numpy",
     "odometry",
     "odometry_covariance",
     "pair_estimates",

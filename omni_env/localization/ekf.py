@@ -29,6 +29,7 @@ symmetrized.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,13 @@ def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
+def _sym33(P: np.ndarray) -> np.ndarray:
+    """_sym for one (3, 3) matrix, with one temporary: (P + P^T) * 0.5 is 0.5 * (P + P^T)."""
+    S = P + P.T
+    S *= 0.5
+    return S
+
+
 def _check_state(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
@@ -144,7 +152,7 @@ def ekf_update(
     M = m[..., :, None] * eye
     R = np.where(mask[..., :, None] & mask[..., None, :], Rin, 0.0)
     S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
-    K = P @ M @ np.linalg.inv(S) @ M  # eq. 19
+    K = P @ M @ inv3(S) @ M  # eq. 19
     y = np.where(mask, z - x, 0.0)
     y[..., 2] = np.where(mask[..., 2], wrap_angle(y[..., 2]), 0.0)
     x_new = x + np.einsum("...ij,...j->...i", K, y)  # eq. 21
@@ -152,6 +160,22 @@ def ekf_update(
     IKH = eye - K @ M
     P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)  # eq. 20, Joseph
     return x_new, _sym(P_new)
+
+
+def inv3(S: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 3, 3) matrices in closed form (adjugate / determinant): one numpy pass
+    per entry instead of LAPACK's per-matrix call (10x faster on (N, 3, 3))."""
+    a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 0, 2]
+    d, e, f = S[..., 1, 0], S[..., 1, 1], S[..., 1, 2]
+    g, h, i = S[..., 2, 0], S[..., 2, 1], S[..., 2, 2]
+    c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c01 + c * c02
+    out = np.empty(S.shape)
+    out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = c00, c01, c02
+    out[..., 0, 1], out[..., 1, 1], out[..., 2, 1] = c * h - b * i, a * i - c * g, b * g - a * h
+    out[..., 0, 2], out[..., 1, 2], out[..., 2, 2] = b * f - c * e, c * d - a * f, a * e - b * d
+    out /= det[..., None, None]
+    return out
 
 
 def _as_covariance(r: np.ndarray, state_shape: tuple[int, ...]) -> np.ndarray:
@@ -169,8 +193,35 @@ def _as_covariance(r: np.ndarray, state_shape: tuple[int, ...]) -> np.ndarray:
 class _MotionFilter(ExtendedKalmanFilter):
     """filterpy's EKF with the state prediction replaced by the odometry motion model."""
 
+    _next_x: np.ndarray | None = None  # the motion model already evaluated (Localizer's kernel)
+
     def predict_x(self, u: np.ndarray = 0) -> None:  # type: ignore[override]
-        self.x = motion_model(self.x, u)  # eq. 14
+        if self._next_x is not None:
+            self.x, self._next_x = self._next_x, None  # = motion_model(x, u), computed upstream
+        else:
+            self.x = motion_model(self.x, u)  # eq. 14
+
+
+def _selection(code: int) -> tuple:
+    """For a bit mask of measured components (bit j: component j has finite variance): the
+    index array, the flat indices of R's (m x m) block and filterpy's hooks (H (m x 3), h(x), and
+    the residual with the heading row wrapped)."""
+    mask = np.array([(code >> j) & 1 for j in range(3)], dtype=bool)
+    idx = np.flatnonzero(mask)
+    H = np.eye(3)[mask]
+    theta_row = len(idx) - 1 if mask[2] else -1
+
+    def residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        y = np.asarray(a, dtype=np.float64) - b
+        if theta_row >= 0:
+            y[theta_row] = wrap_angle(y[theta_row])
+        return y
+
+    take = (3 * idx[:, None] + idx[None, :]).ravel()  # R[np.ix_(idx, idx)] as flat indices
+    return idx, take, (lambda _x: H), (lambda x: x[idx]), residual
+
+
+_SELECTIONS = [None] + [_selection(c) for c in range(1, 8)]
 
 
 class PoseEKF:
@@ -194,7 +245,7 @@ class PoseEKF:
         if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(P0)):
             raise ValueError("x0 and P0 must be finite")
         self._f.x = np.array([x0[0], x0[1], wrap_angle(x0[2])])
-        self._f.P = _sym(P0.copy())
+        self._f.P = _sym33(P0)
         self._check()
 
     @property
@@ -222,10 +273,21 @@ class PoseEKF:
         if delta.shape != (3,) or np.shape(Q) != (3, 3):
             raise ValueError(f"delta must be (3,) and Q (3, 3), got {delta.shape}, {np.shape(Q)}")
         f = self._f
-        f.F = motion_jacobian(f.x, delta)  # at the prior state, before the state moves
-        f.Q = np.asarray(Q, dtype=np.float64)
+        F = motion_jacobian(f.x, delta)  # at the prior state, before the state moves
+        self.predict_prepared(F, np.asarray(Q, dtype=np.float64), delta, None)
+
+    def predict_prepared(
+        self, F: np.ndarray, Q: np.ndarray, delta: np.ndarray, x_new: np.ndarray | None
+    ) -> None:
+        """:meth:`predict` with F (3, 3) (the motion Jacobian at the prior) and optionally the
+        predicted state ``x_new = motion_model(x, delta)`` (3,) already evaluated (the
+        localizer's kernel does both); filterpy then computes ``P = F P F^T + Q`` (eq. 18)."""
+        f = self._f
+        f.F = F
+        f.Q = Q
+        f._next_x = x_new
         f.predict(u=delta)  # x = motion_model(x, delta); P = F P F^T + Q  (eq. 18)
-        f.P = _sym(f.P)
+        f.P = _sym33(f.P)
         self._check()
 
     def update(self, z: np.ndarray, r: np.ndarray) -> bool:
@@ -235,28 +297,28 @@ class PoseEKF:
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (3,):
             raise ValueError(f"z must be (3,), got {z.shape}")
-        Rfull = _as_covariance(r, (3,))
-        var = np.diagonal(Rfull)
-        mask = np.isfinite(var)
-        if not mask.any():
+        return self.update_cov(z, _as_covariance(r, (3,)))
+
+    def update_cov(self, z: np.ndarray, R: np.ndarray) -> bool:
+        """:meth:`update` with z (3,) float64 and the full covariance R (3, 3) float64."""
+        var = R.diagonal().tolist()
+        code = math.isfinite(var[0]) | (math.isfinite(var[1]) << 1) | (math.isfinite(var[2]) << 2)
+        if code == 0:
             return False
-        if np.any(var[mask] <= 0) or not np.all(np.isfinite(z[mask])):
-            raise ValueError(f"measured components need finite z and r > 0, got z={z}, r={r}")
-        H = np.eye(3)[mask]
-        R = Rfull[np.ix_(mask, mask)]
-        theta_row = int(mask.sum()) - 1 if mask[2] else -1
-
-        def residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-            y = np.asarray(a, dtype=np.float64) - b
-            if theta_row >= 0:
-                y[theta_row] = wrap_angle(y[theta_row])
-            return y
-
+        idx, take, HJ, hx, residual = _SELECTIONS[code]
+        zl = z.tolist()
+        for j in idx.tolist():
+            if not (var[j] > 0 and math.isfinite(zl[j])):
+                raise ValueError(f"measured components need finite z and r > 0, got z={z}, "
+                                 f"r={R}")
+        m = len(idx)
+        # the shrunk z and R (all of them when every component is measured; filterpy only reads)
+        zm, Rm = (z, R) if m == 3 else (z[idx], R.take(take).reshape(m, m))
         f = self._f
         # filterpy: K = P H^T (H P H^T + R)^-1 (eq. 19), x += K residual(z, H x) (eq. 21),
         # P = (I - K H) P (I - K H)^T + K R K^T (eq. 20 in Joseph form)
-        f.update(z[mask], HJacobian=lambda _x: H, Hx=lambda x: x[mask], R=R, residual=residual)
+        f.update(zm, HJacobian=HJ, Hx=hx, R=Rm, residual=residual)
         f.x[2] = wrap_angle(f.x[2])
-        f.P = _sym(f.P)
+        f.P = _sym33(f.P)
         self._check()
         return True

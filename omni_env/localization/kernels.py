@@ -1,0 +1,447 @@
+"""Fused numba kernels of the localization pipeline (the batched hot path, also used at N = 1).
+
+Two kernels per period, one robot per loop iteration (serial; ``prange`` twins, off by default, see
+``PARALLEL_MIN_ROBOTS``):
+
+- :func:`predict_rays`: odometry (inverse of eq. 13), Q (see :mod:`.ekf`), the EKF predict
+  (eq. 14-18) and the sensor rays at the predicted pose (section IV.C).
+- then the caller casts the rays with :func:`omni_env.raycast.cast_rays` (eq. 6-8);
+- :func:`absolute_update`: var(d) (eq. 5), the pair estimates with their gates (eq. 9, 10, 12),
+  fusion (eq. 11) with the fused covariance, and optionally the EKF update (eq. 19-21, the 3 x 3
+  embedded form of :func:`.ekf.ekf_update`, closed-form inverse).
+
+They evaluate the same formulas in the same order as the numpy reference (``pairs``, ``fusion``,
+``ekf``, ``localize_step(..., backend="numpy")``), so results agree to rounding (tested to
+1e-12). Constants are packed once per :class:`~.localizer.LocalizerModel` (:class:`KernelConsts`).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..raycast import use_parallel
+from ..wallmap import VERTICAL
+
+try:  # numba is a project dependency; the numpy reference runs without it
+    import numba as _numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    _numba = None
+    HAVE_NUMBA = False
+
+__all__ = [
+    "HAVE_NUMBA",
+    "PARALLEL_MIN_ROBOTS",
+    "KernelConsts",
+    "absolute_ser",
+    "absolute_update",
+    "predict_rays",
+    "predict_ser",
+]
+
+# At or above this many robots the kernels run their prange twins (results are identical). On the
+# shared 2-core machine, with another job on one core, the parallel twins made the whole vector
+# env at N = 4096 about 30% slower (83k vs 110-124k env-steps/s), so by default they are off for
+# every practical N; on an idle machine lower it (e.g. to 2048). raycast's switch
+# (set_numba_parallel / OMNI_NAV_NUMBA_PARALLEL=0) turns them off as well.
+PARALLEL_MIN_ROBOTS = 1 << 20
+
+# indices into KernelConsts.par
+_P_ANGLE, _P_POS, _P_NEEDS_ANGLE, _P_QUANT, _P_CROSS, _P_VERTICAL = range(6)
+
+
+@dataclass(frozen=True, eq=False)
+class KernelConsts:
+    """A model's constants packed for the kernels (built once per LocalizerModel).
+
+    ``odo``: (5,) metres_per_count, count^2/12, slip, q_xy^2, q_theta^2; ``inv_wheel``: (3, 3);
+    ``mounts``: (n, 3); ``sens``: (7, n) k1, k2, var_k, var_d, quantization variance, d_min,
+    d_max; ``pidx``: (2, n_pairs) sensor indices; ``geo``: (6, n_pairs) axis, Ls, l_1, l_2, c_e,
+    c_w; ``par``: (6,) gate angle, gate position, position_needs_angle, quantization_in_r,
+    cross_terms, the VERTICAL code."""
+
+    odo: np.ndarray
+    inv_wheel: np.ndarray
+    mounts: np.ndarray
+    sens: np.ndarray
+    pidx: np.ndarray
+    geo: np.ndarray
+    par: np.ndarray
+
+    @classmethod
+    def from_model(cls, model) -> KernelConsts:  # model: LocalizerModel (no import cycle)
+        nz, ir, g, gt = model.noise, model.ir, model.geometry, model.gates
+        q = ir.count_volts
+        qvar = np.broadcast_to(q * q / (12.0 * ir.samples), q.shape)  # ir_sensor's formula
+        c = np.ascontiguousarray
+        return cls(
+            odo=np.array([model.metres_per_count, nz.count**2 / 12.0, nz.slip, nz.q_xy**2,
+                          nz.q_theta**2]),
+            inv_wheel=c(model.inv_wheel_matrix, dtype=np.float64),
+            mounts=c(model.mounts, dtype=np.float64),
+            sens=c(np.stack([ir.k1, ir.k2, ir.var_k, ir.var_d, qvar, ir.d_min, ir.d_max]),
+                   dtype=np.float64),
+            pidx=c(np.stack([g.first, g.second]), dtype=np.int64),
+            geo=c(np.stack([g.axis, g.half_spacing, g.along_first, g.along_second,
+                            g.centre_along, g.centre_lateral]), dtype=np.float64),
+            par=np.array([gt.angle, gt.position, float(gt.position_needs_angle),
+                          float(model.quantization_in_r), float(model.cross_terms),
+                          float(VERTICAL)]),
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# kernel bodies (plain Python, compiled by numba below)
+
+_prange = _numba.prange if HAVE_NUMBA else range
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a):
+    """kinematics.wrap_angle to (-pi, pi], bit for bit: ``pi - ((pi - a) mod 2 pi)`` with
+    Python's float mod (fmod, plus 2 pi when the signs differ), skipping fmod where its result is
+    known exactly: x itself on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and
+    x + 2 pi on (-2 pi, 0) (the same addition Python's mod makes)."""
+    x = _PI - a
+    if x >= 0.0 and x < _TWO_PI:
+        return _PI - x
+    if x >= _TWO_PI and x < 2.0 * _TWO_PI:
+        return _PI - (x - _TWO_PI)
+    if x < 0.0 and x > -_TWO_PI:
+        return _PI - (x + _TWO_PI)
+    return _PI - x % _TWO_PI
+
+
+def _mm(A, B):
+    """A @ B for 3 x 3 matrices held as row-major 9-tuples (stack values, no allocation)."""
+    return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+            A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+            A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+            A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+            A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+            A[6] * B[2] + A[7] * B[5] + A[8] * B[8])
+
+
+def _mmt(A, B):
+    """A @ B^T for row-major 9-tuples."""
+    return (A[0] * B[0] + A[1] * B[1] + A[2] * B[2], A[0] * B[3] + A[1] * B[4] + A[2] * B[5],
+            A[0] * B[6] + A[1] * B[7] + A[2] * B[8],
+            A[3] * B[0] + A[4] * B[1] + A[5] * B[2], A[3] * B[3] + A[4] * B[4] + A[5] * B[5],
+            A[3] * B[6] + A[4] * B[7] + A[5] * B[8],
+            A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5],
+            A[6] * B[6] + A[7] * B[7] + A[8] * B[8])
+
+
+def _add(A, B):
+    return (A[0] + B[0], A[1] + B[1], A[2] + B[2], A[3] + B[3], A[4] + B[4], A[5] + B[5],
+            A[6] + B[6], A[7] + B[7], A[8] + B[8])
+
+
+def _sym(A):
+    """0.5 (A + A^T)."""
+    return (0.5 * (A[0] + A[0]), 0.5 * (A[1] + A[3]), 0.5 * (A[2] + A[6]),
+            0.5 * (A[3] + A[1]), 0.5 * (A[4] + A[4]), 0.5 * (A[5] + A[7]),
+            0.5 * (A[6] + A[2]), 0.5 * (A[7] + A[5]), 0.5 * (A[8] + A[8]))
+
+
+def _load(M, i):
+    return (M[i, 0, 0], M[i, 0, 1], M[i, 0, 2], M[i, 1, 0], M[i, 1, 1], M[i, 1, 2],
+            M[i, 2, 0], M[i, 2, 1], M[i, 2, 2])
+
+
+def _store(M, i, A):
+    M[i, 0, 0], M[i, 0, 1], M[i, 0, 2] = A[0], A[1], A[2]
+    M[i, 1, 0], M[i, 1, 1], M[i, 1, 2] = A[3], A[4], A[5]
+    M[i, 2, 0], M[i, 2, 1], M[i, 2, 2] = A[6], A[7], A[8]
+
+
+def _inv3(S):
+    """Closed-form inverse (adjugate / determinant) of a 3 x 3 row-major 9-tuple."""
+    c00 = S[4] * S[8] - S[5] * S[7]
+    c01 = S[5] * S[6] - S[3] * S[8]
+    c02 = S[3] * S[7] - S[4] * S[6]
+    det = S[0] * c00 + S[1] * c01 + S[2] * c02
+    return (c00 / det, (S[2] * S[7] - S[1] * S[8]) / det, (S[1] * S[5] - S[2] * S[4]) / det,
+            c01 / det, (S[0] * S[8] - S[2] * S[6]) / det, (S[2] * S[3] - S[0] * S[5]) / det,
+            c02 / det, (S[1] * S[6] - S[0] * S[7]) / det, (S[0] * S[4] - S[1] * S[3]) / det)
+
+
+def _odo_cov(M, w0, w1, w2):
+    """Minv diag(w) Minv^T as ekf.odometry_covariance: sum_j M[a, j] w_j M[b, j]."""
+    return (M[0, 0] * w0 * M[0, 0] + M[0, 1] * w1 * M[0, 1] + M[0, 2] * w2 * M[0, 2],
+            M[0, 0] * w0 * M[1, 0] + M[0, 1] * w1 * M[1, 1] + M[0, 2] * w2 * M[1, 2],
+            M[0, 0] * w0 * M[2, 0] + M[0, 1] * w1 * M[2, 1] + M[0, 2] * w2 * M[2, 2],
+            M[1, 0] * w0 * M[0, 0] + M[1, 1] * w1 * M[0, 1] + M[1, 2] * w2 * M[0, 2],
+            M[1, 0] * w0 * M[1, 0] + M[1, 1] * w1 * M[1, 1] + M[1, 2] * w2 * M[1, 2],
+            M[1, 0] * w0 * M[2, 0] + M[1, 1] * w1 * M[2, 1] + M[1, 2] * w2 * M[2, 2],
+            M[2, 0] * w0 * M[0, 0] + M[2, 1] * w1 * M[0, 1] + M[2, 2] * w2 * M[0, 2],
+            M[2, 0] * w0 * M[1, 0] + M[2, 1] * w1 * M[1, 1] + M[2, 2] * w2 * M[1, 2],
+            M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
+
+
+def _predict_impl(x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
+                  origins, angles):
+    n = x.shape[0]
+    ns = mounts.shape[0]
+    store_f = F_out.shape[0] == n
+    mpc, c0, slip, qxy2, qth2 = odo[0], odo[1], odo[2], odo[3], odo[4]
+    for i in _prange(n):
+        t0, t1, t2 = enc[i, 0] * mpc, enc[i, 1] * mpc, enc[i, 2] * mpc  # rim travel [m]
+        d0 = t0 * Minv[0, 0] + t1 * Minv[0, 1] + t2 * Minv[0, 2]  # inverse of eq. 13
+        d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
+        d2 = t0 * Minv[2, 0] + t1 * Minv[2, 1] + t2 * Minv[2, 2]
+        delta_out[i, 0], delta_out[i, 1], delta_out[i, 2] = d0, d1, d2
+        th = x[i, 2]
+        mid = th + 0.5 * d2
+        c, s = math.cos(mid), math.sin(mid)
+        ex = -s * d0 - c * d1  # d x / d theta (the world displacement turned by 90 deg)
+        ey = c * d0 - s * d1
+        # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
+        C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
+        G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
+        Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
+        Q = _sym(Q)
+        _store(Q_out, i, Q)
+        # eq. 14: motion model; eq. 15-18: P = F P F^T + Q with the true Jacobian F
+        xn = x[i, 0] + c * d0 - s * d1
+        yn = x[i, 1] + s * d0 + c * d1
+        tn = _wrap(th + d2)
+        x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
+        F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
+        if store_f:
+            _store(F_out, i, F)
+        _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
+        # section IV.C: the sensors in the world frame at the predicted pose
+        cn, sn = math.cos(tn), math.sin(tn)
+        for k in range(ns):
+            origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
+            origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
+            angles[i, k] = tn + mounts[k, 2]
+
+
+def _var_d(d, sens, k, use_q):
+    """Eq. 5 at the measured distance d [m] (ir_sensor.distance_variance); inf if invalid."""
+    if not math.isfinite(d):
+        return np.inf
+    vv = sens[3, k] * d + sens[2, k]
+    if use_q:
+        vv = vv + sens[4, k]
+    m = -sens[1, k] / (d * sens[1, k] + sens[0, k]) ** 2  # eq. 4
+    return vv / m**2
+
+
+def _exp_gated(e, sens, k):
+    """An expectation outside [d_min, d_max] counts as none (inf)."""
+    return e if (e >= sens[5, k]) and (e <= sens[6, k]) else np.inf
+
+
+def _wsum(pvar, i, c):
+    """Eq. 11's total weight sum_i 1/var_i of component c over the pairs (inf var: weight 0)."""
+    ws = 0.0
+    for p in range(pvar.shape[1]):
+        v = pvar[i, p, c]
+        if math.isfinite(v):
+            ws += 1.0 / v
+    return ws
+
+
+def _absolute_impl(x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
+                   pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
+    n = x.shape[0]
+    npair = pidx.shape[1]
+    g_last = wl.shape[0] - 1  # 0: one map for all robots, else one map per robot
+    g_angle, g_pos = par[_P_ANGLE], par[_P_POS]
+    needs_angle = par[_P_NEEDS_ANGLE] != 0.0
+    use_q = par[_P_QUANT] != 0.0
+    cross_terms = par[_P_CROSS] != 0.0
+    vertical_code = par[_P_VERTICAL]
+    bad = 0
+    for i in _prange(n):
+        gi = min(np.int64(i), g_last)
+        ref = x[i, 2]
+        for p in range(npair):
+            a, b = pidx[0, p], pidx[1, p]
+            d1, d2 = ir[i, a], ir[i, b]
+            v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
+            e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
+            l1, l2 = eline[i, a], eline[i, b]
+            same = (l1 == l2) and (l1 >= 0)
+            valid = (same and math.isfinite(d1) and math.isfinite(d2) and math.isfinite(v1)
+                     and math.isfinite(v2) and math.isfinite(e1) and math.isfinite(e2))
+            acc_a = False
+            acc_p = False
+            if valid:
+                err = max(abs(d1 - e1), abs(d2 - e2))
+                acc_a = err <= g_angle
+                acc_p = err <= g_pos
+                if needs_angle:
+                    acc_p = acc_p and acc_a  # eq. 10 uses eq. 9's angle
+            pline[i, p] = l1 if same else -1
+            pacc[i, p, 0] = acc_a
+            pacc[i, p, 1] = acc_p
+            pz[i, p, 0] = pz[i, p, 1] = pz[i, p, 2] = np.nan
+            pvar[i, p, 0] = pvar[i, p, 1] = pvar[i, p, 2] = np.inf
+            pcross[i, p] = 0.0
+            if not (acc_a or acc_p):
+                continue
+            # the wall's normal (pairs.wall_normal)
+            vertical = wl[gi, l1, 0] == vertical_code
+            s = 1.0 if wvis[gi, l1] else -1.0
+            if vertical:
+                psi = 0.0 if s > 0 else np.pi
+            else:
+                psi = (0.5 if s > 0 else -0.5) * np.pi
+            c_wall = wl[gi, l1, 1]
+            hs, ce, cl = geo[1, p], geo[4, p], geo[5, p]
+            d1p, d2p = d1 + geo[2, p], d2 + geo[3, p]
+            beta = math.atan((d1p - d2p) / (2.0 * hs))  # eq. 9
+            mean = 0.5 * (d1p + d2p)
+            cb, sb = math.cos(beta), math.sin(beta)
+            q = c_wall - s * ((mean + ce) * cb - cl * sb)  # eq. 10
+            db1 = cb**2 / (2.0 * hs)
+            db2 = -db1
+            dq_dbeta = -s * (-(mean + ce) * sb - cl * cb)
+            dq1 = -s * 0.5 * cb + dq_dbeta * db1
+            dq2 = -s * 0.5 * cb + dq_dbeta * db2
+            if acc_p:
+                cq = 0 if vertical else 1
+                pz[i, p, cq] = q
+                pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
+            if acc_a:
+                pz[i, p, 2] = _wrap(psi - geo[0, p] + beta)
+                pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
+            if acc_p and acc_a:
+                pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
+        # eq. 11: inverse-variance weights, angles as residuals around the prior heading
+        for c in range(3):
+            ws = 0.0
+            ms = 0.0
+            for p in range(npair):
+                v = pvar[i, p, c]
+                if not v > 0:
+                    bad += 1
+                if math.isfinite(v):
+                    wgt = 1.0 / v
+                    r = pz[i, p, c] if c < 2 else _wrap(pz[i, p, 2] - ref)
+                    ws += wgt
+                    ms += wgt * r
+            if ws > 0:
+                mn = ms / ws
+                fz[i, c] = mn if c < 2 else _wrap(ref + mn)
+                fvar[i, c] = 1.0 / ws
+            else:
+                fz[i, c] = np.nan
+                fvar[i, c] = np.inf
+        R = (fvar[i, 0], 0.0, 0.0, 0.0, fvar[i, 1], 0.0, 0.0, 0.0, fvar[i, 2])
+        w2 = _wsum(pvar, i, 2)
+        if cross_terms and w2 > 0:  # fusion.fused_covariance: sum_i (w_ia/W_a)(w_ib/W_b) C_i,ab
+            cx = 0.0
+            cy = 0.0
+            w0 = _wsum(pvar, i, 0)
+            w1 = _wsum(pvar, i, 1)
+            for p in range(npair):
+                vt = pvar[i, p, 2]
+                if math.isfinite(vt):
+                    if w0 > 0 and math.isfinite(pvar[i, p, 0]):
+                        cx += ((1.0 / pvar[i, p, 0]) / w0) * ((1.0 / vt) / w2) * pcross[i, p]
+                    if w1 > 0 and math.isfinite(pvar[i, p, 1]):
+                        cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
+            R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
+        _store(fcov, i, R)
+        if do_update:
+            _update_one(x, P, i, fz, R, x_out, P_out)
+    return bad
+
+
+def _update_one(x, P, i, z, Rin, x_out, P_out):
+    """Eq. 19-21 for robot i as ekf.ekf_update: S~ = M (P + R) M + (I - M), K = P M S~^-1 M
+    (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized."""
+    m0 = 1.0 if math.isfinite(Rin[0]) else 0.0
+    m1 = 1.0 if math.isfinite(Rin[4]) else 0.0
+    m2 = 1.0 if math.isfinite(Rin[8]) else 0.0
+    M = (m0, 0.0, 0.0, 0.0, m1, 0.0, 0.0, 0.0, m2)
+    R = (Rin[0] * m0 if m0 > 0 else 0.0, Rin[1] if m0 * m1 > 0 else 0.0,
+         Rin[2] if m0 * m2 > 0 else 0.0, Rin[3] if m1 * m0 > 0 else 0.0,
+         Rin[4] if m1 > 0 else 0.0, Rin[5] if m1 * m2 > 0 else 0.0,
+         Rin[6] if m2 * m0 > 0 else 0.0, Rin[7] if m2 * m1 > 0 else 0.0,
+         Rin[8] if m2 > 0 else 0.0)
+    Pi = _load(P, i)
+    IM = (1.0 - m0, 0.0, 0.0, 0.0, 1.0 - m1, 0.0, 0.0, 0.0, 1.0 - m2)
+    S = _add(_mm(_mm(M, _add(Pi, R)), M), IM)  # eq. 19 (H P H^T + R, embedded)
+    K = _mm(_mm(_mm(Pi, M), _inv3(S)), M)  # eq. 19
+    y0 = z[i, 0] - x[i, 0] if m0 > 0 else 0.0
+    y1 = z[i, 1] - x[i, 1] if m1 > 0 else 0.0
+    y2 = _wrap(z[i, 2] - x[i, 2]) if m2 > 0 else 0.0
+    x_out[i, 0] = x[i, 0] + (K[0] * y0 + K[1] * y1 + K[2] * y2)  # eq. 21
+    x_out[i, 1] = x[i, 1] + (K[3] * y0 + K[4] * y1 + K[5] * y2)
+    x_out[i, 2] = _wrap(x[i, 2] + (K[6] * y0 + K[7] * y1 + K[8] * y2))
+    A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(_mm(K, M)))  # I - K M
+    Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
+    _store(P_out, i, _sym(Pn))
+
+
+def _neg(A):
+    return (-A[0], -A[1], -A[2], -A[3], -A[4], -A[5], -A[6], -A[7], -A[8])
+
+
+def _twins(impl):
+    """(serial, parallel) njit twins with separate on-disk caches (numba names the cache file
+    after the function, so the parallel one is compiled from a renamed copy)."""
+    copy = types.FunctionType(impl.__code__.replace(co_name=impl.__name__ + "_par"),
+                              impl.__globals__, impl.__name__ + "_par", impl.__defaults__,
+                              impl.__closure__)
+    copy.__qualname__ = impl.__qualname__ + "_par"
+    return (_numba.njit(cache=True, error_model="numpy")(impl),
+            _numba.njit(cache=True, parallel=True, error_model="numpy")(copy))
+
+
+if HAVE_NUMBA:
+    for _f in (_wrap, _mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
+               _wsum, _update_one, _neg):
+        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
+    del _f
+    _predict_ser, _predict_par = _twins(_predict_impl)
+    _absolute_ser, _absolute_par = _twins(_absolute_impl)
+else:  # pragma: no cover - the numpy reference path is used instead
+    _predict_ser = _predict_par = _absolute_ser = _absolute_par = None
+# the serial kernels, called directly at N = 1 (Localizer): arguments as in predict_rays /
+# absolute_update with the KernelConsts fields spelled out; absolute_ser returns the count of
+# non-positive variances
+predict_ser, absolute_ser = _predict_ser, _absolute_ser
+
+
+def _parallel(n: int) -> bool:
+    return n >= PARALLEL_MIN_ROBOTS and use_parallel(n, PARALLEL_MIN_ROBOTS)
+
+
+def predict_rays(x, P, enc, k: KernelConsts, x_out, P_out, delta_out, Q_out, F_out, origins,
+                 angles) -> None:
+    """Odometry, Q and the EKF predict (eq. 13-18) for robots (N,), then the sensor rays at the
+    predicted pose, into the given (C-contiguous float64) outputs: x_out (N, 3), P_out, Q_out
+    (N, 3, 3), delta_out (N, 3) [m, m, rad], F_out (N, 3, 3) or (0, 3, 3) to skip it,
+    origins (N, n, 2) [m], angles (N, n) [rad]. ``enc`` (N, 3) float64 [counts]."""
+    kern = _predict_par if _parallel(x.shape[0]) else _predict_ser
+    kern(x, P, enc, k.odo, k.inv_wheel, k.mounts, x_out, P_out, delta_out, Q_out, F_out,
+         origins, angles)
+
+
+def absolute_update(x, P, ir, expected, line, wall_lines, wall_vis, k: KernelConsts,
+                    do_update: bool, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
+                    P_out) -> None:
+    """Eq. 5, 9-12 and 11 (and with ``do_update`` eq. 19-21) for robots (N,) at the prior x
+    (N, 3) [m, m, rad], P (N, 3, 3), readings ir (N, n) [m], expected (N, n) [m] and line (N, n)
+    from the ray cast; wall_lines (B, L, 4) and wall_vis (B, L) (B = 1: one map for all, else
+    B = N). Outputs as in :class:`.pairs.PairEstimates` and :class:`.localizer.AbsoluteFix`."""
+    kern = _absolute_par if _parallel(x.shape[0]) else _absolute_ser
+    bad = kern(x, P, ir, expected, line, wall_lines, wall_vis, k.sens, k.pidx, k.geo, k.par,
+               do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out)
+    if bad:
+        raise ValueError(
+            "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
+        )
