@@ -11,18 +11,18 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "wheel_matrix_robot",
-    "wheel_speeds_robot",
-    "body_velocity_robot",
-    "wheel_speeds",
     "body_velocity",
-    "robot_to_world",
-    "world_to_robot",
+    "body_velocity_robot",
     "clip_wheels",
-    "wrap_angle",
-    "motion_model",
     "motion_jacobian",
     "motion_jacobian_delta",
+    "motion_model",
+    "robot_to_world",
+    "wheel_matrix_robot",
+    "wheel_speeds",
+    "wheel_speeds_robot",
+    "world_to_robot",
+    "wrap_angle",
 ]
 
 

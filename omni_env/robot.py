@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["WheelParams", "IRParams", "RobotParams", "default_sensors", "default_robot"]
+__all__ = ["IRParams", "RobotParams", "WheelParams", "default_robot", "default_sensors"]
 
 
 @dataclass(frozen=True)

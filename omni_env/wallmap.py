@@ -70,7 +70,7 @@ class WallMap:
     @classmethod
     def from_rows(
         cls, horizontal: np.ndarray | list = (), vertical: np.ndarray | list = ()
-    ) -> "WallMap":
+    ) -> WallMap:
         """Build from section IV.B rows: horizontal ``(y, xmin, xmax, VFB2T)``, vertical
         ``(x, ymin, ymax, VFL2R)``."""
         h = np.asarray(horizontal, dtype=np.float64).reshape(-1, 4)

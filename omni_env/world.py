@@ -109,7 +109,7 @@ class World:
 
     def with_task(
         self, start: np.ndarray | None = None, route: np.ndarray | None = None
-    ) -> "World":
+    ) -> World:
         """A copy with another start pose and/or route."""
         return World(
             self.name,
