@@ -36,6 +36,7 @@ Randomness: everything is drawn from ``self.np_random``; each reset spawns two c
 from __future__ import annotations
 
 import dataclasses
+import math
 import weakref
 from pathlib import Path
 from typing import Any, ClassVar
@@ -51,11 +52,11 @@ from .robot import RobotParams, default_robot
 from .task import (
     TERMS,
     TaskParams,
-    advance_route,
+    advance_route_one,
+    clip_scalar,
     current_waypoint,
-    reward_terms,
+    reward_terms_one,
     route_fraction,
-    terminated,
 )
 from .world import World
 
@@ -221,6 +222,8 @@ class OmniNavEnv(gym.Env):
             self._robot_override or default_robot()
         )
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
+        self._d_max_t = tuple(self._d_max.tolist())  # for the scalar observation
+        self._max_speed = float(self.robot.wheels.max_speed)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.observation_space = (
             obs_lib.vector_space(self._d_max)
@@ -236,6 +239,8 @@ class OmniNavEnv(gym.Env):
         self._estimate_pose = np.zeros(3)
         self._estimate_cov = np.eye(3)
         self.route = np.zeros((0, 2))
+        self._route_src: np.ndarray | None = None  # the array _route_pts was made from
+        self._route_pts: list[list[float]] = []  # self.route as floats (the scalar step)
         self.waypoint_index = 0
         self._true_pose = np.zeros(3)
         self._trail_true: list[np.ndarray] = []
@@ -306,32 +311,37 @@ class OmniNavEnv(gym.Env):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._frame is None:
             raise RuntimeError("call reset() before step()")
-        refs = action_to_wheels(check_action(action), self.action_mode, self.robot)
+        refs = self._action_refs(action)
         frame = self.plant.step(refs)
         est = self.localizer.update(frame)
         self._set_estimate(est, None)
         self._last_estimate, self._last_refs = est, refs
-        prev_xy = self._true_pose[:2]
+        px, py = self._true_pose[0], self._true_pose[1]
         self._true_pose = self._truth(frame, self._estimate_pose)
         self._frame = frame
-        index, reached, progress = advance_route(
-            prev_xy, self._true_pose[:2], self.route, len(self.route), self.waypoint_index,
-            self.task.waypoint_tolerance,
+        # the scalar twins of advance_route / reward_terms / terminated (tested equal)
+        route = self._route_points()
+        index, reached, progress = advance_route_one(
+            float(px), float(py), float(self._true_pose[0]), float(self._true_pose[1]), route,
+            int(self.waypoint_index), self.task.waypoint_tolerance,
         )
-        self.waypoint_index = int(index)
+        self.waypoint_index = index
         obs = self._observation(frame)
-        terms, reward = reward_terms(progress, reached, frame.collision, self.task,
-                                     self._ir_true())
-        done = terminated(self.waypoint_index, len(self.route), frame.collision, self.task)
-        terms = {k: float(v) for k, v in terms.items()}
+        ir_true = self._ir_true()
+        collision = bool(frame.collision)
+        terms, reward = reward_terms_one(
+            progress, reached, collision, self.task,
+            ir_true.tolist() if self.task.w_near != 0.0 else None,
+        )
+        done = index >= len(route) or (self.task.terminate_on_collision and collision)
         self._trail_true.append(self._true_pose.copy())
         self._trail_est.append(self._estimate_pose.copy())
         if len(self._trail_true) > _TRAIL_MAX:
             del self._trail_true[0], self._trail_est[0]
-        info = self._info(frame, terms)
+        info = self._info(frame, terms, ir_true)
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), bool(done), False, info
+        return obs, reward, bool(done), False, info
 
     # -- what the last step saw (for recorders and diagnostics; read-only) -----------------------
     @property
@@ -352,6 +362,28 @@ class OmniNavEnv(gym.Env):
         return None if refs is None else np.array(refs, dtype=np.float64)
 
     # -- pieces of a step ----------------------------------------------------------------------
+    def _action_refs(self, action: Any) -> np.ndarray:
+        """``action_to_wheels(check_action(action), ...)`` with plain floats in wheels mode."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got action={action!r}")
+        a0, a1, a2 = a.tolist()
+        if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)):
+            raise ValueError(f"action must be finite (no NaN or inf), got action={action!r}")
+        c0, c1, c2 = (clip_scalar(a0, -1.0, 1.0), clip_scalar(a1, -1.0, 1.0),
+                      clip_scalar(a2, -1.0, 1.0))
+        if self.action_mode == "wheels":
+            ms = self._max_speed
+            return np.array([c0 * ms, c1 * ms, c2 * ms])
+        return action_to_wheels(np.array([c0, c1, c2]), self.action_mode, self.robot)
+
+    def _route_points(self) -> list[list[float]]:
+        """``self.route`` as a list of [x, y] floats (rebuilt when the route array changes)."""
+        if self._route_src is not self.route:
+            self._route_pts = np.asarray(self.route, dtype=np.float64).reshape(-1, 2).tolist()
+            self._route_src = self.route
+        return self._route_pts
+
     def _set_estimate(self, est: Any, fallback_pose: np.ndarray | None) -> None:
         if est is None:  # a localizer whose reset returns nothing: start from the given pose
             self._estimate_pose = np.array(fallback_pose, dtype=np.float64)
@@ -368,24 +400,36 @@ class OmniNavEnv(gym.Env):
         return np.array(frame.true_pose, dtype=np.float64).reshape(3)
 
     def _observation(self, frame: Any) -> Any:
-        n = len(self.route)
-        target = current_waypoint(self.route, n, self.waypoint_index)
-        obs = obs_lib.build_observation(
-            self._estimate_pose, self._estimate_cov, frame.ir, self._d_max, target,
-            route_fraction(n, self.waypoint_index),
-        )
+        route = self._route_points()
+        n = len(route)
+        ir = np.asarray(frame.ir, dtype=np.float64)
+        if ir.shape == (len(self._d_max_t),):  # the scalar twin of build_observation
+            cov = self._estimate_cov.reshape(9).tolist()
+            obs = obs_lib.build_observation_one(
+                self._estimate_pose.tolist(), (cov[0], cov[4], cov[8]), ir.tolist(),
+                self._d_max_t, route[min(self.waypoint_index, n - 1)], self.waypoint_index / n,
+            )
+        else:  # let the batched builder raise (or broadcast) as it always did
+            obs = obs_lib.build_observation(
+                self._estimate_pose, self._estimate_cov, frame.ir, self._d_max,
+                current_waypoint(self.route, n, self.waypoint_index),
+                route_fraction(n, self.waypoint_index),
+            )
         return obs if self.obs_mode == "vector" else obs_lib.to_dict(obs)
 
     def _ir_true(self) -> np.ndarray:
         ir = getattr(self.plant, "ir_true", None)
         return np.full(6, np.nan) if ir is None else np.array(ir, dtype=np.float64)
 
-    def _info(self, frame: Any, terms: dict[str, float]) -> dict[str, Any]:
+    def _info(
+        self, frame: Any, terms: dict[str, float], ir_true: np.ndarray | None = None
+    ) -> dict[str, Any]:
+        """The info dict (fresh arrays); ``ir_true``: a fresh ``_ir_true()`` already made."""
         return {
             "true_pose": self._true_pose.copy(),
             "pose_estimate": self._estimate_pose.copy(),
             "pose_cov": self._estimate_cov.copy(),
-            "ir_true": self._ir_true(),
+            "ir_true": self._ir_true() if ir_true is None else ir_true,
             "ir_measured": _invalid_as_inf(frame.ir),
             "waypoint_index": int(self.waypoint_index),
             "route": self.route.copy(),

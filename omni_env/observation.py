@@ -19,16 +19,21 @@ index   Dict key [slot]        meaning                                          
 
 Values are clipped to the bounds, which a working filter never reaches (they are there so that the
 observation stays inside its space even if an estimate diverges). When the route is done the "next"
-waypoint is the last one. All builders work on one robot or a batch (leading dimensions broadcast).
+waypoint is the last one. All builders work on one robot or a batch (leading dimensions broadcast);
+``build_observation_one`` is the single env's scalar twin (plain floats, the same float operations:
+tests/test_env_fast_paths.py checks it equal to ``build_observation``).
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
+
+from .task import clip_scalar
 
 __all__ = [
     "FIELDS",
@@ -36,6 +41,7 @@ __all__ = [
     "POSE_BOUND",
     "Field",
     "build_observation",
+    "build_observation_one",
     "dict_space",
     "observation_bounds",
     "to_dict",
@@ -142,13 +148,55 @@ def build_observation(
     out[..., 3] = s
     var = np.diagonal(cov, axis1=-2, axis2=-1)
     out[..., 4:7] = np.sqrt(np.maximum(var, 0.0))
-    d_max = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (6,))
+    d_max = np.asarray(d_max, dtype=np.float64)
+    if d_max.shape != (6,):
+        d_max = np.broadcast_to(d_max, (6,))
     out[..., 7:13] = np.where(np.isfinite(ir), np.minimum(ir, d_max), d_max)
     dx, dy = wp[..., 0] - x, wp[..., 1] - y
     out[..., 13] = c * dx + s * dy  # world -> robot frame (x forward, y left)
     out[..., 14] = -s * dx + c * dy
     out[..., 15] = np.hypot(dx, dy)
     out[..., 16] = route_fraction
-    low, high = _bounds(tuple(d_max))
+    low, high = _bounds(tuple(d_max.tolist()))
     np.clip(out, low, high, out=out)
     return out.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=16)
+def _bounds_floats(d: tuple[float, ...]) -> tuple[tuple[float, float], ...]:
+    """((low, high), ...) per entry as Python floats (the float32 bounds, exactly)."""
+    low, high = _bounds(d)
+    return tuple(zip(low.tolist(), high.tolist()))
+
+
+def build_observation_one(
+    pose: tuple[float, float, float] | list[float],
+    var: tuple[float, float, float] | list[float],
+    ir_measured: list[float],
+    d_max: tuple[float, ...],
+    waypoint: tuple[float, float],
+    route_fraction: float,
+) -> np.ndarray:
+    """``build_observation`` for one robot from plain floats: a fresh (17,) float32 array.
+
+    Args:
+        pose: EKF (x, y, theta) [m, m, rad], world frame.
+        var: the diagonal of the EKF covariance (var x, var y, var theta).
+        ir_measured: the six measured IR distances [m]; NaN = invalid reading.
+        d_max: per-sensor maximum range [m] (a tuple of six floats).
+        waypoint: next waypoint (x, y), world frame [m].
+        route_fraction: fraction of the route done, in [0, 1].
+    """
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = waypoint[0] - x, waypoint[1] - y
+    std = [math.sqrt(clip_scalar(v, 0.0, math.inf)) for v in var]  # np.maximum: NaN stays
+    vals = [x, y, c, s, *std]
+    vals += [clip_scalar(r, -math.inf, d) if math.isfinite(r) else d
+             for r, d in zip(ir_measured, d_max)]
+    vals += [c * dx + s * dy, -s * dx + c * dy, float(np.hypot(dx, dy)), float(route_fraction)]
+    return np.array(  # np.clip's values (NaN stays NaN), inline: a call per entry costs more
+        [lo if v < lo else hi if v > hi else v  # noqa: FURB136
+         for v, (lo, hi) in zip(vals, _bounds_floats(d_max))],
+        dtype=np.float32,
+    )

@@ -27,10 +27,14 @@ waypoint per step at most). The episode terminates when the last waypoint is rea
 collision when ``terminate_on_collision``; truncation by the step limit is the TimeLimit wrapper's
 (or the vector env's) job. All functions are batched: leading dimensions of the arrays broadcast;
 routes of a batch are padded to a common length with ``count`` giving each one's real length.
+The ``*_one`` functions are the single env's scalar twins (plain floats, the same float operations
+in the same order: tests/test_env_fast_paths.py checks them equal to the batched ones).
+A term whose weight is 0 is not computed; it is reported as 0.0.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,8 +43,11 @@ __all__ = [
     "TERMS",
     "TaskParams",
     "advance_route",
+    "advance_route_one",
+    "clip_scalar",
     "current_waypoint",
     "reward_terms",
+    "reward_terms_one",
     "route_fraction",
     "terminated",
 ]
@@ -91,6 +98,8 @@ def current_waypoint(route: np.ndarray, count: np.ndarray, index: np.ndarray) ->
     if route.ndim == 2:  # one route
         return route[int(i)].copy()
     lead = route.shape[:-2]
+    if len(lead) == 1:  # the vector env's (N, M, 2): the same gather without np.indices
+        return route[np.arange(lead[0]), i if i.shape == lead else np.broadcast_to(i, lead)]
     return route[(*np.indices(lead, sparse=True), np.broadcast_to(i, lead))]
 
 
@@ -159,17 +168,81 @@ def reward_terms(
     """
     progress = np.asarray(progress, dtype=np.float64)
     shape = np.shape(progress)
-    raw = {
-        "progress": progress,
-        "waypoint": np.asarray(reached, dtype=np.float64),
-        "collision": np.asarray(collision, dtype=np.float64),
-        "time": np.ones(shape),
-        "near": np.broadcast_to(near_wall(ir_true, params.near_distance), shape),
-    }
     w = params.weights
-    terms = {k: w[k] * raw[k] for k in TERMS}
+    terms: dict[str, np.ndarray] = {}
+    for k in TERMS:  # a term of weight 0 is not computed: zeros
+        if k == "progress":
+            raw = progress
+        elif k == "waypoint":
+            raw = reached if w[k] == 0.0 else np.asarray(reached, dtype=np.float64)
+        elif k == "collision":
+            raw = collision if w[k] == 0.0 else np.asarray(collision, dtype=np.float64)
+        elif k == "time":
+            raw = progress if w[k] == 0.0 else np.ones(shape)
+        else:
+            raw = progress if w[k] == 0.0 else np.broadcast_to(
+                near_wall(ir_true, params.near_distance), shape)
+        terms[k] = np.zeros(np.shape(raw)) if w[k] == 0.0 else w[k] * raw
     reward = sum(terms[k] for k in TERMS)
     return terms, reward
+
+
+def clip_scalar(v: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float (NaN stays NaN, ``v`` itself when inside); the ``min`` / ``max``
+    builtins take several times longer."""
+    if v < lo:
+        return lo
+    if v > hi:
+        return hi
+    return v
+
+
+def advance_route_one(
+    prev_x: float, prev_y: float, x: float, y: float, route: list[tuple[float, float]] | np.ndarray,
+    index: int, tolerance: float,
+) -> tuple[int, bool, float]:
+    """``advance_route`` for one robot with plain floats: ``(new_index, reached, progress [m])``.
+
+    ``route`` is the (n, 2) route (all of it real); ``index`` the next waypoint's index (n when
+    done). The distances are ``np.hypot`` as in the batched function (``math.hypot`` rounds
+    differently in the last bit)."""
+    n = len(route)
+    if index >= n:  # done: nothing to seek, no progress
+        return index, False, 0.0
+    tx, ty = route[index]
+    d_prev = float(np.hypot(tx - prev_x, ty - prev_y))
+    d_now = float(np.hypot(tx - x, ty - y))
+    reached = d_now <= tolerance
+    return index + int(reached), reached, d_prev - d_now
+
+
+def reward_terms_one(
+    progress: float, reached: bool, collision: bool, params: TaskParams,
+    ir_true: list[float] | None = None,
+) -> tuple[dict[str, float], float]:
+    """``reward_terms`` for one robot with plain floats: (name -> weighted value, reward).
+
+    ``ir_true`` (n,) exact beam distances [m] as floats (NaN = unknown), for ``near`` only."""
+    w_near = params.w_near
+    near = 0.0
+    if w_near != 0.0 and ir_true is not None:
+        nearest = math.inf
+        for d in ir_true:
+            if d < nearest:  # noqa: PLR1730 (NaN never compares: skipped, as near_wall's)
+                nearest = d
+        dn = params.near_distance
+        near = w_near * clip_scalar((dn - nearest) / dn, 0.0, 1.0)
+    terms = {
+        "progress": params.w_progress * progress if params.w_progress != 0.0 else 0.0,
+        "waypoint": params.w_waypoint * float(reached) if params.w_waypoint != 0.0 else 0.0,
+        "collision": params.w_collision * float(collision) if params.w_collision != 0.0 else 0.0,
+        "time": params.w_time * 1.0 if params.w_time != 0.0 else 0.0,
+        "near": near,
+    }
+    reward = 0
+    for k in TERMS:  # the batched sum's order
+        reward = reward + terms[k]
+    return terms, float(reward)
 
 
 def terminated(

@@ -138,6 +138,7 @@ class OmniNavVectorEnv(VectorEnv):
         self.params = PlantParams.from_robot(self.robot)
         self.model = LocalizerModel.from_robot(self.robot)
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
+        self._d_max_t = tuple(self._d_max.tolist())
         self._obs_low, self._obs_high = obs_lib.observation_bounds(self._d_max)
 
         self.single_action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
@@ -163,6 +164,7 @@ class OmniNavVectorEnv(VectorEnv):
         self._ir_true = np.full((n, ns), np.inf)
         self._collision = np.zeros(n, dtype=bool)
         self._autoreset = np.zeros(n, dtype=bool)
+        self._all = np.ones(n, dtype=bool)  # the info masks are copies of this
         self._env_rngs: list[np.random.Generator] = []
         self._sensor_rng: np.random.Generator | None = None
         self._slip_rng: np.random.Generator | None = None
@@ -295,11 +297,14 @@ class OmniNavVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite (no NaN or inf); env(s) {bad.tolist()} "
                              f"got action {a[bad[0]].tolist()}")
-        refs = action_to_wheels(np.clip(a, -1.0, 1.0), self.action_mode, self.robot)
+        if self.action_mode == "wheels":  # action_to_wheels' product, without its checks
+            refs = np.clip(a, -1.0, 1.0) * self.robot.wheels.max_speed
+        else:
+            refs = action_to_wheels(np.clip(a, -1.0, 1.0), self.action_mode, self.robot)
         prev_xy = self.state.pose[:, :2].copy()
         out = plant_step_batch(
             self.state, refs, self.walls, self.params,
@@ -361,6 +366,13 @@ class OmniNavVectorEnv(VectorEnv):
     # -- outputs ------------------------------------------------------------------------------
     def _observation(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Observations (k, 17) of envs ``rows`` (default all)."""
+        if self.num_envs == 1:  # the single env's scalar twin (tested equal), as (1, 17)
+            c, i = int(self.count[0]), int(self.index[0])
+            cov = self.P[0].reshape(9).tolist()
+            return obs_lib.build_observation_one(
+                self.x[0].tolist(), (cov[0], cov[4], cov[8]), self._ir[0].tolist(),
+                self._d_max_t, self.route[0, min(i, c - 1)].tolist(), i / c,
+            )[None]
         count, index = self.count[rows], self.index[rows]
         target = current_waypoint(self.route[rows], count, index)
         return obs_lib.build_observation(
@@ -384,11 +396,12 @@ class OmniNavVectorEnv(VectorEnv):
             "collision": self._collision.copy(),
             "reward_terms": {k: np.array(v, dtype=np.float64) for k, v in terms.items()},
         }
-        info["_reward_terms"] = np.ones(n, dtype=bool)
+        every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
+        info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
         for k in TERMS:
-            info["reward_terms"]["_" + k] = np.ones(n, dtype=bool)
+            info["reward_terms"]["_" + k] = every.copy()
         for k in _INFO_KEYS:
-            info["_" + k] = np.ones(n, dtype=bool)
+            info["_" + k] = every.copy()
         return info
 
     # -- rendering ----------------------------------------------------------------------------

@@ -2,12 +2,16 @@
 
 Measures, on the paper's maze with uniformly random actions (episodes reset when they end):
 
-- the raw ``OmniNavEnv`` (and, alone, its two stages: the simulator's step and the localizer's
-  update) and the ``gym.make`` env (with Gymnasium's default wrappers);
+- the raw ``OmniNavEnv`` and the ``gym.make`` env (with Gymnasium's default wrappers);
+- where the raw env's step goes, timed inside a running env (random actions, real frames):
+  ``SimPlant.step``, ``Localizer.update``, the resets, and the env's own code (the rest);
 - the native vector env at each N of ``--sizes`` (env-steps/s = N * steps/s), and at the
   largest N with the sensor noise and slip off (no random draws: the ceiling of the pipeline);
-- the components at the largest N: ray cast (N x 6 beams), the IR sensor model (ADC sums with
-  noise, then distances), pair estimates + fusion (from expected readings), EKF predict + update;
+- the components at the largest N, the functions the vector env calls: ``plant_step_batch``
+  (the fused simulator kernel), ``localize_step`` (the two localizer kernels around a ray cast)
+  and the ray cast alone (``sensor_rays`` + ``cast_rays``, N x 6 beams); and, timed inside the
+  running vector env, its ``plant_step_batch``, its ``localize_step`` and its own code (task,
+  observation, info, resets: vector step minus plant minus localizer);
 - peak memory: tracemalloc's peak while building and stepping the vector env at the largest N,
   and the process's peak resident set size;
 - with ``--peers``: Gymnasium-Robotics ``PointMaze_UMaze-v3`` (if installed), and the ratios.
@@ -26,7 +30,8 @@ import resource
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -85,6 +90,8 @@ def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
             if term or trunc:
                 env.reset()
 
+    for _ in range(8):  # warm-up: 512 steps (first calls, caches)
+        step()
     rate, _ = _rate(step, seconds)
     return 64 * rate
 
@@ -104,31 +111,95 @@ def _vector_rate(venv: Any, seconds: float, seed: int) -> float:
     return n * rate
 
 
+@contextmanager
+def _timed(owner: Any, name: str, spent: dict[str, float], key: str) -> Iterator[None]:
+    """Within the block, ``owner.name`` (a class's method or a module's function) adds its wall
+    time [s] to ``spent[key]`` (about 0.3 us of timer overhead per call)."""
+    orig = getattr(owner, name)
+    clock = time.perf_counter
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        t0 = clock()
+        try:
+            return orig(*args, **kwargs)
+        finally:
+            spent[key] += clock() - t0
+
+    setattr(owner, name, timed)
+    try:
+        yield
+    finally:
+        setattr(owner, name, orig)
+
+
 def _single_breakdown(env: Any, seconds: float, seed: int) -> dict[str, float]:
-    """Calls/s of the two stages of one raw-env step: ``plant.step`` and ``localizer.update``."""
-    env.reset(seed=seed)
-    refs = np.full(3, 0.05)
-    frame = env.plant.step(refs)
-    return {
-        "plant.step (SimPlant, N=1)": _rate(lambda: env.plant.step(refs), seconds)[0],
-        "localizer.update (filterpy EKF)": _rate(lambda: env.localizer.update(frame),
-                                                 seconds)[0],
-    }
+    """Microseconds per step of a raw env running random actions (as ``_single_env_rate``):
+    the whole step, its ``SimPlant.step`` and ``Localizer.update`` calls, the resets (per step),
+    and the env's own code (the rest), each timed inside the running env."""
+    from omni_env.localization import Localizer
+    from omni_env.sim_plant import SimPlant
+
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1, 1, (4096, 3)).astype(np.float32)
+    spent = dict.fromkeys(("plant", "localizer", "reset"), 0.0)
+    clock = time.perf_counter
+    with _timed(SimPlant, "step", spent, "plant"), _timed(Localizer, "update", spent,
+                                                           "localizer"):
+        env.reset(seed=seed)
+        for k in range(64):  # warm-up
+            env.step(actions[k])
+        env.reset(seed=seed)
+        spent.update(dict.fromkeys(spent, 0.0))
+        steps, t0 = 0, clock()
+        while True:
+            for _ in range(64):
+                _, _, term, trunc, _ = env.step(actions[steps % 4096])
+                steps += 1
+                if term or trunc:
+                    t1 = clock()
+                    env.reset()
+                    spent["reset"] += clock() - t1
+            total = clock() - t0
+            if total >= seconds:
+                break
+    us = {k: v / steps * 1e6 for k, v in spent.items()}
+    us["step"] = total / steps * 1e6
+    us["env"] = us["step"] - us["plant"] - us["localizer"] - us["reset"]
+    return us
+
+
+def _vector_breakdown(venv: Any, seconds: float, seed: int) -> dict[str, float]:
+    """Milliseconds per step of the running vector env (random actions): the whole step, its
+    ``plant_step_batch`` and ``localize_step`` calls, and its own code (the rest: actions, task,
+    observation, info and the resets of finished envs)."""
+    from omni_env import vector_env
+
+    spent = dict.fromkeys(("plant", "localizer"), 0.0)
+    with ExitStack() as stack:
+        stack.enter_context(_timed(vector_env, "plant_step_batch", spent, "plant"))
+        stack.enter_context(_timed(vector_env, "localize_step", spent, "localizer"))
+        n = venv.num_envs
+        actions = np.random.default_rng(seed).uniform(-1, 1, (8, n, 3)).astype(np.float32)
+        venv.reset(seed=seed)
+        venv.step(actions[0])
+        spent.update(dict.fromkeys(spent, 0.0))
+        steps, t0 = 0, time.perf_counter()
+        while True:
+            venv.step(actions[steps % 8])
+            steps += 1
+            total = time.perf_counter() - t0
+            if total >= seconds and steps >= 3:
+                break
+    ms = {k: v / steps * 1e3 for k, v in spent.items()}
+    ms["step"] = total / steps * 1e3
+    ms["env"] = ms["step"] - ms["plant"] - ms["localizer"]
+    return ms
 
 
 def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, float]:
-    """Robot-steps/s of each batched component at N robots (one call = N robots, one period)."""
-    from omni_env.ir_sensor import adc_sums, adc_to_distance, distance_variance
-    from omni_env.localization import (
-        LocalizerModel,
-        ekf_predict,
-        ekf_update,
-        expected_readings,
-        fuse,
-        odometry,
-        pair_estimates,
-        process_noise,
-    )
+    """Robot-steps/s of the batched functions the vector env calls, at N robots (one call = N
+    robots, one period), on inputs from a plant step at poses near the start."""
+    from omni_env.localization import LocalizerModel, localize_step
     from omni_env.raycast import cast_rays, sensor_rays
     from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows
 
@@ -139,48 +210,29 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     walls = world.walls
     # poses near the start with a little spread, all inside the free space of the maze
     pose = np.tile(world.start, (n, 1)) + rng.normal(0, [0.02, 0.02, 0.05], (n, 3))
-    origins, angles = sensor_rays(pose, params.mounts)
-    d_true, _ = cast_rays(origins, angles, walls)
-    sums = adc_sums(d_true, params.ir, rng)
-    ir = adc_to_distance(sums, params.ir)
-    var_d = distance_variance(ir, params.ir, include_quantization=True)
     state = PlantState.zeros(n, params.n_sensors)
     reset_rows(state, slice(None), pose, walls, params)
     refs = rng.uniform(-0.3, 0.3, (n, 3))
-    enc = rng.integers(-30, 30, (n, 3))
+    out = plant_step_batch(state, refs, walls, params, slip_rng=rng, sensor_rng=rng)
     x = pose.copy()
     P = np.tile(model.init_cov, (n, 1, 1))
-    z = pose + rng.normal(0, 0.01, (n, 3))
-    r = np.full((n, 3), 1e-4)
+    sign = [1.0]
+
+    def plant() -> None:  # back and forth: the robots stay near their poses
+        sign[0] = -sign[0]
+        plant_step_batch(state, sign[0] * refs, walls, params, slip_rng=rng, sensor_rng=rng)
+
+    def localizer() -> None:
+        localize_step(x, P, out.encoders, out.ir, walls, model)
 
     def raycast() -> None:
-        o, a = sensor_rays(pose, params.mounts)
+        o, a = sensor_rays(state.pose, params.mounts)
         cast_rays(o, a, walls)
 
-    def sensor() -> None:
-        adc_to_distance(adc_sums(d_true, params.ir, rng), params.ir)
-
-    def pairs() -> None:
-        exp, ln = expected_readings(pose, model.mounts, walls)
-        est = pair_estimates(ir, var_d, exp, ln, walls, model.geometry, model.gates)
-        fuse(est.z, est.var, pose[:, 2])
-
-    def ekf() -> None:
-        delta, travel = odometry(enc, model)
-        Q = process_noise(x, delta, travel, model.inv_wheel_matrix, model.noise)
-        xp, Pp = ekf_predict(x, P, delta, Q)
-        ekf_update(xp, Pp, z, r)
-
-    def plant() -> None:
-        plant_step_batch(state, refs, walls, params, slip_rng=None, sensor_rng=rng)
-        reset_rows(state, slice(None), pose, walls, params)
-
-    out = {}
-    for name, fn in (("ray cast", raycast), ("sensor model", sensor),
-                     ("pair estimates + fusion", pairs), ("EKF predict + update", ekf),
-                     ("plant step (all physics)", plant)):
-        out[name] = n * _rate(fn, seconds)[0]
-    return out
+    rows = (("plant_step_batch (sensor noise + slip)", plant),
+            ("localize_step", localizer),
+            ("ray cast (sensor_rays + cast_rays)", raycast))
+    return {name: n * _rate(fn, seconds)[0] for name, fn in rows}
 
 
 def _vector_memory(env_id: str, n: int, kwargs: dict[str, Any], seed: int) -> float:
@@ -274,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     with tqdm(total=len(jobs), desc="benchmark", file=sys.stderr, leave=False) as bar:
         raw = OmniNavEnv(**kwargs)
         fig["raw env"] = _single_env_rate(raw, args.seconds, args.seed)
-        fig["raw env stages"] = _single_breakdown(raw, args.seconds, args.seed)
+        fig["raw env us per step"] = _single_breakdown(raw, args.seconds, args.seed)
         bar.update()
         fig["gym.make env"] = _single_env_rate(gym.make(env_id, **kwargs), args.seconds,
                                                args.seed)
@@ -283,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         for n in args.sizes:
             venv = gym.make_vec(env_id, num_envs=n, **kwargs)
             fig["vector"][n] = _vector_rate(venv, args.seconds, args.seed)
+            if n == n_big:
+                fig["vector ms per step"] = _vector_breakdown(venv, args.seconds, args.seed)
             venv.close()
             bar.update()
         venv = gym.make_vec(env_id, num_envs=n_big, sensor_noise=False, slip=False, **kwargs)
@@ -306,15 +360,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"world: {world_path.name}, random actions, {args.seconds:g} s per figure")
     print(f"{'what':<34}{'steps/s':>14}")
     print(f"{'raw OmniNavEnv':<34}{fig['raw env']:>14,.0f}")
-    for name, rate in fig["raw env stages"].items():
-        print(f"  {name:<32}{rate:>14,.0f}")
+    us = fig["raw env us per step"]
+    print(f"  raw env step, timed inside it: {us['step']:.1f} us = SimPlant.step "
+          f"{us['plant']:.1f} + Localizer.update {us['localizer']:.1f} + resets "
+          f"{us['reset']:.1f} + the env's own code {us['env']:.1f}")
     print(f"{'gym.make env':<34}{fig['gym.make env']:>14,.0f}")
     for n, rate in fig["vector"].items():
         print(f"{f'vector env N={n} (env-steps/s)':<34}{rate:>14,.0f}")
     print(f"{f'vector env N={n_big}, noise off':<34}{fig['vector noise off']:>14,.0f}")
     print(f"components at N={n_big} (robot-steps/s):")
     for name, rate in fig["components"].items():
-        print(f"  {name:<32}{rate:>14,.0f}")
+        print(f"  {name:<38}{rate:>14,.0f}")
+    ms = fig["vector ms per step"]
+    print(f"  {'the vector env own code (in situ)':<38}{n_big / ms['env'] * 1e3:>14,.0f}")
+    print(f"  vector env N={n_big} step, timed inside it: {ms['step']:.2f} ms = plant_step_batch "
+          f"{ms['plant']:.2f} + localize_step {ms['localizer']:.2f} + its own code "
+          f"{ms['env']:.2f} (task, observation, info, resets)")
     print(f"{f'peak memory, vector env N={n_big}':<34}{fig['tracemalloc peak MB']:>11.1f} MB"
           " (tracemalloc)")
     print(f"{'peak RSS of this process':<34}{fig['max RSS MB']:>11.1f} MB")
