@@ -192,25 +192,32 @@ def distance_variance(
 
 
 def adc_sums(
-    d_true: np.ndarray, model: IRModel, rng: np.random.Generator | None
+    d_true: np.ndarray,
+    model: IRModel,
+    rng: np.random.Generator | None,
+    *,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """The robot's ADC sums (..., n) int64 for true distances (..., n) [m] (eq. 1 chain).
 
     Each of ``samples`` samples: voltage + N(0, samples * var_v) noise (so the average has the
     paper's var_v), ``round(v / Vref * 255)`` clipped to [0, 255]; the samples are summed.
-    ``rng=None``: noise-free (every sample equals the quantized voltage).
+    The noise is one ``rng.standard_normal(d.shape + (max samples,))`` draw, or ``normals`` of
+    that shape when given (the simulator's counter-based normals; then ``rng`` must be None).
+    ``rng=None`` and no ``normals``: noise-free (every sample equals the quantized voltage).
     """
     d = np.asarray(d_true, dtype=np.float64)
     if d.shape[-1:] != (model.n,):
         raise ValueError(f"adc_sums: last dimension must be the {model.n} sensors, got {d.shape}")
     v = voltage(d, model)
     scale = model.adc_max / model.vref  # counts per volt
-    if rng is None:
+    s_max = int(model.samples.max())
+    x = _noise(rng, normals, d.shape + (s_max,), "adc_sums")
+    if x is None:
         counts = np.clip(np.rint(v * scale), 0, model.adc_max)
         return (counts * model.samples).astype(np.int64)
-    s_max = int(model.samples.max())
     std = np.sqrt(model.samples * voltage_variance(np.where(np.isfinite(d), d, 0.0), model))
-    x = rng.standard_normal(d.shape + (s_max,))  # in place from here: one big temporary
+    # in place from here: one big temporary
     x *= (std * scale)[..., None]
     x += (v * scale)[..., None]
     np.rint(x, out=x)
@@ -221,7 +228,11 @@ def adc_sums(
 
 
 def adc_sums_fast(
-    d_true: np.ndarray, model: IRModel, rng: np.random.Generator | None
+    d_true: np.ndarray,
+    model: IRModel,
+    rng: np.random.Generator | None,
+    *,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """A moment-matched approximation of :func:`adc_sums` with one normal per reading.
 
@@ -229,24 +240,39 @@ def adc_sums_fast(
     (sigma_s = per-sample noise in counts, the quantizer dithered by it); here the sum is
     ``rint(n v / q + sqrt(n sigma_s^2 + (n - 1) / 12) z)`` clipped to [0, n * 255] (the final
     rounding adds the last 1/12). Valid while sigma_s >= about 1 count (1.8-2.5 counts with the
-    defaults); 10 times fewer random numbers, for big vector envs. ``rng=None``: identical to
-    :func:`adc_sums`. Consumes ``rng`` differently from :func:`adc_sums`.
+    defaults); 10 times fewer random numbers, for big vector envs. ``normals`` (shape of d)
+    replace the ``rng.standard_normal(d.shape)`` draw. ``rng=None`` and no ``normals``:
+    identical to :func:`adc_sums`. Consumes ``rng`` differently from :func:`adc_sums`.
     """
-    if rng is None:
-        return adc_sums(d_true, model, None)
     d = np.asarray(d_true, dtype=np.float64)
     if d.shape[-1:] != (model.n,):
         raise ValueError(f"adc_sums_fast: last dimension must be the {model.n} sensors, got "
                          f"{d.shape}")
+    x = _noise(rng, normals, d.shape, "adc_sums_fast")
+    if x is None:
+        return adc_sums(d, model, None)
     scale = model.adc_max / model.vref  # counts per volt
     n = model.samples
     var_s = n * voltage_variance(np.where(np.isfinite(d), d, 0.0), model) * scale**2
-    x = rng.standard_normal(d.shape)
     x *= np.sqrt(n * var_s + (n - 1) / 12.0)
     x += n * scale * voltage(d, model)
     np.rint(x, out=x)
     np.clip(x, 0, n * model.adc_max, out=x)
     return x.astype(np.int64)
+
+
+def _noise(
+    rng: np.random.Generator | None, normals: np.ndarray | None, shape: tuple[int, ...], who: str
+) -> np.ndarray | None:
+    """A fresh float64 array of standard normals of ``shape`` (drawn or copied), None: no noise."""
+    if normals is None:
+        return None if rng is None else rng.standard_normal(shape)
+    if rng is not None:
+        raise ValueError(f"{who}: pass rng or normals, not both")
+    normals = np.asarray(normals, dtype=np.float64)
+    if normals.shape != shape:
+        raise ValueError(f"{who}: normals must have shape {shape}, got {normals.shape}")
+    return normals.copy()
 
 
 def sums_to_voltage(sums: np.ndarray, model: IRModel) -> np.ndarray:

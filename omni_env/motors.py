@@ -61,18 +61,31 @@ def motor_step(
 
 
 def slip_factors(
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
     shape: tuple[int, ...],
     slip_std: float,
     out: np.ndarray | None = None,
+    *,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """Multiplicative ground-slip factors ``1 + slip_std * N(0, 1)`` of the given shape.
 
     ``out``: a float64 C-contiguous array of that shape to fill (one Generator call either way;
-    the same stream gives the same factors with or without it).
+    the same stream gives the same factors with or without it). ``normals``: standard normals
+    of that shape to use instead of drawing (the simulator's counter-based normals); ``rng`` is
+    then ignored and may be None.
     """
     if slip_std < 0.0:
         raise ValueError(f"slip_std must be >= 0, got {slip_std}")
+    if normals is not None:
+        z = np.asarray(normals, dtype=np.float64)
+        if z.shape != tuple(shape):
+            raise ValueError(f"normals must have shape {tuple(shape)}, got {z.shape}")
+        f = np.multiply(z, slip_std, out=out)
+        f += 1.0
+        return f
+    if rng is None:
+        raise ValueError("slip_factors needs an rng or normals")
     if out is None:
         f = rng.standard_normal(shape)
     else:

@@ -33,20 +33,24 @@ Batched core (for the vector env)
   and ``reset_rows`` use the same kernel without the motion. ``backend="numpy"`` is the
   reference path (``advance_motion``, ``raycast.cast_rays``, ``ir_sensor.adc_sums``); the two
   are tested equal, noise included (tests/test_sim_plant.py).
-- Random numbers per period: first the slip factors, one ``(loop_steps, N, 3)`` draw from
-  ``slip_rng`` (only when slip is on), then the ADC noise, one ``(N, n, samples)`` draw from
-  ``sensor_rng`` (``(N, n, 1)`` with ``fast_adc``), both by one Generator call into a reused
-  buffer. These are the draws ``ir_sensor.adc_sums`` / ``adc_sums_fast`` make, in the same
-  order, so both backends (and the code before the fused kernel) give the same frames for the
-  same streams.
+- Random numbers per period: one 64-bit key per stream (``draw_key``: one ``rng.integers``
+  call), first from ``slip_rng`` (only when slip is on), then from ``sensor_rng``; every normal
+  of the period is then a pure function of (key, stream, index): :func:`counter_normals`
+  (splitmix64 hash of the counter, Marsaglia-Tsang ziggurat), which the fused kernel computes in
+  place (no noise buffers, no Generator call in the hot path; results independent of the thread
+  count). The ADC noise of robot r, sensor j, sample k is normal (r n + j) S + k of
+  ``STREAM_ADC`` (S = samples, 1 with ``fast_adc``); the slip factor of tick k, wheel j is
+  ``1 + slip_std z`` with z normal (r loop_steps + k) 3 + j of ``STREAM_SLIP``. The numpy path
+  passes the same normals to ``motors.slip_factors`` / ``ir_sensor.adc_sums`` (``normals=``),
+  so both backends give the same frames for the same streams.
 
 One period, per robot (``loop_steps`` = period / loop_dt = 4 speed-loop ticks of 10 ms):
 
 1. ``motors.motor_step``: lag, acceleration limit, saturation (per wheel, the reference is not
    rescaled: that is the controller's ``kinematics.clip_wheels``).
 2. Rim travel of the tick ``speed * loop_dt``: what the encoders count.
-3. Ground travel = rim travel * slip factor (``1 + slip_std N(0, 1)`` per wheel and tick, from
-   ``slip_rng``): slip makes the ground motion deviate from what the encoders report.
+3. Ground travel = rim travel * slip factor (``1 + slip_std N(0, 1)`` per wheel and tick, keyed
+   from ``slip_rng``): slip makes the ground motion deviate from what the encoders report.
 4. Robot-frame displacement by the inverse of eq. 13, integrated with the midpoint heading
    (``kinematics.motion_model``) in ``pose_substeps`` substeps per tick.
 5. Collisions: the robot is a circle of ``body_radius``; each substep's translation is swept
@@ -59,7 +63,7 @@ One period, per robot (``loop_steps`` = period / loop_dt = 4 speed-loop ticks of
 
 After the ticks: encoder increments (``motors.encoder_counts``, remainder carried), ``seq += 1``,
 ``t = seq * period``, then the IR: exact distances by ``raycast.cast_rays`` from the true pose,
-ADC sums by ``ir_sensor.adc_sums`` (noise from ``sensor_rng``), distances by
+ADC sums by ``ir_sensor.adc_sums`` (noise keyed from ``sensor_rng``), distances by
 ``ir_sensor.adc_to_distance``.
 With ``ir_latency`` the reading is of the previous frame's distances (the GP2D120 needs ~38 ms per
 measurement, about one period).
@@ -73,6 +77,7 @@ streams from ``rng`` (sensor noise, slip): the same seed gives the same frames. 
 
 from __future__ import annotations
 
+import math
 import threading
 import weakref
 from dataclasses import dataclass
@@ -103,11 +108,15 @@ from .wallmap import WallMap
 from .world import World
 
 __all__ = [
+    "STREAM_ADC",
+    "STREAM_SLIP",
     "PlantOutput",
     "PlantParams",
     "PlantState",
     "SimPlant",
     "advance_motion",
+    "counter_normals",
+    "draw_key",
     "move_robots",
     "plant_step_batch",
     "reset_rows",
@@ -243,8 +252,9 @@ def sense(
     """IR readings at poses (N, 3): (exact distances, ADC sums, distances) each (N, n).
 
     ``true_dist`` replaces the ray cast (used for the delayed reading); rng None = noise-free.
-    The noise is one ``(N, n, samples)`` draw (``(N, n)`` with ``fast_adc``) as
-    ``ir_sensor.adc_sums``; the numba backend runs cast and ADC chain in one fused kernel.
+    The noise: one key from ``rng``, then ``counter_normals(key, (N, n, samples), STREAM_ADC)``
+    (``(N, n)`` with ``fast_adc``) into ``ir_sensor.adc_sums``; the numba backend computes the
+    same normals inside the fused kernel that casts and runs the ADC chain.
     """
     if _resolve_backend(backend) == "numba":
         pose = np.ascontiguousarray(pose, dtype=np.float64)
@@ -262,7 +272,11 @@ def sense(
                          do_motion=False, do_cast=true_dist is None)
         return d, out.ir_adc, out.ir
     d = _true_distances(pose, walls, params, "numpy") if true_dist is None else true_dist
-    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, rng)
+    z = None
+    if rng is not None:  # the kernel's normals: (N, n, samples), (N, n) with fast_adc
+        shape = d.shape if params.fast_adc else d.shape + (int(params.ir.samples.max()),)
+        z = counter_normals(draw_key(rng), shape, STREAM_ADC)
+    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, None, normals=z)
     return d, sums, adc_to_distance(sums, params.ir)
 
 
@@ -490,14 +504,189 @@ def _motion_impl(pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, d
         collision[r] = hit
 
 
+# --- counter-based normals (ADC and slip noise, generated inside the kernel) -----------------
+# Normal number f of a stream (f = flat C-order index into the period's (N, n, S) ADC noise or
+# (N, loop_steps, 3) slip noise, S = the largest sample count, 1 with fast_adc) is a pure
+# function of (key, stream, f): no state is carried from one number to the next, so the values
+# do not depend on the thread count or on the order the robots run in. The key is one
+# ``rng.integers`` draw per period and stream (``draw_key``).
+#
+# Uniform bits: h(c) = mix(key ^ mix((c + 1) * GAMMA)) on the 64-bit counter c = stream << 58 |
+# f << 6 | s (s = 0, 1, ... the draws one normal uses), mix = splitmix64's finalizer (a
+# bijection of uint64 with full avalanche). Hashing the counter before the key enters keeps two
+# keys from giving shifted copies of one sequence (as key + c * GAMMA would).
+# Normal: Marsaglia & Tsang's ziggurat (J. Stat. Softw. 5(8), 2000; 128 layers, exact by
+# rejection): layer iz = h & 127, signed value hz = h >> 8 (56 bits, arithmetic shift); return
+# hz * w[iz] when |hz| < k[iz] (98.8 % of draws, integer compare and one multiply), else the
+# wedge test or the tail beyond r = 3.44 with further draws s = 1, 2, ...
+
+STREAM_ADC = 0  # counter stream of the ADC sample noise
+STREAM_SLIP = 1  # counter stream of the wheel-slip noise
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)  # splitmix64 increment (golden ratio)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)  # splitmix64 finalizer multipliers (Stafford mix 13)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_U53 = 2.0 ** -53
+_ZIG_R = 3.442619855899  # start of the ziggurat's tail
+_ZIG_V = 9.91256303526217e-3  # area of each of the 128 layers
+
+
+def _zig_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ziggurat tables (Marsaglia & Tsang's zigset, with 2^55 in place of 2^31): k (int64
+    thresholds on |hz|), w (hz -> x scale), f (exp(-x^2 / 2) at the layer edges)."""
+    m1 = 2.0 ** 55
+    k = np.zeros(128, dtype=np.int64)
+    w = np.zeros(128)
+    f = np.zeros(128)
+    dn = tn = _ZIG_R
+    q = _ZIG_V / math.exp(-0.5 * dn * dn)
+    k[0] = int(dn / q * m1)
+    w[0] = q / m1
+    w[127] = dn / m1
+    f[0] = 1.0
+    f[127] = math.exp(-0.5 * dn * dn)
+    for i in range(126, 0, -1):
+        dn = math.sqrt(-2.0 * math.log(_ZIG_V / dn + math.exp(-0.5 * dn * dn)))
+        k[i + 1] = int(dn / tn * m1)
+        tn = dn
+        f[i] = math.exp(-0.5 * dn * dn)
+        w[i] = dn / m1
+    for a in (k, w, f):
+        a.setflags(write=False)
+    return k, w, f
+
+
+_ZIG_K, _ZIG_W, _ZIG_F = _zig_tables()
+
+
+def _mix_impl(z):  # pragma: no cover - numba twin of _mix_np (uint64 in, uint64 out)
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+def _bits_impl(key, c):  # pragma: no cover - numba twin of _bits_np
+    return _mix(key ^ _mix((c + np.uint64(1)) * _GAMMA))
+
+
+def _normal_impl(key, stream, f):  # pragma: no cover
+    # numba twin of counter_normals: normal number f of the stream (int) under key (uint64)
+    base = (np.uint64(stream) << np.uint64(58)) | (np.uint64(f) << np.uint64(6))
+    s = np.uint64(0)
+    h = _bits(key, base)
+    while True:
+        iz = np.int64(h & np.uint64(127))
+        hz = np.int64(h) >> np.int64(8)
+        x = hz * _ZIG_W[iz]
+        if abs(hz) < _ZIG_K[iz]:
+            return x
+        if iz == 0:  # the tail beyond r
+            while True:
+                s += np.uint64(1)
+                u1 = (np.float64(_bits(key, base | s) >> np.uint64(11)) + 1.0) * _U53
+                s += np.uint64(1)
+                u2 = (np.float64(_bits(key, base | s) >> np.uint64(11)) + 1.0) * _U53
+                xt = -np.log(u1) / _ZIG_R
+                y = -np.log(u2)
+                if y + y >= xt * xt:
+                    return _ZIG_R + xt if hz > 0 else -_ZIG_R - xt
+        s += np.uint64(1)
+        u = np.float64(_bits(key, base | s) >> np.uint64(11)) * _U53
+        if _ZIG_F[iz] + u * (_ZIG_F[iz - 1] - _ZIG_F[iz]) < np.exp(-0.5 * x * x):
+            return x
+        s += np.uint64(1)
+        h = _bits(key, base | s)
+
+
+def _mix_np(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finalizer on a uint64 array (wrapping arithmetic)."""
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+def _bits_np(key: np.uint64, c: np.ndarray) -> np.ndarray:
+    """The 64 uniform bits of counters c (uint64 array)."""
+    return _mix_np(key ^ _mix_np((c + np.uint64(1)) * _GAMMA))
+
+
+def draw_key(rng: np.random.Generator) -> np.uint64:
+    """One period's 64-bit noise key from ``rng`` (one ``rng.integers`` call)."""
+    return rng.integers(0, 2**64, dtype=np.uint64)
+
+
+def counter_normals(key: int | np.uint64, shape: tuple[int, ...], stream: int) -> np.ndarray:
+    """Standard normals of ``shape`` from the counter-based generator (numpy reference).
+
+    Element f (flat C-order index) is a function of (key, stream, f) only; the fused kernel
+    computes the same numbers in place (see the comment above ``_zig_tables``). Vectorized: the
+    ziggurat's rare slow cases are redone on the shrinking set of pending elements.
+    """
+    if not 0 <= stream < 64:
+        raise ValueError(f"stream must be in [0, 64), got {stream}")
+    key = np.uint64(key)
+    size = math.prod(shape)
+    if size >= 2**52:
+        raise ValueError(f"too many normals for the counter: {size}")
+    z = np.empty(size)
+    pend = np.arange(size)
+    base = (np.uint64(stream) << np.uint64(58)) | (pend.astype(np.uint64) << np.uint64(6))
+    s = np.zeros(size, dtype=np.uint64)
+    h = _bits_np(key, base)
+    while pend.size:
+        iz = (h & np.uint64(127)).astype(np.intp)
+        hz = h.view(np.int64) >> np.int64(8)
+        x = hz * _ZIG_W[iz]
+        fast = np.abs(hz) < _ZIG_K[iz]
+        z[pend[fast]] = x[fast]
+        tail = ~fast & (iz == 0)
+        if tail.any():
+            z[pend[tail]] = _tail_np(key, base[tail], s[tail], hz[tail] > 0)
+        wedge = ~fast & (iz != 0)
+        pend, base, s, iz, x = pend[wedge], base[wedge], s[wedge] + np.uint64(1), iz[wedge], \
+            x[wedge]
+        u = (_bits_np(key, base | s) >> np.uint64(11)).astype(np.float64) * _U53
+        ok = _ZIG_F[iz] + u * (_ZIG_F[iz - 1] - _ZIG_F[iz]) < np.exp(-0.5 * x * x)
+        z[pend[ok]] = x[ok]
+        pend, base, s = pend[~ok], base[~ok], s[~ok] + np.uint64(1)
+        h = _bits_np(key, base | s)
+    return z.reshape(shape)
+
+
+def _tail_np(key: np.uint64, base: np.ndarray, s: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """The ziggurat's tail beyond r for the pending elements (counters base | s, s going on)."""
+    out = np.empty(len(base))
+    todo = np.arange(len(base))
+    while todo.size:
+        s = s + np.uint64(1)
+        u1 = ((_bits_np(key, base | s) >> np.uint64(11)).astype(np.float64) + 1.0) * _U53
+        s = s + np.uint64(1)
+        u2 = ((_bits_np(key, base | s) >> np.uint64(11)).astype(np.float64) + 1.0) * _U53
+        xt = -np.log(u1) / _ZIG_R
+        y = -np.log(u2)
+        ok = y + y >= xt * xt
+        out[todo[ok]] = np.where(pos[ok], _ZIG_R + xt[ok], -_ZIG_R - xt[ok])
+        todo, base, s, pos = todo[~ok], base[~ok], s[~ok], pos[~ok]
+    return out
+
+
+def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
+    # numba twin of the slip factors of robot r: slip[k, r, j] = 1 + slip_std z, z = normal
+    # (r * ticks + k) * 3 + j of the slip stream (motors.slip_factors with those normals)
+    base = r * ticks * 3
+    for k in range(ticks):
+        for j in range(3):
+            slip[k, r, j] = 1.0 + slip_std * _normal(key, STREAM_SLIP, base + 3 * k + j)
+
+
 # columns of the packed sensor constants (_plant_consts)
 _K1, _K2, _VK, _VD, _VREF, _AMAX, _NS, _DMIN, _DMAX, _DPEAK, _FV, _FW = range(12)
 
 
-def _adc_one_impl(d, irc, j, noise, r, mode):  # pragma: no cover
-    """numba twin of ir_sensor.adc_sums (mode 1: exact chain with noise[r, j, :samples]),
-    adc_sums_fast (mode 2: one normal noise[r, j, 0]) and the noise-free chain (mode 0) for one
-    reading of sensor j at true distance d [m]; returns (sum, distance [m] or NaN). Same
+def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
+    """numba twin of ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
+    normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
+    (mode 0) for one reading of sensor j at true distance d [m]; returns (sum, distance [m] or
+    NaN). The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
     arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
     may differ by an ulp, which moves a sum only on an exact rounding tie."""
     k1 = irc[j, _K1]
@@ -528,11 +717,11 @@ def _adc_one_impl(d, irc, j, noise, r, mode):  # pragma: no cover
             vs = v * scale
             total = 0.0
             for k in range(int(ns)):
-                x = noise[r, j, k] * sd + vs
+                x = _normal(key, STREAM_ADC, base + k) * sd + vs
                 total += min(max(np.rint(x), 0.0), amax)
         else:
             var_s = ns * var_v * scale ** 2
-            x = noise[r, j, 0] * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
+            x = _normal(key, STREAM_ADC, base) * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
             total = min(max(np.rint(x), 0.0), ns * amax)
     # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]
     volts = irc[j, _VREF] * total / (ns * amax)  # eq. 1
@@ -544,18 +733,23 @@ def _adc_one_impl(d, irc, j, noise, r, mode):  # pragma: no cover
     return total, dist
 
 
-def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, do_motion, ticks,
-                vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, lines, sel, nsel, grp,
-                scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc, noise, mode,
-                latency, counts, ir_true, ir_adc, ir, collision):  # pragma: no cover
+def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key, slip_std,
+                do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, lines,
+                sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc,
+                adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
+                collision):  # pragma: no cover
     # the whole plant step for one robot per iteration: motion (steps 1-5), encoders, sensor
     # rays, ray cast (eq. 6-8) and the ADC chain (eq. 1-2). With do_motion False only the
     # readings at the current poses (sense); with do_cast False ir_true holds the distances.
+    # With has_slip the slip factors of robot r are written into slip[:, r] (its own slice)
+    # from slip_key first; the ADC noise comes from adc_key (stride normals per reading).
     n = pose.shape[0]
     ns = mounts.shape[0]
     for r in _prange(n):
         g = grp[r]
         if do_motion:
+            if has_slip:
+                _slip_row(slip, r, ticks, slip_key, slip_std)
             tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
                                              vmax, dv_max, gain, dt, inv_s, substeps, radius,
                                              slide, lines, sel, nsel, scratch[r])
@@ -585,7 +779,7 @@ def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, do
             if latency:
                 d = ir_delay[r, j]
                 ir_delay[r, j] = ir_true[r, j]
-            total, dist = _adc_one(d, irc, j, noise, r, mode)
+            total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride, mode)
             ir_adc[r, j] = np.int64(total)
             ir[r, j] = dist
 
@@ -597,11 +791,16 @@ if HAVE_NUMBA:
     _wheel_tick = _numba.njit(cache=True)(_wheel_tick_impl)
     _motion_row = _numba.njit(cache=True)(_motion_row_impl)
     _adc_one = _numba.njit(cache=True)(_adc_one_impl)
+    _mix = _numba.njit(cache=True)(_mix_impl)
+    _bits = _numba.njit(cache=True)(_bits_impl)
+    _normal = _numba.njit(cache=True)(_normal_impl)
+    _slip_row = _numba.njit(cache=True)(_slip_row_impl)
     _motion_ser, _motion_par = jit_pair(_motion_impl)
     _plant_ser, _plant_par = jit_pair(_plant_impl)
 else:  # pragma: no cover
     _prange = range
     _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
+    _mix = _bits = _normal = _slip_row = None
     _plant_ser = _plant_par = None
 
 
@@ -638,16 +837,17 @@ def plant_step_batch(
     if _resolve_backend(backend) == "numba":
         if isinstance(walls, WallBatch) and walls.n_envs != n:
             raise ValueError(f"a WallBatch of {walls.n_envs} maps for {n} robots")
-        slip = None
-        if slipping:
-            slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std,
-                                out=_buffer("slip", (params.loop_steps, n, 3)))
+        slip_key = draw_key(slip_rng) if slipping else None  # slip first, then the ADC key
         if not refs.flags.writeable or not refs.flags.c_contiguous:  # one numba signature
             refs = refs.copy()
-        return _run_plant(state, state.pose, refs, walls, params, slip,
+        return _run_plant(state, state.pose, refs, walls, params, slip_key,
                           sensor_rng, ir_latency, np.empty((n, params.n_sensors)),
                           do_motion=True, do_cast=True)
-    slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std) if slipping else None
+    slip = None
+    if slipping:  # normal (r * loop_steps + k) * 3 + j of the slip stream for slip[k, r, j]
+        z = counter_normals(draw_key(slip_rng), (n, params.loop_steps, 3), STREAM_SLIP)
+        slip = slip_factors(None, (params.loop_steps, n, 3), params.slip_std,
+                            normals=z.transpose(1, 0, 2))
     travel, collision = advance_motion(state, refs, walls, params, slip, backend)
     counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
     state.seq += 1
@@ -721,7 +921,7 @@ def _run_plant(
     refs: np.ndarray | None,
     walls: WallMap | WallBatch,
     params: PlantParams,
-    slip: np.ndarray | None,
+    slip_key: np.uint64 | None,
     sensor_rng: np.random.Generator | None,
     ir_latency: bool,
     ir_true: np.ndarray,
@@ -732,7 +932,8 @@ def _run_plant(
 ) -> PlantOutput:
     """Launch the fused kernel on ``pose`` (N, 3): the plant step (``do_motion``, on ``state``)
     or only the readings (``ir_true`` holds the distances when not ``do_cast``; ``adc`` False:
-    only the distances, the other outputs are left unset)."""
+    only the distances, the other outputs are left unset). ``slip_key`` None: no slip; the ADC
+    key is drawn here from ``sensor_rng``."""
     n = len(pose)
     ns = params.n_sensors
     vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = _plant_consts(params)
@@ -750,14 +951,18 @@ def _run_plant(
     else:
         scratch = np.zeros((1, 1), dtype=np.int64)
         st = _DUMMY
+    adc_key = np.uint64(0)
     if not adc:
-        mode, noise = -1, np.zeros((1, 1, 1))
+        mode = -1
     elif sensor_rng is None:
-        mode, noise = 0, np.zeros((1, 1, 1))
+        mode = 0
     else:
         mode = 2 if params.fast_adc else 1
-        noise = _buffer("noise", (n, ns, 1 if params.fast_adc else s_max))
-        sensor_rng.standard_normal(out=noise)  # all of the period's ADC noise in one call
+        adc_key = draw_key(sensor_rng)  # all of the period's ADC noise from one key
+    stride = 1 if params.fast_adc else s_max
+    has_slip = slip_key is not None and do_motion
+    # filled by the kernel, row r by the thread that moves robot r
+    slip = _buffer("slip", (params.loop_steps, n, 3)) if has_slip else np.ones((1, 1, 3))
     out = PlantOutput(np.zeros((n, 3), dtype=np.int64), ir_true,
                       np.empty((n, ns), dtype=np.int64), np.empty((n, ns)),
                       np.zeros(n, dtype=bool))
@@ -765,11 +970,11 @@ def _run_plant(
     kernel(
         pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay,
         _DUMMY.wheel if refs is None else refs,
-        np.ones((1, 1, 3)) if slip is None else slip, slip is not None, do_motion,
-        params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,
+        slip, has_slip, np.uint64(0) if slip_key is None else np.uint64(slip_key),
+        float(params.slip_std), do_motion, params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,
         params.body_radius, params.slide, lines, sel, nsel, groups, scratch,
         params.metres_per_count, params.period, do_cast, c, lo, hi, idx, off, mounts, irc,
-        noise, mode, bool(ir_latency and do_motion), out.encoders, out.ir_true, out.ir_adc,
+        adc_key, stride, mode, bool(ir_latency and do_motion), out.encoders, out.ir_true, out.ir_adc,
         out.ir, out.collision,
     )
     return out

@@ -179,3 +179,24 @@ def test_sensor_figures_command(tmp_path) -> None:
     assert main(["-o", str(tmp_path), "--periods", "16", "--dpi", "40"]) == 0
     for name in FIGURES:
         assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_sums_from_given_normals_equal_the_drawn_ones() -> None:
+    truth = np.tile([0.1, 0.2, 0.35, 0.5, 0.8, np.inf], (50, 1))
+    z = np.random.default_rng(9).standard_normal(truth.shape + (10,))
+    np.testing.assert_array_equal(adc_sums(truth, MODEL6, None, normals=z),
+                                  adc_sums(truth, MODEL6, np.random.default_rng(9)))
+    z1 = np.random.default_rng(9).standard_normal(truth.shape)
+    np.testing.assert_array_equal(adc_sums_fast(truth, MODEL6, None, normals=z1),
+                                  adc_sums_fast(truth, MODEL6, np.random.default_rng(9)))
+    np.testing.assert_array_equal(adc_sums(truth, MODEL6, None, normals=0.0 * z),
+                                  adc_sums(truth, MODEL6, None))  # zero noise = noise-free
+    keep = z.copy()
+    adc_sums(truth, MODEL6, None, normals=z)
+    np.testing.assert_array_equal(z, keep)  # the caller's normals are not modified
+    with pytest.raises(ValueError):
+        adc_sums(truth, MODEL6, np.random.default_rng(0), normals=z)
+    with pytest.raises(ValueError):
+        adc_sums(truth, MODEL6, None, normals=z[..., :5])
+    with pytest.raises(ValueError):
+        adc_sums_fast(truth, MODEL6, None, normals=z)

@@ -114,3 +114,17 @@ def test_slip_factors_into_a_buffer() -> None:
     np.testing.assert_array_equal(f, slip_factors(np.random.default_rng(3), (4, 7, 3), 0.05))
     with pytest.raises(ValueError):
         slip_factors(np.random.default_rng(3), (4, 7, 3), 0.05, out=np.empty((4, 7)))
+
+
+def test_slip_factors_from_given_normals() -> None:
+    z = np.random.default_rng(4).standard_normal((4, 7, 3))
+    np.testing.assert_array_equal(slip_factors(None, (4, 7, 3), 0.05, normals=z),
+                                  slip_factors(np.random.default_rng(4), (4, 7, 3), 0.05))
+    buf = np.empty((4, 7, 3))
+    f = slip_factors(None, (4, 7, 3), 0.1, out=buf, normals=z)
+    assert f is buf
+    np.testing.assert_allclose(f, 1.0 + 0.1 * z, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError):
+        slip_factors(None, (4, 7, 3), 0.05, normals=z[:2])
+    with pytest.raises(ValueError):
+        slip_factors(None, (4, 7, 3), 0.05)

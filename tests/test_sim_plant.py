@@ -17,7 +17,14 @@ from omni_env.kinematics import (
 )
 from omni_env.raycast import HAVE_NUMBA, WallBatch, cast_rays, circle_clearance, sensor_rays
 from omni_env.robot import default_robot
-from omni_env.sim_plant import PlantParams, PlantState, SimPlant, plant_step_batch, reset_rows
+from omni_env.sim_plant import (
+    PlantParams,
+    PlantState,
+    SimPlant,
+    plant_step_batch,
+    reset_rows,
+    sense,
+)
 from omni_env.wallmap import walls_from_blocks
 from omni_env.world import Block, World
 
@@ -274,10 +281,13 @@ def _numpy_chain(state, refs, walls, params, slip_rng, sensor_rng, ir_latency):
     """The plant step composed from the numpy reference functions (module docstring order)."""
     from omni_env.ir_sensor import adc_sums_fast, adc_to_distance
     from omni_env.motors import encoder_counts, slip_factors
-    from omni_env.sim_plant import advance_motion
+    from omni_env.sim_plant import STREAM_ADC, STREAM_SLIP, advance_motion, counter_normals
 
     n = state.n_envs
-    slip = slip_factors(slip_rng, (params.loop_steps, n, 3), params.slip_std)
+    z = counter_normals(slip_rng.integers(0, 2**64, dtype=np.uint64), (n, params.loop_steps, 3),
+                        STREAM_SLIP)  # slip[k, r, j] = normal (r * loop_steps + k) * 3 + j
+    slip = slip_factors(None, (params.loop_steps, n, 3), params.slip_std,
+                        normals=z.transpose(1, 0, 2))
     travel, collision = advance_motion(state, refs, walls, params, slip, backend="numpy")
     counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
     state.seq += 1
@@ -286,7 +296,9 @@ def _numpy_chain(state, refs, walls, params, slip_rng, sensor_rng, ir_latency):
     d_now = cast_rays(o, a, walls, backend="numpy")[0]
     d_read = state.ir_delay.copy() if ir_latency else d_now
     state.ir_delay[:] = d_now if ir_latency else state.ir_delay
-    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d_read, params.ir, sensor_rng)
+    shape = d_read.shape if params.fast_adc else d_read.shape + (int(params.ir.samples.max()),)
+    z = counter_normals(sensor_rng.integers(0, 2**64, dtype=np.uint64), shape, STREAM_ADC)
+    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d_read, params.ir, None, normals=z)
     return counts, d_now, sums, adc_to_distance(sums, params.ir), collision
 
 
@@ -333,8 +345,6 @@ def test_fused_kernel_equals_numpy_chain_with_noise(fast_adc, ir_latency, per_en
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 def test_sense_backends_agree_with_noise() -> None:
-    from omni_env.sim_plant import sense
-
     params = PlantParams.from_robot(ROBOT)
     pose = np.array([[1.0, 1.0, 0.3], [0.1, 0.5, 2.0], [1.95, 1.0, -1.0]])  # two near walls
     outs = [sense(pose, ROOM.walls, params, np.random.default_rng(4), backend=b)
@@ -376,3 +386,116 @@ def test_reset_rows_touches_only_those_rows(backend) -> None:
                                    rtol=0, atol=1e-12)
     reset_rows(state, np.zeros(n, dtype=bool), np.zeros((0, 3)), walls, params, backend=backend)
     np.testing.assert_array_equal(state.pose[rows], poses)
+
+
+# --- the counter-based noise (ADC samples and slip generated inside the kernel) ---------------
+
+def _kernel_normals(key, stream, count):
+    from omni_env.sim_plant import _normal
+
+    return np.array([_normal(np.uint64(key), stream, f) for f in range(count)])
+
+
+def test_counter_normals_distribution_and_independence() -> None:
+    from scipy import stats
+
+    from omni_env.sim_plant import STREAM_ADC, STREAM_SLIP, counter_normals
+
+    n = 100_000
+    key = np.uint64(0x0123456789ABCDEF)
+    z = counter_normals(key, (n,), STREAM_ADC)
+    se = 1.0 / math.sqrt(n)
+    assert abs(z.mean()) < 4 * se
+    assert abs(z.var() - 1.0) < 4 * math.sqrt(2.0) * se
+    assert abs(stats.kurtosis(z)) < 4 * math.sqrt(24.0) * se  # excess kurtosis 0
+    assert abs(stats.skew(z)) < 4 * math.sqrt(6.0) * se
+    for lag in (1, 2, 3, 10, 60):  # neighbouring counters (samples, sensors, robots)
+        assert abs(np.corrcoef(z[:-lag], z[lag:])[0, 1]) < 4 * se, lag
+    other = [counter_normals(key, (n,), STREAM_SLIP), counter_normals(key + np.uint64(1), (n,),
+                                                                      STREAM_ADC)]
+    for o in other:  # the other stream, the neighbouring key
+        assert abs(np.corrcoef(z, o)[0, 1]) < 4 * se
+    assert stats.kstest(z, "norm").pvalue > 1e-3
+    # chi-square on 40 bins of equal normal probability
+    edges = stats.norm.ppf(np.linspace(0, 1, 41))
+    counts = np.histogram(z, bins=edges)[0]
+    assert counts.sum() == n
+    assert stats.chisquare(counts).pvalue > 1e-3
+    # the tails are there (the ziggurat's slow paths): P(|z| > 3.44) = 5.8e-4
+    assert 20 < np.sum(np.abs(z) > 3.442619855899) < 110
+    np.testing.assert_array_equal(counter_normals(key, (n,), STREAM_ADC), z)  # pure function
+    np.testing.assert_array_equal(counter_normals(key, (100, 1000), STREAM_ADC).ravel(), z)
+    with pytest.raises(ValueError):
+        counter_normals(key, (3,), 64)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_counter_normals_kernel_equals_numpy() -> None:
+    from omni_env.sim_plant import STREAM_SLIP, counter_normals
+
+    n = 60_000
+    for key in (0, 2**64 - 1, 987654321987654321):
+        z = counter_normals(key, (n,), STREAM_SLIP)
+        zk = _kernel_normals(key, STREAM_SLIP, n)
+        assert np.sum(np.abs(z) > 3.442619855899) > 5  # tail cases included
+        np.testing.assert_array_equal(zk, z)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
+    import numba
+
+    from omni_env.raycast import set_numba_parallel
+
+    n = 300
+    params = PlantParams.from_robot(ROBOT, slip_std=0.05)
+    rng = np.random.default_rng(5)
+    start = np.column_stack([rng.uniform(0.2, 1.8, n), rng.uniform(0.2, 1.8, n),
+                             rng.uniform(-3, 3, n)])
+    refs = rng.uniform(-1, 1, (n, 3))
+    results = []
+    threads = numba.get_num_threads()
+    try:
+        for parallel, nthreads in ((False, 1), (True, 1), (True, threads)):
+            set_numba_parallel(parallel)
+            numba.set_num_threads(nthreads)
+            state = PlantState.zeros(n, params.n_sensors)
+            reset_rows(state, slice(None), start, ROOM.walls, params)
+            slip_rng, sensor_rng = np.random.default_rng(7), np.random.default_rng(8)
+            outs = [plant_step_batch(state, refs, ROOM.walls, params, slip_rng, sensor_rng)
+                    for _ in range(5)]
+            results.append((state.pose.copy(), np.stack([o.ir_adc for o in outs])))
+            # one rng.integers call per period and stream, nothing else drawn
+            a, b = np.random.default_rng(7), np.random.default_rng(8)
+            for _ in range(5):
+                a.integers(0, 2**64, dtype=np.uint64)
+                b.integers(0, 2**64, dtype=np.uint64)
+            assert slip_rng.integers(2**62) == a.integers(2**62)
+            assert sensor_rng.integers(2**62) == b.integers(2**62)
+    finally:
+        set_numba_parallel(True)
+        numba.set_num_threads(threads)
+    for pose, adc in results[1:]:
+        np.testing.assert_array_equal(pose, results[0][0])
+        np.testing.assert_array_equal(adc, results[0][1])
+    assert np.any(results[0][1][0] != results[0][1][1])  # fresh noise every period
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if HAVE_NUMBA else []))
+@pytest.mark.parametrize("d", [0.2, 0.5, 0.9])
+def test_plant_sensor_noise_matches_eq5_plus_quantization(backend, d) -> None:
+    # the simulator's own noise (counter-based): variance of 10,000 readings vs eq. 5 + q^2/12n
+    from omni_env.ir_sensor import distance_variance, sums_to_voltage, voltage_to_distance
+
+    params = PlantParams.from_robot(ROBOT)
+    m = params.ir
+    truth = np.full((10_000, params.n_sensors), d)
+    pose = np.zeros((10_000, 3))
+    _, sums, _ = sense(pose, ROOM.walls, params, np.random.default_rng(int(d * 10)),
+                       true_dist=truth, backend=backend)
+    readings = voltage_to_distance(sums_to_voltage(sums, m), m)
+    expected = distance_variance(truth[0], m, include_quantization=True)
+    np.testing.assert_allclose(np.var(readings, axis=0), expected, rtol=0.10)
+    se = np.sqrt(expected / 10_000)
+    assert np.all(np.abs(readings.mean(axis=0) - d) < 4 * se + 1e-3)
+
