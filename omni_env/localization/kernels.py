@@ -1,7 +1,7 @@
 """Fused numba kernels of the localization pipeline (the batched hot path, also used at N = 1).
 
-Two kernels per period, one robot per loop iteration (serial; ``prange`` twins, off by default, see
-``PARALLEL_MIN_ROBOTS``):
+Two kernels per period, one robot per loop iteration (serial; ``prange`` twins from
+``PARALLEL_MIN_ROBOTS`` robots on):
 
 - :func:`predict_rays`: odometry (inverse of eq. 13), Q (see :mod:`.ekf`), the EKF predict
   (eq. 14-18) and the sensor rays at the predicted pose (section IV.C).
@@ -44,12 +44,12 @@ __all__ = [
     "predict_ser",
 ]
 
-# At or above this many robots the kernels run their prange twins (results are identical). On the
-# shared 2-core machine, with another job on one core, the parallel twins made the whole vector
-# env at N = 4096 about 30% slower (83k vs 110-124k env-steps/s), so by default they are off for
-# every practical N; on an idle machine lower it (e.g. to 2048). raycast's switch
-# (set_numba_parallel / OMNI_NAV_NUMBA_PARALLEL=0) turns them off as well.
-PARALLEL_MIN_ROBOTS = 1 << 20
+# The prange twins pay from a few thousand robots when a core is free: at N = 4096 on this 2-core
+# machine (quiet, load < 1) the whole vector env ran at 313k-403k env-steps/s with them against
+# 224k-351k without (alternating runs, 2026-12-14); under heavy load (another job on one core)
+# they were ~30% slower instead. raycast's switch (set_numba_parallel / OMNI_NAV_NUMBA_PARALLEL=0)
+# turns them off.
+PARALLEL_MIN_ROBOTS = 2048
 
 # indices into KernelConsts.par
 _P_ANGLE, _P_POS, _P_NEEDS_ANGLE, _P_QUANT, _P_CROSS, _P_VERTICAL = range(6)
