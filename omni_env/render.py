@@ -149,9 +149,11 @@ class Renderer:
                 pg.draw.circle(canvas, color, p, 4)
                 if i == state.waypoint_index:
                     pg.draw.circle(canvas, _ROUTE, p, 8, 2)
-        for trail, color in ((state.true_trail, _TRUE), (state.est_trail, _EST)):
+        # the true trail wide underneath, the estimate thin on top: both stay visible when the
+        # estimate is within a pixel of the truth (one pixel is a few millimetres)
+        for trail, color, width in ((state.true_trail, _TRUE, 5), (state.est_trail, _EST, 2)):
             if len(trail) > 1:
-                pg.draw.lines(canvas, color, False, self.to_px(np.asarray(trail)[:, :2]), 2)
+                pg.draw.lines(canvas, color, False, self.to_px(np.asarray(trail)[:, :2]), width)
 
         x, y, th = np.asarray(state.true_pose, dtype=np.float64)
         c, s = np.cos(th), np.sin(th)
