@@ -2,11 +2,14 @@
 
 One step is the data flow of DESIGN section 1::
 
-    action -> wheel references -> plant.step -> localizer.update -> route progress
-           -> observation -> reward terms -> done -> info
+    action -> wheel references -> plant -> localizer -> route progress, reward terms, done
+           -> observation -> info
 
-(route progress, the waypoint reached on the true pose, comes before the observation because the
-observation shows the next waypoint.)
+run by a core (``omni_env.core``): ``SimCore(1)``, the simulator, localizer and task as one
+fused numba kernel (the N = 1 case of the vector env's), or, with ``plant=``, ``PlantCore``:
+``plant.step`` and the filterpy ``Localizer`` with the same task and observation stages (route
+progress, the waypoint reached on the true pose, comes before the observation because the
+observation shows the next waypoint). The two agree to 1e-9 (tests/test_core.py).
 
 Spaces:
     action: ``Box(-1, 1, (3,), float32)``, clipped. ``action_mode="wheels"``: the three rim speed
@@ -46,18 +49,13 @@ import numpy as np
 from gymnasium import spaces
 
 from . import observation as obs_lib
+from .core import PlantCore, SimCore
+from .frames import RobotFrame
 from .kinematics import clip_wheels, wheel_speeds_robot
+from .localization import Estimate
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .task import (
-    TERMS,
-    TaskParams,
-    advance_route_one,
-    clip_scalar,
-    current_waypoint,
-    reward_terms_one,
-    route_fraction,
-)
+from .task import TERMS, TaskParams
 from .world import World
 
 __all__ = [
@@ -71,6 +69,7 @@ __all__ = [
 ]
 
 _TRAIL_MAX = 5000  # points kept per trail for rendering
+_ROW0 = np.zeros(1, dtype=np.int64)  # the single env is row 0 of its core
 _PLANNED: weakref.WeakKeyDictionary[World, np.ndarray] = weakref.WeakKeyDictionary()
 
 
@@ -134,16 +133,6 @@ def _invalid_as_inf(ir: np.ndarray) -> np.ndarray:
     return ir
 
 
-def check_action(action: Any, shape: tuple[int, ...] = (3,)) -> np.ndarray:
-    """The action as float64, clipped to [-1, 1]; ``ValueError`` naming it if not finite."""
-    a = np.asarray(action, dtype=np.float64)
-    if a.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got action={action!r}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite (no NaN or inf), got action={action!r}")
-    return np.clip(a, -1.0, 1.0)
-
-
 @dataclasses.dataclass(frozen=True)
 class MazeSpec:
     """The distribution of random mazes: sizes drawn uniformly from the inclusive ranges."""
@@ -182,7 +171,9 @@ class OmniNavEnv(gym.Env):
         render_mode: None, "human" or "rgb_array".
         sensor_noise, slip: noise switches of the simulator (ignored with ``plant=``).
         plant: any plant (``reset(pose) / step(refs) -> RobotFrame``) to use instead of the
-            simulator, e.g. the serial gate of the hardware env.
+            simulator, e.g. the serial gate of the hardware env; it runs with the filterpy
+            ``Localizer`` (``core.PlantCore``). Without it the simulator, localizer and task run
+            as ``core.SimCore(1)``, one fused kernel per step.
         task: reward weights and waypoint tolerance (``terminate_on_collision`` overrides its flag).
     """
 
@@ -216,14 +207,11 @@ class OmniNavEnv(gym.Env):
             task or TaskParams(), terminate_on_collision=bool(terminate_on_collision)
         )
         self._robot_override = resolve_robot(robot)
-        self._user_plant = plant
         self.world = self._initial_world(world)
         self.robot = self.world.robot if self.world is not None else (
             self._robot_override or default_robot()
         )
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
-        self._d_max_t = tuple(self._d_max.tolist())  # for the scalar observation
-        self._max_speed = float(self.robot.wheels.max_speed)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.observation_space = (
             obs_lib.vector_space(self._d_max)
@@ -232,17 +220,16 @@ class OmniNavEnv(gym.Env):
         )
         self.render_size = RENDER_SIZE  # (width, height); rgb_array frames are (H, W, 3)
         self.plant: Any = plant
-        self.localizer: Any = None
-        self._localizer_world: World | None = None
+        self._core: SimCore | PlantCore = (
+            SimCore(1, self.robot, self.task, action_mode, self.sensor_noise, self.slip)
+            if plant is None else PlantCore(plant, self.robot, self.task, action_mode)
+        )
+        self._action = np.zeros((1, 3))
+        self._slip_rng: np.random.Generator | None = None
+        self._sensor_rng: np.random.Generator | None = None
+        self._started = False
         self._renderer: Renderer | None = None
-        self._frame: Any = None
-        self._estimate_pose = np.zeros(3)
-        self._estimate_cov = np.eye(3)
         self.route = np.zeros((0, 2))
-        self._route_src: np.ndarray | None = None  # the array _route_pts was made from
-        self._route_pts: list[list[float]] = []  # self.route as floats (the scalar step)
-        self.waypoint_index = 0
-        self._true_pose = np.zeros(3)
         self._trail_true: list[np.ndarray] = []
         self._trail_est: list[np.ndarray] = []
 
@@ -253,21 +240,6 @@ class OmniNavEnv(gym.Env):
     def _next_world(self, rng: np.random.Generator) -> World:
         """The world of the next episode (the random-maze env draws a new one)."""
         return self.world
-
-    def _make_plant(self, rng: np.random.Generator) -> Any:
-        if self._user_plant is not None:
-            return self._user_plant
-        from .sim_plant import SimPlant
-
-        return SimPlant(self.world, rng, sensor_noise=self.sensor_noise, slip=self.slip)
-
-    def _make_localizer(self) -> Any:
-        if self.localizer is None or self._localizer_world is not self.world:
-            from .localization import Localizer
-
-            self.localizer = Localizer(self.world.walls, self.robot)
-            self._localizer_world = self.world
-        return self.localizer
 
     # -- Gymnasium API -------------------------------------------------------------------------
     def reset(
@@ -292,149 +264,81 @@ class OmniNavEnv(gym.Env):
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(route))):
             raise ValueError(f"pose and route must be finite, got pose={pose}, route={route}")
         self.route = route
-        self.waypoint_index = 0
-        self.plant = self._make_plant(plant_rng)
-        frame = self.plant.reset(pose)
-        self._frame = frame
-        self._true_pose = self._truth(frame, pose)
-        localizer = self._make_localizer()
-        est = localizer.reset(pose)
-        self._set_estimate(est, pose)
-        self._last_estimate, self._last_refs = est, np.zeros(3)
-        self._trail_true = [self._true_pose.copy()]
-        self._trail_est = [self._estimate_pose.copy()]
-        zero_terms = {k: 0.0 for k in TERMS}
+        core = self._core
+        core.set_walls(self.world.walls)
+        core.set_routes(_ROW0, [route])
+        # the plant's two noise streams, in SimPlant's order (sensor, slip)
+        self._sensor_rng, self._slip_rng = plant_rng.spawn(2)
+        core.reset_rows(_ROW0, pose[None], self._sensor_rng)
+        self._started = True
+        self._action[:] = 0.0
+        self._trail_true = [core.pose[0].copy()]
+        self._trail_est = [core.x[0].copy()]
         if self.render_mode == "human":
             self.render()
-        return self._observation(frame), self._info(frame, zero_terms)
+        return self._observation(), self._info()
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        if self._frame is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
-        refs = self._action_refs(action)
-        frame = self.plant.step(refs)
-        est = self.localizer.update(frame)
-        self._set_estimate(est, None)
-        self._last_estimate, self._last_refs = est, refs
-        px, py = self._true_pose[0], self._true_pose[1]
-        self._true_pose = self._truth(frame, self._estimate_pose)
-        self._frame = frame
-        # the scalar twins of advance_route / reward_terms / terminated (tested equal)
-        route = self._route_points()
-        index, reached, progress = advance_route_one(
-            float(px), float(py), float(self._true_pose[0]), float(self._true_pose[1]), route,
-            int(self.waypoint_index), self.task.waypoint_tolerance,
-        )
-        self.waypoint_index = index
-        obs = self._observation(frame)
-        ir_true = self._ir_true()
-        collision = bool(frame.collision)
-        terms, reward = reward_terms_one(
-            progress, reached, collision, self.task,
-            ir_true.tolist() if self.task.w_near != 0.0 else None,
-        )
-        done = index >= len(route) or (self.task.terminate_on_collision and collision)
-        self._trail_true.append(self._true_pose.copy())
-        self._trail_est.append(self._estimate_pose.copy())
-        if len(self._trail_true) > _TRAIL_MAX:
-            del self._trail_true[0], self._trail_est[0]
-        info = self._info(frame, terms, ir_true)
-        if self.render_mode == "human":
-            self.render()
-        return obs, reward, bool(done), False, info
-
-    # -- what the last step saw (for recorders and diagnostics; read-only) -----------------------
-    @property
-    def last_frame(self) -> Any:
-        """The RobotFrame of the last reset or step (None before the first reset)."""
-        return self._frame
-
-    @property
-    def last_estimate(self) -> Any:
-        """The localizer's Estimate of the last reset or step (None before the first reset)."""
-        return getattr(self, "_last_estimate", None)
-
-    @property
-    def last_wheel_refs(self) -> np.ndarray | None:
-        """(3,) rim speed references sent to the plant by the last step [m/s] (zeros after a
-        reset, None before the first reset)."""
-        refs = getattr(self, "_last_refs", None)
-        return None if refs is None else np.array(refs, dtype=np.float64)
-
-    # -- pieces of a step ----------------------------------------------------------------------
-    def _action_refs(self, action: Any) -> np.ndarray:
-        """``action_to_wheels(check_action(action), ...)`` with plain floats in wheels mode."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got action={action!r}")
         a0, a1, a2 = a.tolist()
         if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)):
             raise ValueError(f"action must be finite (no NaN or inf), got action={action!r}")
-        c0, c1, c2 = (clip_scalar(a0, -1.0, 1.0), clip_scalar(a1, -1.0, 1.0),
-                      clip_scalar(a2, -1.0, 1.0))
-        if self.action_mode == "wheels":
-            ms = self._max_speed
-            return np.array([c0 * ms, c1 * ms, c2 * ms])
-        return action_to_wheels(np.array([c0, c1, c2]), self.action_mode, self.robot)
+        self._action[0] = a
+        core = self._core
+        core.step(self._action, self._slip_rng, self._sensor_rng)
+        self._trail_true.append(core.pose[0].copy())
+        self._trail_est.append(core.x[0].copy())
+        if len(self._trail_true) > _TRAIL_MAX:
+            del self._trail_true[0], self._trail_est[0]
+        if self.render_mode == "human":
+            self.render()
+        return (self._observation(), float(core.reward[0]), bool(core.done[0]), False,
+                self._info())
 
-    def _route_points(self) -> list[list[float]]:
-        """``self.route`` as a list of [x, y] floats (rebuilt when the route array changes)."""
-        if self._route_src is not self.route:
-            self._route_pts = np.asarray(self.route, dtype=np.float64).reshape(-1, 2).tolist()
-            self._route_src = self.route
-        return self._route_pts
+    # -- what the last step saw (for recorders and diagnostics; read-only) -----------------------
+    @property
+    def waypoint_index(self) -> int:
+        """Index of the waypoint being sought (== len(route) once the route is done)."""
+        return int(self._core.index[0])
 
-    def _set_estimate(self, est: Any, fallback_pose: np.ndarray | None) -> None:
-        if est is None:  # a localizer whose reset returns nothing: start from the given pose
-            self._estimate_pose = np.array(fallback_pose, dtype=np.float64)
-            self._estimate_cov = np.array(self.localizer.cov, dtype=np.float64)
-            return
-        self._estimate_pose = np.array(est.pose, dtype=np.float64).reshape(3)
-        self._estimate_cov = np.array(est.cov, dtype=np.float64).reshape(3, 3)
+    @property
+    def last_frame(self) -> RobotFrame | None:
+        """The RobotFrame of the last reset or step (None before the first reset)."""
+        return self._core.frame(0) if self._started else None
 
-    @staticmethod
-    def _truth(frame: Any, fallback: np.ndarray) -> np.ndarray:
-        """The true pose of a frame; a plant without ground truth falls back to the estimate."""
-        if frame.true_pose is None:
-            return np.array(fallback, dtype=np.float64).reshape(3)
-        return np.array(frame.true_pose, dtype=np.float64).reshape(3)
+    @property
+    def last_estimate(self) -> Estimate | None:
+        """The localizer's Estimate of the last reset or step (None before the first reset)."""
+        return self._core.estimate(0) if self._started else None
 
-    def _observation(self, frame: Any) -> Any:
-        route = self._route_points()
-        n = len(route)
-        ir = np.asarray(frame.ir, dtype=np.float64)
-        if ir.shape == (len(self._d_max_t),):  # the scalar twin of build_observation
-            cov = self._estimate_cov.reshape(9).tolist()
-            obs = obs_lib.build_observation_one(
-                self._estimate_pose.tolist(), (cov[0], cov[4], cov[8]), ir.tolist(),
-                self._d_max_t, route[min(self.waypoint_index, n - 1)], self.waypoint_index / n,
-            )
-        else:  # let the batched builder raise (or broadcast) as it always did
-            obs = obs_lib.build_observation(
-                self._estimate_pose, self._estimate_cov, frame.ir, self._d_max,
-                current_waypoint(self.route, n, self.waypoint_index),
-                route_fraction(n, self.waypoint_index),
-            )
+    @property
+    def last_wheel_refs(self) -> np.ndarray | None:
+        """(3,) rim speed references sent to the plant by the last step [m/s] (zeros after a
+        reset, None before the first reset)."""
+        return self._core.refs[0].copy() if self._started else None
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _observation(self) -> Any:
+        obs = self._core.obs[0].copy()
         return obs if self.obs_mode == "vector" else obs_lib.to_dict(obs)
 
-    def _ir_true(self) -> np.ndarray:
-        ir = getattr(self.plant, "ir_true", None)
-        return np.full(6, np.nan) if ir is None else np.array(ir, dtype=np.float64)
-
-    def _info(
-        self, frame: Any, terms: dict[str, float], ir_true: np.ndarray | None = None
-    ) -> dict[str, Any]:
-        """The info dict (fresh arrays); ``ir_true``: a fresh ``_ir_true()`` already made."""
+    def _info(self) -> dict[str, Any]:
+        """The info dict of the last reset or step (fresh arrays)."""
+        core = self._core
         return {
-            "true_pose": self._true_pose.copy(),
-            "pose_estimate": self._estimate_pose.copy(),
-            "pose_cov": self._estimate_cov.copy(),
-            "ir_true": self._ir_true() if ir_true is None else ir_true,
-            "ir_measured": _invalid_as_inf(frame.ir),
-            "waypoint_index": int(self.waypoint_index),
+            "true_pose": core.pose[0].copy(),
+            "pose_estimate": core.x[0].copy(),
+            "pose_cov": core.P[0].copy(),
+            "ir_true": core.ir_true[0].copy(),
+            "ir_measured": _invalid_as_inf(core.ir[0]),
+            "waypoint_index": int(core.index[0]),
             "route": self.route.copy(),
-            "collision": bool(frame.collision),
-            "reward_terms": dict(terms),
+            "collision": bool(core.collision[0]),
+            "reward_terms": dict(zip(TERMS, core.terms[0].tolist())),
         }
 
     # -- rendering -----------------------------------------------------------------------------
@@ -442,16 +346,17 @@ class OmniNavEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; set render_mode at creation")
             return None
-        if self._frame is None:
+        if not self._started:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.metadata["render_fps"],
                                       self.render_size)
+        core = self._core
         state = RenderState(
-            true_pose=self._true_pose, est_pose=self._estimate_pose, cov=self._estimate_cov,
-            ir_measured=np.asarray(self._frame.ir), route=self.route,
-            waypoint_index=self.waypoint_index, collision=bool(self._frame.collision),
-            true_trail=self._trail_true, est_trail=self._trail_est,
+            true_pose=core.pose[0], est_pose=core.x[0], cov=core.P[0], ir_measured=core.ir[0],
+            route=self.route, waypoint_index=int(core.index[0]),
+            collision=bool(core.collision[0]), true_trail=self._trail_true,
+            est_trail=self._trail_est,
         )
         return self._renderer.draw(self.world, state)
 
@@ -459,8 +364,8 @@ class OmniNavEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        if self._user_plant is not None and hasattr(self._user_plant, "close"):
-            self._user_plant.close()
+        if isinstance(self._core, PlantCore):
+            self._core.close()
 
     # pickling: the renderer (pygame surfaces, a window) is not part of the state
     def __getstate__(self) -> dict[str, Any]:

@@ -91,7 +91,7 @@ class HardwareEnv(OmniNavEnv):
             plant.close()
             raise
         try:  # build (and import) the localizer now: a slow first reset would starve the robot
-            self._make_localizer()
+            self._core.set_walls(self.world.walls)
         except Exception:
             plant.close()
             raise
@@ -130,17 +130,18 @@ class HardwareEnv(OmniNavEnv):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        if self._frame is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
         try:
             obs, reward, terminated, truncated, info = super().step(action)
         except LinkError as e:  # link lost or robot stalled: end the episode, stop the wheels
             self.plant.stop()
             self.reason = e.reason
-            info = self._info(self._frame, {k: 0.0 for k in TERMS})
+            info = self._info()  # the last good frame's
+            info["reward_terms"] = {k: 0.0 for k in TERMS}
             info["reason"] = e.reason
             info["link"] = self.plant.stats.as_dict()
-            return self._observation(self._frame), 0.0, False, True, info
+            return self._observation(), 0.0, False, True, info
         info["link"] = self.plant.stats.as_dict()
         return obs, reward, terminated, truncated, info
 

@@ -19,21 +19,18 @@ index   Dict key [slot]        meaning                                          
 
 Values are clipped to the bounds, which a working filter never reaches (they are there so that the
 observation stays inside its space even if an estimate diverges). When the route is done the "next"
-waypoint is the last one. All builders work on one robot or a batch (leading dimensions broadcast);
-``build_observation_one`` is the single env's scalar twin (plain floats, the same float operations:
-tests/test_env_fast_paths.py checks it equal to ``build_observation``).
+waypoint is the last one. ``build_observation`` works on one robot or a batch (leading dimensions
+broadcast); ``observation_row`` is the fused kernel's twin for one robot (numba, the same float
+operations: tests/test_core.py checks it equal to ``build_observation``).
 """
 
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
-
-from .task import clip_scalar
 
 __all__ = [
     "FIELDS",
@@ -41,9 +38,9 @@ __all__ = [
     "POSE_BOUND",
     "Field",
     "build_observation",
-    "build_observation_one",
     "dict_space",
     "observation_bounds",
+    "observation_row",
     "to_dict",
     "vector_space",
 ]
@@ -162,41 +159,49 @@ def build_observation(
     return out.astype(np.float32)
 
 
-@functools.lru_cache(maxsize=16)
-def _bounds_floats(d: tuple[float, ...]) -> tuple[tuple[float, float], ...]:
-    """((low, high), ...) per entry as Python floats (the float32 bounds, exactly)."""
-    low, high = _bounds(d)
-    return tuple(zip(low.tolist(), high.tolist()))
+# --- the fused kernel's twin (omni_env.core): one robot, numba-compiled ------------------------
 
 
-def build_observation_one(
-    pose: tuple[float, float, float] | list[float],
-    var: tuple[float, float, float] | list[float],
-    ir_measured: list[float],
-    d_max: tuple[float, ...],
-    waypoint: tuple[float, float],
-    route_fraction: float,
-) -> np.ndarray:
-    """``build_observation`` for one robot from plain floats: a fresh (17,) float32 array.
+def _clip(e, lo, hi):
+    """np.clip of one float (NaN stays NaN)."""
+    return lo if e < lo else (min(e, hi))
 
-    Args:
-        pose: EKF (x, y, theta) [m, m, rad], world frame.
-        var: the diagonal of the EKF covariance (var x, var y, var theta).
-        ir_measured: the six measured IR distances [m]; NaN = invalid reading.
-        d_max: per-sensor maximum range [m] (a tuple of six floats).
-        waypoint: next waypoint (x, y), world frame [m].
-        route_fraction: fraction of the route done, in [0, 1].
-    """
-    x, y, th = pose
-    c, s = math.cos(th), math.sin(th)
-    dx, dy = waypoint[0] - x, waypoint[1] - y
-    std = [math.sqrt(clip_scalar(v, 0.0, math.inf)) for v in var]  # np.maximum: NaN stays
-    vals = [x, y, c, s, *std]
-    vals += [clip_scalar(r, -math.inf, d) if math.isfinite(r) else d
-             for r, d in zip(ir_measured, d_max)]
-    vals += [c * dx + s * dy, -s * dx + c * dy, float(np.hypot(dx, dy)), float(route_fraction)]
-    return np.array(  # np.clip's values (NaN stays NaN), inline: a call per entry costs more
-        [lo if v < lo else hi if v > hi else v  # noqa: FURB136
-         for v, (lo, hi) in zip(vals, _bounds_floats(d_max))],
-        dtype=np.float32,
-    )
+
+def observation_row(r, x, P, ir, d_max, route, count, index, low, high, out):
+    """Robot r of ``build_observation`` (the same float operations) into ``out[r]`` (float32):
+    EKF pose ``x`` (N, 3) and covariance ``P`` (N, 3, 3), measured ``ir`` (N, 6) [m] (NaN
+    invalid), per-sensor ``d_max`` (6,), the padded ``route`` (N, M, 2) with ``count`` /
+    ``index`` (N,), and the float64 bounds ``low`` / ``high`` (17,) (NaN stays NaN)."""
+    px = x[r, 0]
+    py = x[r, 1]
+    c = np.cos(x[r, 2])
+    s = np.sin(x[r, 2])
+    n = count[r]
+    k = min(index[r], n - 1)
+    dx = route[r, k, 0] - px
+    dy = route[r, k, 1] - py
+    out[r, 0] = _clip(px, low[0], high[0])
+    out[r, 1] = _clip(py, low[1], high[1])
+    out[r, 2] = _clip(c, low[2], high[2])
+    out[r, 3] = _clip(s, low[3], high[3])
+    for j in range(3):
+        var = P[r, j, j]
+        std = np.sqrt(var if not var < 0.0 else 0.0)  # np.maximum(var, 0): NaN stays NaN
+        out[r, 4 + j] = _clip(std, low[4 + j], high[4 + j])
+    for j in range(6):
+        d = ir[r, j]
+        e = min(d, d_max[j]) if np.isfinite(d) else d_max[j]
+        out[r, 7 + j] = _clip(e, low[7 + j], high[7 + j])
+    out[r, 13] = _clip(c * dx + s * dy, low[13], high[13])  # world -> robot frame
+    out[r, 14] = _clip(-s * dx + c * dy, low[14], high[14])
+    out[r, 15] = _clip(np.hypot(dx, dy), low[15], high[15])
+    out[r, 16] = _clip(index[r] / n, low[16], high[16])
+
+
+try:
+    import numba as _numba
+
+    _clip = _numba.njit(cache=True)(_clip)
+    observation_row = _numba.njit(cache=True)(observation_row)
+except ImportError:  # pragma: no cover - numba is a project dependency
+    pass

@@ -680,8 +680,9 @@ def circle_clearance(centres: np.ndarray, walls: Walls) -> np.ndarray:
 
 
 
-def jit_pair(impl):
-    """(serial, parallel) numba twins of one kernel, each with its own on-disk cache.
+def jit_pair(impl, **options):
+    """(serial, parallel) numba twins of one kernel, each with its own on-disk cache
+    (``options``: further ``njit`` options, e.g. ``error_model``).
 
     numba names a cache file after the Python function, so two ``njit(cache=True)`` of one
     function (serial and ``parallel=True``) would share it and load each other's machine code;
@@ -691,7 +692,8 @@ def jit_pair(impl):
                               impl.__globals__, impl.__name__ + "_par", impl.__defaults__,
                               impl.__closure__)
     copy.__qualname__ = impl.__qualname__ + "_par"
-    return _numba.njit(cache=True)(impl), _numba.njit(cache=True, parallel=True)(copy)
+    return (_numba.njit(cache=True, **options)(impl),
+            _numba.njit(cache=True, parallel=True, **options)(copy))
 
 
 if HAVE_NUMBA:

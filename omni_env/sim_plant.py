@@ -738,50 +738,62 @@ def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, sl
                 sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc,
                 adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
                 collision):  # pragma: no cover
-    # the whole plant step for one robot per iteration: motion (steps 1-5), encoders, sensor
-    # rays, ray cast (eq. 6-8) and the ADC chain (eq. 1-2). With do_motion False only the
-    # readings at the current poses (sense); with do_cast False ir_true holds the distances.
-    # With has_slip the slip factors of robot r are written into slip[:, r] (its own slice)
-    # from slip_key first; the ADC noise comes from adc_key (stride normals per reading).
-    n = pose.shape[0]
+    # the plant step of every robot, one robot per iteration (_plant_row)
+    for r in _prange(pose.shape[0]):
+        _plant_row(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
+                   slip_std, do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                   slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
+                   off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
+                   collision)
+
+
+def _plant_row_impl(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
+                    slip_std, do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                    slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
+                    off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc,
+                    ir, collision):  # pragma: no cover
+    # the whole plant step of robot r: motion (steps 1-5), encoders, sensor rays, ray cast
+    # (eq. 6-8) and the ADC chain (eq. 1-2). With do_motion False only the readings at the
+    # current pose (sense); with do_cast False ir_true holds the distances. With has_slip the
+    # slip factors of robot r are written into slip[:, r] (its own slice) from slip_key first;
+    # the ADC noise comes from adc_key (stride normals per reading).
     ns = mounts.shape[0]
-    for r in _prange(n):
-        g = grp[r]
-        if do_motion:
-            if has_slip:
-                _slip_row(slip, r, ticks, slip_key, slip_std)
-            tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
-                                             vmax, dv_max, gain, dt, inv_s, substeps, radius,
-                                             slide, lines, sel, nsel, scratch[r])
-            collision[r] = hit
-            for j in range(3):  # motors.encoder_counts
-                tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
-                acc = tr / mpc + enc_rem[r, j]
-                whole = np.floor(acc)
-                counts[r, j] = np.int64(whole)
-                enc_rem[r, j] = acc - whole
-            seq[r] += 1
-            t[r] = seq[r] * period  # after seq += 1: no drift from summing T
-        if do_cast:  # raycast.sensor_rays + cast_rays
-            x = pose[r, 0]
-            y = pose[r, 1]
-            th = pose[r, 2]
-            ct = np.cos(th)
-            st = np.sin(th)
-            for j in range(ns):
-                ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
-                oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
-                a = th + mounts[j, 2]
-                best, _bi = _cast_one(ox, oy, np.cos(a), np.sin(a), c, lo, hi, idx, off, g)
-                ir_true[r, j] = best
-        for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
-            d = ir_true[r, j]
-            if latency:
-                d = ir_delay[r, j]
-                ir_delay[r, j] = ir_true[r, j]
-            total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride, mode)
-            ir_adc[r, j] = np.int64(total)
-            ir[r, j] = dist
+    g = grp[r]
+    if do_motion:
+        if has_slip:
+            _slip_row(slip, r, ticks, slip_key, slip_std)
+        tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
+                                         vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                                         slide, lines, sel, nsel, scratch[r])
+        collision[r] = hit
+        for j in range(3):  # motors.encoder_counts
+            tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
+            acc = tr / mpc + enc_rem[r, j]
+            whole = np.floor(acc)
+            counts[r, j] = np.int64(whole)
+            enc_rem[r, j] = acc - whole
+        seq[r] += 1
+        t[r] = seq[r] * period  # after seq += 1: no drift from summing T
+    if do_cast:  # raycast.sensor_rays + cast_rays
+        x = pose[r, 0]
+        y = pose[r, 1]
+        th = pose[r, 2]
+        ct = np.cos(th)
+        st = np.sin(th)
+        for j in range(ns):
+            ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
+            oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
+            a = th + mounts[j, 2]
+            best, _bi = _cast_one(ox, oy, np.cos(a), np.sin(a), c, lo, hi, idx, off, g)
+            ir_true[r, j] = best
+    for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
+        d = ir_true[r, j]
+        if latency:
+            d = ir_delay[r, j]
+            ir_delay[r, j] = ir_true[r, j]
+        total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride, mode)
+        ir_adc[r, j] = np.int64(total)
+        ir[r, j] = dist
 
 
 if HAVE_NUMBA:
@@ -795,12 +807,13 @@ if HAVE_NUMBA:
     _bits = _numba.njit(cache=True)(_bits_impl)
     _normal = _numba.njit(cache=True)(_normal_impl)
     _slip_row = _numba.njit(cache=True)(_slip_row_impl)
+    _plant_row = _numba.njit(cache=True)(_plant_row_impl)
     _motion_ser, _motion_par = jit_pair(_motion_impl)
     _plant_ser, _plant_par = jit_pair(_plant_impl)
 else:  # pragma: no cover
     _prange = range
     _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
-    _mix = _bits = _normal = _slip_row = None
+    _mix = _bits = _normal = _slip_row = _plant_row = None
     _plant_ser = _plant_par = None
 
 

@@ -27,14 +27,13 @@ waypoint per step at most). The episode terminates when the last waypoint is rea
 collision when ``terminate_on_collision``; truncation by the step limit is the TimeLimit wrapper's
 (or the vector env's) job. All functions are batched: leading dimensions of the arrays broadcast;
 routes of a batch are padded to a common length with ``count`` giving each one's real length.
-The ``*_one`` functions are the single env's scalar twins (plain floats, the same float operations
-in the same order: tests/test_env_fast_paths.py checks them equal to the batched ones).
-A term whose weight is 0 is not computed; it is reported as 0.0.
+``task_row`` is the fused kernel's twin for one robot (numba; the same float operations in the
+same order: tests/test_core.py checks it equal to the batched functions). A term whose weight is
+0 is not computed; it is reported as 0.0.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,12 +42,10 @@ __all__ = [
     "TERMS",
     "TaskParams",
     "advance_route",
-    "advance_route_one",
-    "clip_scalar",
     "current_waypoint",
     "reward_terms",
-    "reward_terms_one",
     "route_fraction",
+    "task_row",
     "terminated",
 ]
 
@@ -187,64 +184,6 @@ def reward_terms(
     return terms, reward
 
 
-def clip_scalar(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float (NaN stays NaN, ``v`` itself when inside); the ``min`` / ``max``
-    builtins take several times longer."""
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
-
-
-def advance_route_one(
-    prev_x: float, prev_y: float, x: float, y: float, route: list[tuple[float, float]] | np.ndarray,
-    index: int, tolerance: float,
-) -> tuple[int, bool, float]:
-    """``advance_route`` for one robot with plain floats: ``(new_index, reached, progress [m])``.
-
-    ``route`` is the (n, 2) route (all of it real); ``index`` the next waypoint's index (n when
-    done). The distances are ``np.hypot`` as in the batched function (``math.hypot`` rounds
-    differently in the last bit)."""
-    n = len(route)
-    if index >= n:  # done: nothing to seek, no progress
-        return index, False, 0.0
-    tx, ty = route[index]
-    d_prev = float(np.hypot(tx - prev_x, ty - prev_y))
-    d_now = float(np.hypot(tx - x, ty - y))
-    reached = d_now <= tolerance
-    return index + int(reached), reached, d_prev - d_now
-
-
-def reward_terms_one(
-    progress: float, reached: bool, collision: bool, params: TaskParams,
-    ir_true: list[float] | None = None,
-) -> tuple[dict[str, float], float]:
-    """``reward_terms`` for one robot with plain floats: (name -> weighted value, reward).
-
-    ``ir_true`` (n,) exact beam distances [m] as floats (NaN = unknown), for ``near`` only."""
-    w_near = params.w_near
-    near = 0.0
-    if w_near != 0.0 and ir_true is not None:
-        nearest = math.inf
-        for d in ir_true:
-            if d < nearest:  # noqa: PLR1730 (NaN never compares: skipped, as near_wall's)
-                nearest = d
-        dn = params.near_distance
-        near = w_near * clip_scalar((dn - nearest) / dn, 0.0, 1.0)
-    terms = {
-        "progress": params.w_progress * progress if params.w_progress != 0.0 else 0.0,
-        "waypoint": params.w_waypoint * float(reached) if params.w_waypoint != 0.0 else 0.0,
-        "collision": params.w_collision * float(collision) if params.w_collision != 0.0 else 0.0,
-        "time": params.w_time * 1.0 if params.w_time != 0.0 else 0.0,
-        "near": near,
-    }
-    reward = 0
-    for k in TERMS:  # the batched sum's order
-        reward = reward + terms[k]
-    return terms, float(reward)
-
-
 def terminated(
     index: np.ndarray, count: np.ndarray, collision: np.ndarray, params: TaskParams
 ) -> np.ndarray:
@@ -253,3 +192,51 @@ def terminated(
     if params.terminate_on_collision:
         done = done | np.asarray(collision, dtype=bool)
     return done
+
+
+# --- the fused kernel's twin (omni_env.core): one robot, numba-compiled ------------------------
+
+
+def task_row(r, prev_x, prev_y, pose, route, count, index, tolerance, collision, ir_true,
+             weights, near_distance, terminate_on_collision, terms, reward, done):
+    """Robot r of ``advance_route`` + ``reward_terms`` + ``terminated`` (the same float
+    operations in the same order): advances ``index[r]`` and writes ``terms[r]`` (weighted, in
+    ``TERMS`` order), ``reward[r]`` and ``done[r]``. ``prev_x``, ``prev_y``: the true position
+    before the step [m]; ``pose`` (N, 3) after it; ``weights`` (5,) in ``TERMS`` order."""
+    n = count[r]
+    i = index[r]
+    reached = False
+    progress = 0.0
+    if i < n:
+        tx = route[r, i, 0]
+        ty = route[r, i, 1]
+        d_prev = np.hypot(tx - prev_x, ty - prev_y)
+        d_now = np.hypot(tx - pose[r, 0], ty - pose[r, 1])
+        reached = d_now <= tolerance
+        progress = d_prev - d_now
+        if reached:
+            i += 1
+            index[r] = i
+    hit = collision[r]
+    terms[r, 0] = weights[0] * progress if weights[0] != 0.0 else 0.0
+    terms[r, 1] = weights[1] * (1.0 if reached else 0.0) if weights[1] != 0.0 else 0.0
+    terms[r, 2] = weights[2] * (1.0 if hit else 0.0) if weights[2] != 0.0 else 0.0
+    terms[r, 3] = weights[3] * 1.0 if weights[3] != 0.0 else 0.0
+    near = 0.0
+    if weights[4] != 0.0:  # near_wall: NaN (unknown) distances never compare, so are skipped
+        nearest = np.inf
+        for j in range(ir_true.shape[1]):
+            nearest = min(nearest, ir_true[r, j])
+        depth = (near_distance - nearest) / near_distance
+        near = weights[4] * min(max(depth, 0.0), 1.0)
+    terms[r, 4] = near
+    reward[r] = (((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]
+    done[r] = i >= n or (terminate_on_collision and hit)
+
+
+try:
+    import numba as _numba
+
+    task_row = _numba.njit(cache=True)(task_row)
+except ImportError:  # pragma: no cover - numba is a project dependency
+    pass

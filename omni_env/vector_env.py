@@ -1,11 +1,12 @@
 """``OmniNavVectorEnv``: N robots advanced together with arrays, a ``gymnasium.vector.VectorEnv``.
 
-The same dynamics as ``OmniNavEnv``, with no Python loop over robots in the step: the batched
-simulator core (``sim_plant.plant_step_batch``: motors, slip, kinematics, swept-circle collisions,
-ray cast, ADC sensor model), the batched localizer (``localization.localize_step``: odometry, EKF
-predict, expected readings, pair estimates, fusion, EKF update), and the task and observation
-functions of ``omni_env.task`` / ``omni_env.observation``, all over leading dimension N. One copy of
-every equation: this module only wires them together (the ray casts run in numba kernels).
+The same dynamics as ``OmniNavEnv`` with no Python loop over robots in the step: the env runs on
+``core.SimCore(N)``, whose one fused numba kernel per period takes every robot through the
+simulator (motors, slip, kinematics, swept-circle collisions, ray cast, ADC sensor model), the
+localizer (odometry, EKF predict, expected readings, pair estimates, fusion, EKF update), the
+task and the observation (``prange`` over robots). The single env is the N = 1 case of the same
+core, so the two agree exactly; the core agrees with the component path (``SimPlant``, the
+filterpy ``Localizer``, the numpy task and observation functions) to 1e-9 (tests/test_core.py).
 
 Autoreset (``metadata["autoreset_mode"]``, chosen by the ``autoreset_mode`` argument):
 
@@ -44,28 +45,18 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import observation as obs_lib
+from .core import SimCore
 from .env import (
     MazeSpec,
     _invalid_as_inf,
-    action_to_wheels,
     resolve_robot,
     resolve_world,
     task_route,
 )
-from .localization import LocalizerModel, localize_step
 from .raycast import WallBatch
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows, sense
-from .task import (
-    TERMS,
-    TaskParams,
-    advance_route,
-    current_waypoint,
-    reward_terms,
-    route_fraction,
-    terminated,
-)
+from .task import TERMS, TaskParams
 from .world import World
 
 __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]
@@ -135,11 +126,9 @@ class OmniNavVectorEnv(VectorEnv):
         self._shared_world = self._initial_world(world)
         self.robot = (self._shared_world.robot if self._shared_world is not None
                       else self._robot_override or default_robot())
-        self.params = PlantParams.from_robot(self.robot)
-        self.model = LocalizerModel.from_robot(self.robot)
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
-        self._d_max_t = tuple(self._d_max.tolist())
-        self._obs_low, self._obs_high = obs_lib.observation_bounds(self._d_max)
+        self.core = SimCore(self.num_envs, self.robot, self.task, action_mode, self.sensor_noise,
+                            self.slip)
 
         self.single_action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.single_observation_space = (
@@ -150,19 +139,10 @@ class OmniNavVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
-        n, ns = self.num_envs, self.params.n_sensors
+        n = self.num_envs
         self.worlds: list[World | None] = [self._shared_world] * n
         self.walls: Any = None if self._shared_world is None else self._shared_world.walls
-        self.state = PlantState.zeros(n, ns)
-        self.x = np.zeros((n, 3))
-        self.P = np.tile(self.model.init_cov, (n, 1, 1))
-        self.route = np.full((n, 1, 2), np.nan)
-        self.count = np.ones(n, dtype=np.int64)
-        self.index = np.zeros(n, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
-        self._ir = np.full((n, ns), np.nan)
-        self._ir_true = np.full((n, ns), np.inf)
-        self._collision = np.zeros(n, dtype=bool)
         self._autoreset = np.zeros(n, dtype=bool)
         self._all = np.ones(n, dtype=bool)  # the info masks are copies of this
         self._env_rngs: list[np.random.Generator] = []
@@ -172,6 +152,14 @@ class OmniNavVectorEnv(VectorEnv):
         self._renderer: Renderer | None = None
         self._trail_true: list[np.ndarray] = []
         self._trail_est: list[np.ndarray] = []
+
+    # the core's arrays under the names the env has always had (live views, read-only use)
+    state = property(lambda self: self.core.state)
+    x = property(lambda self: self.core.x)
+    P = property(lambda self: self.core.P)
+    route = property(lambda self: self.core.route)
+    count = property(lambda self: self.core.count)
+    index = property(lambda self: self.core.index)
 
     # -- worlds -------------------------------------------------------------------------------
     def _initial_world(self, world: Any) -> World | None:
@@ -221,9 +209,7 @@ class OmniNavVectorEnv(VectorEnv):
         self._reset_rows(rows, options)
         self._started = True
         self._autoreset[rows] = False
-        obs = self._observation()
-        terms = {k: np.zeros(self.num_envs) for k in TERMS}
-        return self._output_obs(obs), self._info(terms)
+        return self._output_obs(self.core.obs.copy()), self._info()
 
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
         """Start new episodes in envs ``rows`` (worlds, routes, plant, filter, counters)."""
@@ -252,22 +238,14 @@ class OmniNavVectorEnv(VectorEnv):
             raise ValueError(f"reset poses must be finite, got {poses}")
         if changed and self._shared_world is None:
             self.walls = self._restack_walls(rows)
-        self._set_routes(rows, routes)
-        reset_rows(self.state, rows, poses, self.walls, self.params)  # casts these rows only
-        # the first frame's readings; ir_delay holds the exact distances at the reset poses
-        d, _sums, ir = sense(self.state.pose[rows], self.walls, self.params,
-                             self._sensor_rng if self.sensor_noise else None,
-                             true_dist=self.state.ir_delay[rows])
-        self._ir_true[rows] = d
-        self._ir[rows] = ir
-        self._collision[rows] = False
-        self.x[rows] = self.state.pose[rows]
-        self.P[rows] = self.model.init_cov
-        self.index[rows] = 0
+        core = self.core
+        core.set_walls(self.walls)
+        core.set_routes(rows, routes)
+        core.reset_rows(rows, poses, self._sensor_rng)
         self.steps[rows] = 0
         if 0 in rows:
-            self._trail_true = [self.state.pose[0].copy()]
-            self._trail_est = [self.x[0].copy()]
+            self._trail_true = [core.pose[0].copy()]
+            self._trail_est = [core.x[0].copy()]
 
     def _restack_walls(self, rows: np.ndarray) -> WallBatch:
         """The per-env WallBatch after envs ``rows`` got new mazes (only those rows rebuilt)."""
@@ -275,20 +253,6 @@ class OmniNavVectorEnv(VectorEnv):
         if not isinstance(old, WallBatch) or len(rows) == self.num_envs:
             return WallBatch.stack([w.walls for w in self.worlds])
         return old.replace_rows(rows, [self.worlds[i].walls for i in rows])
-
-    def _set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
-        m = max(max(len(r) for r in routes), int(self.count.max()) if self._started else 1)
-        if m > self.route.shape[1]:
-            pad = np.full((self.num_envs, m - self.route.shape[1], 2), np.nan)
-            self.route = np.concatenate([self.route, pad], axis=1)
-        for i, r in zip(rows, routes):
-            self.route[i] = np.nan
-            self.route[i, : len(r)] = r
-            self.count[i] = len(r)
-        # shrink the padding when the longest route got shorter (keeps info["route"] tight)
-        m_now = int(self.count.max())
-        if m_now < self.route.shape[1]:
-            self.route = self.route[:, :m_now].copy()
 
     # -- step ---------------------------------------------------------------------------------
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -301,100 +265,66 @@ class OmniNavVectorEnv(VectorEnv):
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite (no NaN or inf); env(s) {bad.tolist()} "
                              f"got action {a[bad[0]].tolist()}")
-        if self.action_mode == "wheels":  # action_to_wheels' product, without its checks
-            refs = np.clip(a, -1.0, 1.0) * self.robot.wheels.max_speed
-        else:
-            refs = action_to_wheels(np.clip(a, -1.0, 1.0), self.action_mode, self.robot)
-        prev_xy = self.state.pose[:, :2].copy()
-        out = plant_step_batch(
-            self.state, refs, self.walls, self.params,
-            slip_rng=self._slip_rng if self.slip else None,
-            sensor_rng=self._sensor_rng if self.sensor_noise else None,
-        )
-        self.x, self.P, _fix = localize_step(self.x, self.P, out.encoders, out.ir, self.walls,
-                                             self.model)
-        self._ir, self._ir_true, self._collision = out.ir, out.ir_true, out.collision
-        self.index, reached, progress = advance_route(
-            prev_xy, self.state.pose[:, :2], self.route, self.count, self.index,
-            self.task.waypoint_tolerance,
-        )
-        obs = self._observation()
-        terms, reward = reward_terms(progress, reached, out.collision, self.task, out.ir_true)
-        term = terminated(self.index, self.count, out.collision, self.task)
+        if not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a)
+        core = self.core
+        core.step(a, self._slip_rng, self._sensor_rng)
+        obs = core.obs.copy()
+        reward = core.reward.copy()
+        term = core.done.copy()
         self.steps += 1
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
         else:
             truncated = self.steps >= self.max_episode_steps  # as TimeLimit
-        info_terms = terms
-
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             rows = np.flatnonzero(self._autoreset)
-            if len(rows):
+            if len(rows):  # these envs ended last step: this step starts their next episode
                 self._reset_rows(rows)
-                obs[rows] = self._observation(rows)
+                obs[rows] = core.obs[rows]
                 reward[rows] = 0.0
                 term[rows] = False
                 truncated[rows] = False
-                for k in TERMS:
-                    info_terms[k][rows] = 0.0
-            info = self._info(info_terms)
+            info = self._info()
             self._autoreset = term | truncated
         else:  # SAME_STEP
             done = term | truncated
             rows = np.flatnonzero(done)
-            info = self._info(info_terms)
+            info = self._info()
             if len(rows):
                 final_obs = self._output_obs(obs)
                 final_info = info
                 self._reset_rows(rows)
-                obs = obs.copy()
-                obs[rows] = self._observation(rows)
-                reset_terms = {k: v.copy() for k, v in info_terms.items()}
-                for v in reset_terms.values():
-                    v[rows] = 0.0  # a reset env reports its reset info, as SyncVectorEnv
-                info = self._info(reset_terms)
+                obs = obs.copy()  # final_obs keeps the last observations
+                obs[rows] = core.obs[rows]
+                info = self._info()  # a reset env reports its reset info, as SyncVectorEnv
                 info["final_obs"] = final_obs
                 info["_final_obs"] = done.copy()
                 info["final_info"] = final_info
                 info["_final_info"] = done.copy()
         if self.render_mode is not None:
-            self._trail_true.append(self.state.pose[0].copy())
-            self._trail_est.append(self.x[0].copy())
+            self._trail_true.append(core.pose[0].copy())
+            self._trail_est.append(core.x[0].copy())
         return self._output_obs(obs), reward, term, truncated, info
 
     # -- outputs ------------------------------------------------------------------------------
-    def _observation(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """Observations (k, 17) of envs ``rows`` (default all)."""
-        if self.num_envs == 1:  # the single env's scalar twin (tested equal), as (1, 17)
-            c, i = int(self.count[0]), int(self.index[0])
-            cov = self.P[0].reshape(9).tolist()
-            return obs_lib.build_observation_one(
-                self.x[0].tolist(), (cov[0], cov[4], cov[8]), self._ir[0].tolist(),
-                self._d_max_t, self.route[0, min(i, c - 1)].tolist(), i / c,
-            )[None]
-        count, index = self.count[rows], self.index[rows]
-        target = current_waypoint(self.route[rows], count, index)
-        return obs_lib.build_observation(
-            self.x[rows], self.P[rows], self._ir[rows], self._d_max, target,
-            route_fraction(count, index),
-        )
-
     def _output_obs(self, obs: np.ndarray) -> Any:
         return obs if self.obs_mode == "vector" else obs_lib.to_dict(obs)
 
-    def _info(self, terms: dict[str, np.ndarray]) -> dict[str, Any]:
-        n = self.num_envs
+    def _info(self) -> dict[str, Any]:
+        """The batched info of the core's current arrays (fresh arrays), with the masks."""
+        n, core = self.num_envs, self.core
+        terms = core.terms.T.copy()  # (5, N): one contiguous row per term
         info: dict[str, Any] = {
-            "true_pose": self.state.pose.copy(),
-            "pose_estimate": self.x.copy(),
-            "pose_cov": self.P.copy(),
-            "ir_true": self._ir_true.copy(),
-            "ir_measured": _invalid_as_inf(self._ir),
-            "waypoint_index": self.index.copy(),
-            "route": self.route.copy(),
-            "collision": self._collision.copy(),
-            "reward_terms": {k: np.array(v, dtype=np.float64) for k, v in terms.items()},
+            "true_pose": core.pose.copy(),
+            "pose_estimate": core.x.copy(),
+            "pose_cov": core.P.copy(),
+            "ir_true": core.ir_true.copy(),
+            "ir_measured": _invalid_as_inf(core.ir),
+            "waypoint_index": core.index.copy(),
+            "route": core.route.copy(),
+            "collision": core.collision.copy(),
+            "reward_terms": {k: terms[j] for j, k in enumerate(TERMS)},
         }
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
@@ -416,8 +346,9 @@ class OmniNavVectorEnv(VectorEnv):
         c = int(self.count[0])
         state = RenderState(
             true_pose=self.state.pose[0], est_pose=self.x[0], cov=self.P[0],
-            ir_measured=self._ir[0], route=self.route[0, :c], waypoint_index=int(self.index[0]),
-            collision=bool(self._collision[0]), true_trail=self._trail_true,
+            ir_measured=self.core.ir[0], route=self.route[0, :c],
+            waypoint_index=int(self.index[0]), collision=bool(self.core.collision[0]),
+            true_trail=self._trail_true,
             est_trail=self._trail_est,
         )
         return (self._renderer.draw(self.worlds[0], state),)

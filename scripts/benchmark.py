@@ -3,15 +3,16 @@
 Measures, on the paper's maze with uniformly random actions (episodes reset when they end):
 
 - the raw ``OmniNavEnv`` and the ``gym.make`` env (with Gymnasium's default wrappers);
-- where the raw env's step goes, timed inside a running env (random actions, real frames):
-  ``SimPlant.step``, ``Localizer.update``, the resets, and the env's own code (the rest);
+- where the raw env's step goes, timed inside a running env (random actions): ``SimCore.step``
+  (the fused kernel: simulator, localizer, task, observation), the resets, and the env's own code
+  (the rest: action check, outputs, info);
 - the native vector env at each N of ``--sizes`` (env-steps/s = N * steps/s), and at the
   largest N with the sensor noise and slip off (no random draws: the ceiling of the pipeline);
-- the components at the largest N, the functions the vector env calls: ``plant_step_batch``
-  (the fused simulator kernel), ``localize_step`` (the two localizer kernels around a ray cast)
-  and the ray cast alone (``sensor_rays`` + ``cast_rays``, N x 6 beams); and, timed inside the
-  running vector env, its ``plant_step_batch``, its ``localize_step`` and its own code (task,
-  observation, info, resets: vector step minus plant minus localizer);
+- the components at the largest N: ``SimCore.step`` (the fused kernel the envs call), and the
+  stages' own batched entry points, ``plant_step_batch`` (the simulator alone),
+  ``localize_step`` (the localizer alone) and the ray cast alone (``sensor_rays`` +
+  ``cast_rays``, N x 6 beams); and, timed inside the running vector env, its ``SimCore.step`` and
+  its own code (actions, info, resets: vector step minus the core);
 - peak memory: tracemalloc's peak while building and stepping the vector env at the largest N,
   and the process's peak resident set size;
 - with ``--peers``: Gymnasium-Robotics ``PointMaze_UMaze-v3`` (if installed), and the ratios.
@@ -134,17 +135,15 @@ def _timed(owner: Any, name: str, spent: dict[str, float], key: str) -> Iterator
 
 def _single_breakdown(env: Any, seconds: float, seed: int) -> dict[str, float]:
     """Microseconds per step of a raw env running random actions (as ``_single_env_rate``):
-    the whole step, its ``SimPlant.step`` and ``Localizer.update`` calls, the resets (per step),
-    and the env's own code (the rest), each timed inside the running env."""
-    from omni_env.localization import Localizer
-    from omni_env.sim_plant import SimPlant
+    the whole step, its ``SimCore.step`` calls (the fused kernel, with numba's dispatch), the
+    resets (per step), and the env's own code (the rest), each timed inside the running env."""
+    from omni_env.core import SimCore
 
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (4096, 3)).astype(np.float32)
-    spent = dict.fromkeys(("plant", "localizer", "reset"), 0.0)
+    spent = dict.fromkeys(("core", "reset"), 0.0)
     clock = time.perf_counter
-    with _timed(SimPlant, "step", spent, "plant"), _timed(Localizer, "update", spent,
-                                                           "localizer"):
+    with _timed(SimCore, "step", spent, "core"):
         env.reset(seed=seed)
         for k in range(64):  # warm-up
             env.step(actions[k])
@@ -164,20 +163,19 @@ def _single_breakdown(env: Any, seconds: float, seed: int) -> dict[str, float]:
                 break
     us = {k: v / steps * 1e6 for k, v in spent.items()}
     us["step"] = total / steps * 1e6
-    us["env"] = us["step"] - us["plant"] - us["localizer"] - us["reset"]
+    us["env"] = us["step"] - us["core"] - us["reset"]
     return us
 
 
 def _vector_breakdown(venv: Any, seconds: float, seed: int) -> dict[str, float]:
     """Milliseconds per step of the running vector env (random actions): the whole step, its
-    ``plant_step_batch`` and ``localize_step`` calls, and its own code (the rest: actions, task,
-    observation, info and the resets of finished envs)."""
-    from omni_env import vector_env
+    ``SimCore.step`` calls (the fused kernel), and its own code (the rest: actions, info and the
+    resets of finished envs)."""
+    from omni_env.core import SimCore
 
-    spent = dict.fromkeys(("plant", "localizer"), 0.0)
+    spent = dict.fromkeys(("core",), 0.0)
     with ExitStack() as stack:
-        stack.enter_context(_timed(vector_env, "plant_step_batch", spent, "plant"))
-        stack.enter_context(_timed(vector_env, "localize_step", spent, "localizer"))
+        stack.enter_context(_timed(SimCore, "step", spent, "core"))
         n = venv.num_envs
         actions = np.random.default_rng(seed).uniform(-1, 1, (8, n, 3)).astype(np.float32)
         venv.reset(seed=seed)
@@ -192,16 +190,19 @@ def _vector_breakdown(venv: Any, seconds: float, seed: int) -> dict[str, float]:
                 break
     ms = {k: v / steps * 1e3 for k, v in spent.items()}
     ms["step"] = total / steps * 1e3
-    ms["env"] = ms["step"] - ms["plant"] - ms["localizer"]
+    ms["env"] = ms["step"] - ms["core"]
     return ms
 
 
 def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, float]:
     """Robot-steps/s of the batched functions the vector env calls, at N robots (one call = N
     robots, one period), on inputs from a plant step at poses near the start."""
+    from omni_env.core import SimCore
+    from omni_env.env import task_route
     from omni_env.localization import LocalizerModel, localize_step
     from omni_env.raycast import cast_rays, sensor_rays
     from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows
+    from omni_env.task import TaskParams
 
     rng = np.random.default_rng(seed)
     robot = world.robot
@@ -229,7 +230,18 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
         o, a = sensor_rays(state.pose, params.mounts)
         cast_rays(o, a, walls)
 
-    rows = (("plant_step_batch (sensor noise + slip)", plant),
+    core = SimCore(n, robot, TaskParams(terminate_on_collision=False))
+    core.set_walls(walls)
+    core.set_routes(np.arange(n), [task_route(world)] * n)
+    core.reset_rows(np.arange(n), pose, rng)
+    acts = np.ascontiguousarray(refs / robot.wheels.max_speed)
+
+    def fused() -> None:
+        sign[0] = -sign[0]
+        core.step(sign[0] * acts, rng, rng)
+
+    rows = (("SimCore.step (the fused kernel, noise on)", fused),
+            ("plant_step_batch (sensor noise + slip)", plant),
             ("localize_step", localizer),
             ("ray cast (sensor_rays + cast_rays)", raycast))
     return {name: n * _rate(fn, seconds)[0] for name, fn in rows}
@@ -361,9 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'what':<34}{'steps/s':>14}")
     print(f"{'raw OmniNavEnv':<34}{fig['raw env']:>14,.0f}")
     us = fig["raw env us per step"]
-    print(f"  raw env step, timed inside it: {us['step']:.1f} us = SimPlant.step "
-          f"{us['plant']:.1f} + Localizer.update {us['localizer']:.1f} + resets "
-          f"{us['reset']:.1f} + the env's own code {us['env']:.1f}")
+    print(f"  raw env step, timed inside it: {us['step']:.1f} us = SimCore.step "
+          f"{us['core']:.1f} + resets {us['reset']:.1f} + the env's own code {us['env']:.1f}")
     print(f"{'gym.make env':<34}{fig['gym.make env']:>14,.0f}")
     for n, rate in fig["vector"].items():
         print(f"{f'vector env N={n} (env-steps/s)':<34}{rate:>14,.0f}")
@@ -373,9 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<38}{rate:>14,.0f}")
     ms = fig["vector ms per step"]
     print(f"  {'the vector env own code (in situ)':<38}{n_big / ms['env'] * 1e3:>14,.0f}")
-    print(f"  vector env N={n_big} step, timed inside it: {ms['step']:.2f} ms = plant_step_batch "
-          f"{ms['plant']:.2f} + localize_step {ms['localizer']:.2f} + its own code "
-          f"{ms['env']:.2f} (task, observation, info, resets)")
+    print(f"  vector env N={n_big} step, timed inside it: {ms['step']:.2f} ms = SimCore.step "
+          f"{ms['core']:.2f} + its own code {ms['env']:.2f} (actions, info, resets)")
     print(f"{f'peak memory, vector env N={n_big}':<34}{fig['tracemalloc peak MB']:>11.1f} MB"
           " (tracemalloc)")
     print(f"{'peak RSS of this process':<34}{fig['max RSS MB']:>11.1f} MB")

@@ -21,7 +21,7 @@ def test_quick_benchmark_runs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
     for label in ("raw OmniNavEnv", "gym.make env", "vector env N=1", "vector env N=64",
-                  "ray cast", "plant_step_batch", "localize_step", "Localizer.update",
+                  "ray cast", "plant_step_batch", "localize_step", "SimCore.step",
                   "the env's own code", "vector env own code",
                   "peak memory", "ratios", "machine:"):
         assert label in text, label
@@ -31,6 +31,5 @@ def test_quick_benchmark_runs(tmp_path):
     assert all(v > 0 for v in fig["components"].values())
     assert fig["tracemalloc peak MB"] > 0
     us, ms = fig["raw env us per step"], fig["vector ms per step"]
-    assert 0 < us["plant"] < us["step"] and 0 < us["localizer"] < us["step"]
-    assert 0 < ms["plant"] < ms["step"] and 0 < ms["localizer"] < ms["step"]
+    assert 0 < us["core"] < us["step"] and 0 < ms["core"] < ms["step"]
     assert "PointMaze_UMaze-v3" in fig  # None when gymnasium_robotics is not installed

@@ -106,7 +106,7 @@ def test_episode_reloads_with_everything(recorded):
         np.testing.assert_array_equal(log.ir[i], info["ir_measured"])
         np.testing.assert_array_equal(log.ir_true[i], info["ir_true"])
     # the last frame, field by field
-    f = u._frame
+    f = u.last_frame
     assert log.t[-1] == f.t and log.seq[-1] == f.seq and log.flags[-1] == f.flags
     np.testing.assert_array_equal(log.encoders[-1], f.encoders)
     np.testing.assert_array_equal(log.ir_adc[-1], f.ir_adc)

@@ -159,7 +159,7 @@ def test_udp_plant_lockstep_matches_in_process(room):
             a, _ = nav.predict(obs_m)
             obs_m, _, term_m, _, info_m = env_mem.step(a)
             obs_u, _, term_u, _, info_u = env_udp.step(a)
-            f_u, f_m = env_udp._frame, env_mem._frame
+            f_u, f_m = env_udp.last_frame, env_mem.last_frame
             assert np.array_equal(f_u.encoders, f_m.encoders)
             assert np.array_equal(f_u.ir, f_m.ir, equal_nan=True)
             np.testing.assert_array_equal(obs_u, obs_m)  # bit for bit (so also to 1e-9)

@@ -187,42 +187,48 @@ def _odo_cov(M, w0, w1, w2):
 
 def _predict_impl(x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                   origins, angles):
-    n = x.shape[0]
+    for i in _prange(x.shape[0]):
+        _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
+                     origins, angles)
+
+
+def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
+                 origins, angles):
+    """Robot i of :func:`predict_rays` (F stored only when F_out has N rows)."""
     ns = mounts.shape[0]
-    store_f = F_out.shape[0] == n
+    store_f = F_out.shape[0] == x.shape[0]
     mpc, c0, slip, qxy2, qth2 = odo[0], odo[1], odo[2], odo[3], odo[4]
-    for i in _prange(n):
-        t0, t1, t2 = enc[i, 0] * mpc, enc[i, 1] * mpc, enc[i, 2] * mpc  # rim travel [m]
-        d0 = t0 * Minv[0, 0] + t1 * Minv[0, 1] + t2 * Minv[0, 2]  # inverse of eq. 13
-        d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
-        d2 = t0 * Minv[2, 0] + t1 * Minv[2, 1] + t2 * Minv[2, 2]
-        delta_out[i, 0], delta_out[i, 1], delta_out[i, 2] = d0, d1, d2
-        th = x[i, 2]
-        mid = th + 0.5 * d2
-        c, s = math.cos(mid), math.sin(mid)
-        ex = -s * d0 - c * d1  # d x / d theta (the world displacement turned by 90 deg)
-        ey = c * d0 - s * d1
-        # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
-        C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
-        G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
-        Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
-        Q = _sym(Q)
-        _store(Q_out, i, Q)
-        # eq. 14: motion model; eq. 15-18: P = F P F^T + Q with the true Jacobian F
-        xn = x[i, 0] + c * d0 - s * d1
-        yn = x[i, 1] + s * d0 + c * d1
-        tn = _wrap(th + d2)
-        x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
-        F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
-        if store_f:
-            _store(F_out, i, F)
-        _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
-        # section IV.C: the sensors in the world frame at the predicted pose
-        cn, sn = math.cos(tn), math.sin(tn)
-        for k in range(ns):
-            origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
-            origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
-            angles[i, k] = tn + mounts[k, 2]
+    t0, t1, t2 = enc[i, 0] * mpc, enc[i, 1] * mpc, enc[i, 2] * mpc  # rim travel [m]
+    d0 = t0 * Minv[0, 0] + t1 * Minv[0, 1] + t2 * Minv[0, 2]  # inverse of eq. 13
+    d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
+    d2 = t0 * Minv[2, 0] + t1 * Minv[2, 1] + t2 * Minv[2, 2]
+    delta_out[i, 0], delta_out[i, 1], delta_out[i, 2] = d0, d1, d2
+    th = x[i, 2]
+    mid = th + 0.5 * d2
+    c, s = math.cos(mid), math.sin(mid)
+    ex = -s * d0 - c * d1  # d x / d theta (the world displacement turned by 90 deg)
+    ey = c * d0 - s * d1
+    # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
+    C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
+    G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
+    Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
+    Q = _sym(Q)
+    _store(Q_out, i, Q)
+    # eq. 14: motion model; eq. 15-18: P = F P F^T + Q with the true Jacobian F
+    xn = x[i, 0] + c * d0 - s * d1
+    yn = x[i, 1] + s * d0 + c * d1
+    tn = _wrap(th + d2)
+    x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
+    F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
+    if store_f:
+        _store(F_out, i, F)
+    _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
+    # section IV.C: the sensors in the world frame at the predicted pose
+    cn, sn = math.cos(tn), math.sin(tn)
+    for k in range(ns):
+        origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
+        origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
+        angles[i, k] = tn + mounts[k, 2]
 
 
 def _var_d(d, sens, k, use_q):
@@ -253,7 +259,17 @@ def _wsum(pvar, i, c):
 
 def _absolute_impl(x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
                    pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    n = x.shape[0]
+    bad = 0
+    for i in _prange(x.shape[0]):
+        bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
+                             do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
+                             P_out)
+    return bad
+
+
+def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
+                  pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
+    """Robot i of :func:`absolute_update`; returns its count of non-positive variances."""
     npair = pidx.shape[1]
     g_last = wl.shape[0] - 1  # 0: one map for all robots, else one map per robot
     g_angle, g_pos = par[_P_ANGLE], par[_P_POS]
@@ -262,100 +278,99 @@ def _absolute_impl(x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do
     cross_terms = par[_P_CROSS] != 0.0
     vertical_code = par[_P_VERTICAL]
     bad = 0
-    for i in _prange(n):
-        gi = min(np.int64(i), g_last)
-        ref = x[i, 2]
+    gi = min(np.int64(i), g_last)
+    ref = x[i, 2]
+    for p in range(npair):
+        a, b = pidx[0, p], pidx[1, p]
+        d1, d2 = ir[i, a], ir[i, b]
+        v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
+        e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
+        l1, l2 = eline[i, a], eline[i, b]
+        same = (l1 == l2) and (l1 >= 0)
+        valid = (same and math.isfinite(d1) and math.isfinite(d2) and math.isfinite(v1)
+                 and math.isfinite(v2) and math.isfinite(e1) and math.isfinite(e2))
+        acc_a = False
+        acc_p = False
+        if valid:
+            err = max(abs(d1 - e1), abs(d2 - e2))
+            acc_a = err <= g_angle
+            acc_p = err <= g_pos
+            if needs_angle:
+                acc_p = acc_p and acc_a  # eq. 10 uses eq. 9's angle
+        pline[i, p] = l1 if same else -1
+        pacc[i, p, 0] = acc_a
+        pacc[i, p, 1] = acc_p
+        pz[i, p, 0] = pz[i, p, 1] = pz[i, p, 2] = np.nan
+        pvar[i, p, 0] = pvar[i, p, 1] = pvar[i, p, 2] = np.inf
+        pcross[i, p] = 0.0
+        if not (acc_a or acc_p):
+            continue
+        # the wall's normal (pairs.wall_normal)
+        vertical = wl[gi, l1, 0] == vertical_code
+        s = 1.0 if wvis[gi, l1] else -1.0
+        if vertical:
+            psi = 0.0 if s > 0 else np.pi
+        else:
+            psi = (0.5 if s > 0 else -0.5) * np.pi
+        c_wall = wl[gi, l1, 1]
+        hs, ce, cl = geo[1, p], geo[4, p], geo[5, p]
+        d1p, d2p = d1 + geo[2, p], d2 + geo[3, p]
+        beta = math.atan((d1p - d2p) / (2.0 * hs))  # eq. 9
+        mean = 0.5 * (d1p + d2p)
+        cb, sb = math.cos(beta), math.sin(beta)
+        q = c_wall - s * ((mean + ce) * cb - cl * sb)  # eq. 10
+        db1 = cb**2 / (2.0 * hs)
+        db2 = -db1
+        dq_dbeta = -s * (-(mean + ce) * sb - cl * cb)
+        dq1 = -s * 0.5 * cb + dq_dbeta * db1
+        dq2 = -s * 0.5 * cb + dq_dbeta * db2
+        if acc_p:
+            cq = 0 if vertical else 1
+            pz[i, p, cq] = q
+            pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
+        if acc_a:
+            pz[i, p, 2] = _wrap(psi - geo[0, p] + beta)
+            pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
+        if acc_p and acc_a:
+            pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
+    # eq. 11: inverse-variance weights, angles as residuals around the prior heading
+    for c in range(3):
+        ws = 0.0
+        ms = 0.0
         for p in range(npair):
-            a, b = pidx[0, p], pidx[1, p]
-            d1, d2 = ir[i, a], ir[i, b]
-            v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
-            e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
-            l1, l2 = eline[i, a], eline[i, b]
-            same = (l1 == l2) and (l1 >= 0)
-            valid = (same and math.isfinite(d1) and math.isfinite(d2) and math.isfinite(v1)
-                     and math.isfinite(v2) and math.isfinite(e1) and math.isfinite(e2))
-            acc_a = False
-            acc_p = False
-            if valid:
-                err = max(abs(d1 - e1), abs(d2 - e2))
-                acc_a = err <= g_angle
-                acc_p = err <= g_pos
-                if needs_angle:
-                    acc_p = acc_p and acc_a  # eq. 10 uses eq. 9's angle
-            pline[i, p] = l1 if same else -1
-            pacc[i, p, 0] = acc_a
-            pacc[i, p, 1] = acc_p
-            pz[i, p, 0] = pz[i, p, 1] = pz[i, p, 2] = np.nan
-            pvar[i, p, 0] = pvar[i, p, 1] = pvar[i, p, 2] = np.inf
-            pcross[i, p] = 0.0
-            if not (acc_a or acc_p):
-                continue
-            # the wall's normal (pairs.wall_normal)
-            vertical = wl[gi, l1, 0] == vertical_code
-            s = 1.0 if wvis[gi, l1] else -1.0
-            if vertical:
-                psi = 0.0 if s > 0 else np.pi
-            else:
-                psi = (0.5 if s > 0 else -0.5) * np.pi
-            c_wall = wl[gi, l1, 1]
-            hs, ce, cl = geo[1, p], geo[4, p], geo[5, p]
-            d1p, d2p = d1 + geo[2, p], d2 + geo[3, p]
-            beta = math.atan((d1p - d2p) / (2.0 * hs))  # eq. 9
-            mean = 0.5 * (d1p + d2p)
-            cb, sb = math.cos(beta), math.sin(beta)
-            q = c_wall - s * ((mean + ce) * cb - cl * sb)  # eq. 10
-            db1 = cb**2 / (2.0 * hs)
-            db2 = -db1
-            dq_dbeta = -s * (-(mean + ce) * sb - cl * cb)
-            dq1 = -s * 0.5 * cb + dq_dbeta * db1
-            dq2 = -s * 0.5 * cb + dq_dbeta * db2
-            if acc_p:
-                cq = 0 if vertical else 1
-                pz[i, p, cq] = q
-                pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
-            if acc_a:
-                pz[i, p, 2] = _wrap(psi - geo[0, p] + beta)
-                pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
-            if acc_p and acc_a:
-                pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
-        # eq. 11: inverse-variance weights, angles as residuals around the prior heading
-        for c in range(3):
-            ws = 0.0
-            ms = 0.0
-            for p in range(npair):
-                v = pvar[i, p, c]
-                if not v > 0:
-                    bad += 1
-                if math.isfinite(v):
-                    wgt = 1.0 / v
-                    r = pz[i, p, c] if c < 2 else _wrap(pz[i, p, 2] - ref)
-                    ws += wgt
-                    ms += wgt * r
-            if ws > 0:
-                mn = ms / ws
-                fz[i, c] = mn if c < 2 else _wrap(ref + mn)
-                fvar[i, c] = 1.0 / ws
-            else:
-                fz[i, c] = np.nan
-                fvar[i, c] = np.inf
-        R = (fvar[i, 0], 0.0, 0.0, 0.0, fvar[i, 1], 0.0, 0.0, 0.0, fvar[i, 2])
-        w2 = _wsum(pvar, i, 2)
-        if cross_terms and w2 > 0:  # fusion.fused_covariance: sum_i (w_ia/W_a)(w_ib/W_b) C_i,ab
-            cx = 0.0
-            cy = 0.0
-            w0 = _wsum(pvar, i, 0)
-            w1 = _wsum(pvar, i, 1)
-            for p in range(npair):
-                vt = pvar[i, p, 2]
-                if math.isfinite(vt):
-                    if w0 > 0 and math.isfinite(pvar[i, p, 0]):
-                        cx += ((1.0 / pvar[i, p, 0]) / w0) * ((1.0 / vt) / w2) * pcross[i, p]
-                    if w1 > 0 and math.isfinite(pvar[i, p, 1]):
-                        cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
-            R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
-        _store(fcov, i, R)
-        if do_update:
-            _update_one(x, P, i, fz, R, x_out, P_out)
+            v = pvar[i, p, c]
+            if not v > 0:
+                bad += 1
+            if math.isfinite(v):
+                wgt = 1.0 / v
+                r = pz[i, p, c] if c < 2 else _wrap(pz[i, p, 2] - ref)
+                ws += wgt
+                ms += wgt * r
+        if ws > 0:
+            mn = ms / ws
+            fz[i, c] = mn if c < 2 else _wrap(ref + mn)
+            fvar[i, c] = 1.0 / ws
+        else:
+            fz[i, c] = np.nan
+            fvar[i, c] = np.inf
+    R = (fvar[i, 0], 0.0, 0.0, 0.0, fvar[i, 1], 0.0, 0.0, 0.0, fvar[i, 2])
+    w2 = _wsum(pvar, i, 2)
+    if cross_terms and w2 > 0:  # fusion.fused_covariance: sum_i (w_ia/W_a)(w_ib/W_b) C_i,ab
+        cx = 0.0
+        cy = 0.0
+        w0 = _wsum(pvar, i, 0)
+        w1 = _wsum(pvar, i, 1)
+        for p in range(npair):
+            vt = pvar[i, p, 2]
+            if math.isfinite(vt):
+                if w0 > 0 and math.isfinite(pvar[i, p, 0]):
+                    cx += ((1.0 / pvar[i, p, 0]) / w0) * ((1.0 / vt) / w2) * pcross[i, p]
+                if w1 > 0 and math.isfinite(pvar[i, p, 1]):
+                    cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
+        R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
+    _store(fcov, i, R)
+    if do_update:
+        _update_one(x, P, i, fz, R, x_out, P_out)
     return bad
 
 
@@ -403,7 +418,7 @@ def _twins(impl):
 
 if HAVE_NUMBA:
     for _f in (_wrap, _mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
-               _wsum, _update_one, _neg):
+               _wsum, _update_one, _neg, _predict_row, _absolute_row):
         globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
     del _f
     _predict_ser, _predict_par = _twins(_predict_impl)

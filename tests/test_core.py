@@ -1,0 +1,208 @@
+"""The fused core: each stage equals its numpy reference, the fused step equals the component
+path (SimPlant + the filterpy Localizer + the batched task and observation functions)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from omni_env import observation as ob
+from omni_env import task as tk
+from omni_env.core import PlantCore, SimCore
+from omni_env.env import OmniNavEnv, action_to_wheels, task_route
+from omni_env.localization import Localizer
+from omni_env.maze import generate_maze
+from omni_env.sim_plant import SimPlant
+
+D_MAX = np.array([0.3, 0.3, 0.3, 0.3, 0.25, 0.35])
+
+
+def _obs_row(pose, var, ir, wp, frac_num, frac_den):
+    """observation_row on one robot, its inputs laid out as the core's arrays."""
+    low, high = ob.observation_bounds(D_MAX)
+    out = np.zeros((1, 17), dtype=np.float32)
+    route = np.full((1, frac_den, 2), np.nan)
+    k = min(frac_num, frac_den - 1)
+    route[0, k] = wp
+    ob.observation_row(0, pose[None], np.diag(var)[None], ir[None], D_MAX, route,
+                       np.array([frac_den]), np.array([frac_num]), low.astype(float),
+                       high.astype(float), out)
+    return out[0]
+
+
+def test_observation_row_equals_build_observation():
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        scale = rng.choice([1.0, 5.0, 3000.0])  # 3000: beyond the bounds, to exercise the clip
+        pose = rng.uniform(-scale, scale, 3)
+        var = rng.choice([1e-4, 0.0, -0.0, -1e-9, np.nan, np.inf, 2e6], 3)
+        ir = rng.choice([0.05, 0.2, 0.29, 0.31, 1.0, -0.01, 0.0, np.nan, np.inf], 6)
+        ir = np.where(rng.random(6) < 0.5, rng.uniform(0, 0.4, 6), ir)
+        wp = rng.uniform(-scale, scale, 2)
+        den = int(rng.integers(1, 5))
+        num = int(rng.integers(0, den + 1))
+        want = ob.build_observation(pose, np.diag(var), ir, D_MAX, wp, num / den)
+        np.testing.assert_array_equal(_obs_row(pose, var, ir, wp, num, den), want)
+
+
+def test_observation_row_by_hand():
+    # robot at (1, 2) facing +y; waypoint 0.5 m ahead and 0.3 m to the right of it
+    obs = _obs_row(np.array([1.0, 2.0, np.pi / 2]), np.array([0.04, 0.09, -1.0]),
+                   np.array([0.1, np.nan, 0.5, np.inf, 0.2, 0.2]), np.array([1.3, 2.5]), 1, 2)
+    np.testing.assert_allclose(obs[:4], [1, 2, 0, 1], atol=1e-7)
+    np.testing.assert_allclose(obs[4:7], [0.2, 0.3, 0.0], rtol=1e-6)  # negative var -> std 0
+    np.testing.assert_allclose(obs[7:13], [0.1, 0.3, 0.3, 0.3, 0.2, 0.2], rtol=1e-6)
+    np.testing.assert_allclose(obs[13:], [0.5, -0.3, np.hypot(0.3, 0.5), 0.5], rtol=1e-6)
+
+
+@pytest.mark.parametrize("params", [
+    tk.TaskParams(),
+    tk.TaskParams(w_near=-0.05, terminate_on_collision=False),
+    tk.TaskParams(w_progress=0.0, w_time=0.0, w_near=-1.0, near_distance=0.1),
+    tk.TaskParams(w_waypoint=0.0, w_collision=0.0),
+])
+def test_task_row_equals_batched(params):
+    rng = np.random.default_rng(1)
+    weights = np.array([params.weights[k] for k in tk.TERMS])
+    for _ in range(1000):
+        n = int(rng.integers(1, 5))
+        route = rng.uniform(-1, 1, (n, 2)).round(1)
+        index = int(rng.integers(0, n + 1))
+        prev = rng.uniform(-1, 1, 2)
+        target = route[min(index, n - 1)]  # near the waypoint, sometimes exactly at tolerance
+        xy = target + rng.choice([0.0, 0.1, 0.05, 0.3]) * np.array([1.0, 0.0])
+        if rng.random() < 0.3:
+            xy = rng.uniform(-1, 1, 2)
+        collision = bool(rng.random() < 0.3)
+        ir_true = rng.choice([0.01, 0.03, 0.069, 0.07, 0.2, np.inf, np.nan], 6)
+        if rng.random() < 0.1:
+            ir_true[:] = np.nan  # no ground truth
+        want_index, reached, progress = tk.advance_route(prev, xy, route, n, index, 0.1)
+        want_terms, want_reward = tk.reward_terms(progress, reached, collision, params, ir_true)
+        want_done = tk.terminated(want_index, n, collision, params)
+
+        idx = np.array([index])
+        terms, reward, done = np.zeros((1, 5)), np.zeros(1), np.zeros(1, dtype=bool)
+        tk.task_row(0, prev[0], prev[1], np.array([[xy[0], xy[1], 0.0]]), route[None],
+                    np.array([n]), idx, 0.1, np.array([collision]), ir_true[None], weights,
+                    params.near_distance, params.terminate_on_collision, terms, reward, done)
+        assert idx[0] == int(want_index)
+        for j, k in enumerate(tk.TERMS):
+            assert terms[0, j] == float(want_terms[k]), k
+        assert reward[0] == float(want_reward)
+        assert done[0] == bool(want_done)
+
+
+@pytest.mark.parametrize("mode", ["wheels", "body"])
+def test_core_action_scaling_equals_action_to_wheels(mode, tmp_path):
+    world = generate_maze(np.random.default_rng(2), 3, 3)
+    core = SimCore(64, world.robot, tk.TaskParams(), mode, sensor_noise=False, slip=False)
+    core.set_walls(world.walls)
+    core.set_routes(np.arange(64), [task_route(world)] * 64)
+    core.reset_rows(np.arange(64), np.tile(world.start, (64, 1)), None)
+    a = np.random.default_rng(3).uniform(-1.5, 1.5, (64, 3))
+    core.step(a, None, None)
+    want = action_to_wheels(np.clip(a, -1, 1), mode, world.robot)
+    np.testing.assert_allclose(core.refs, want, rtol=0, atol=1e-15)
+
+
+def _component_run(world, task, mode, steps, seed, slip_std=None):
+    """The fused SimCore(1) and the component path on the same seed, step by step."""
+    robot = world.robot
+    if slip_std is not None:
+        robot = dataclasses.replace(robot, wheels=dataclasses.replace(robot.wheels,
+                                                                      slip_std=slip_std))
+    route = task_route(world)
+    root = np.random.default_rng(seed)
+    sensor_rng, slip_rng = root.spawn(2)
+    core = SimCore(1, robot, task, mode)
+    core.set_walls(world.walls)
+    core.set_routes(np.zeros(1, np.int64), [route])
+    core.reset_rows(np.zeros(1, np.int64), world.start[None], sensor_rng)
+    plant = SimPlant(world, np.random.default_rng(seed), robot=robot)  # the same two streams
+    frame = plant.reset(world.start)
+    loc = Localizer(world.walls, robot)
+    loc.reset(world.start)
+    np.testing.assert_array_equal(core.ir[0], frame.ir)
+    actions = np.random.default_rng(seed + 1).uniform(-1, 1, (steps, 3))
+    index, n = 0, len(route)
+    worst = 0.0
+    for k in range(steps):
+        prev = plant.pose
+        core.step(actions[k][None], slip_rng, sensor_rng)
+        frame = plant.step(action_to_wheels(np.clip(actions[k], -1, 1), mode, robot))
+        est = loc.update(frame)
+        np.testing.assert_array_equal(core.encoders[0], frame.encoders)
+        np.testing.assert_array_equal(core.ir_adc[0], frame.ir_adc)
+        assert core.collision[0] == frame.collision
+        np.testing.assert_allclose(core.pose[0], frame.true_pose, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(core.ir_true[0], plant.ir_true, rtol=0, atol=1e-12)
+        worst = max(worst, float(np.abs(core.x[0] - est.pose).max()),
+                    float(np.abs(core.P[0] - est.cov).max()))
+        assert worst < 1e-9, (k, core.x[0], est.pose)
+        np.testing.assert_allclose(core.odo[0], est.odometry, rtol=0, atol=1e-12)
+        index, reached, progress = tk.advance_route(prev[:2], frame.true_pose[:2], route, n,
+                                                    index, task.waypoint_tolerance)
+        terms, reward = tk.reward_terms(progress, reached, frame.collision, task, plant.ir_true)
+        assert core.index[0] == index
+        assert core.reward[0] == pytest.approx(float(reward), abs=1e-9)
+        assert core.done[0] == bool(tk.terminated(index, n, frame.collision, task))
+        want_obs = ob.build_observation(est.pose, est.cov, frame.ir, core.d_max,
+                                        tk.current_waypoint(route, n, index),
+                                        tk.route_fraction(n, index))
+        np.testing.assert_allclose(core.obs[0], want_obs, rtol=0, atol=1e-6)
+        if core.done[0]:
+            break
+    return k + 1
+
+
+@pytest.mark.parametrize("mode", ["wheels", "body"])
+def test_fused_core_equals_component_path_with_noise(mode):
+    """Same seed: the same noise (one key per stream and period), the same frames, and the
+    fused EKF equal to filterpy's to 1e-9 over a long episode without termination."""
+    from omni_env import WORLDS_DIR
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05)
+    assert _component_run(world, task, mode, 500, seed=7) == 500
+
+
+def test_fused_core_equals_component_path_with_slip_on_a_random_maze():
+    world = generate_maze(np.random.default_rng(11), 4, 5)
+    task = tk.TaskParams(terminate_on_collision=False)
+    assert _component_run(world, task, "wheels", 400, seed=8, slip_std=0.05) == 400
+
+
+def test_single_env_on_a_plant_equals_the_fused_env():
+    """OmniNavEnv(plant=SimPlant) runs PlantCore (filterpy); without a plant, SimCore(1): the
+    two envs agree step by step on the same seed."""
+    from omni_env import WORLDS_DIR
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    fused = OmniNavEnv(world, terminate_on_collision=False)
+    plant = SimPlant(world, np.random.default_rng(0))
+    comp = OmniNavEnv(world, terminate_on_collision=False, plant=plant)
+    assert isinstance(fused._core, SimCore) and isinstance(comp._core, PlantCore)
+    obs_a, _ = fused.reset(seed=3)
+    # the fused env's episode streams (np_random -> plant stream -> sensor, slip) for the plant
+    plant._sensor_rng, plant._slip_rng = np.random.default_rng(3).spawn(2)[1].spawn(2)
+    obs_b, _ = comp.reset(seed=3)
+    np.testing.assert_allclose(obs_a, obs_b, rtol=0, atol=1e-6)
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        a = rng.uniform(-1, 1, 3)
+        oa, ra, ta, _, ia = fused.step(a)
+        ob_, rb, tb, _, ib = comp.step(a)
+        np.testing.assert_allclose(oa, ob_, rtol=0, atol=1e-6)
+        assert ra == pytest.approx(rb, abs=1e-9) and ta == tb
+        for key in ("true_pose", "pose_estimate", "pose_cov", "ir_true"):
+            np.testing.assert_allclose(ia[key], ib[key], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(ia["ir_measured"], ib["ir_measured"])
+        assert ia["waypoint_index"] == ib["waypoint_index"]
+        assert ia["collision"] == ib["collision"]
+    assert fused.last_estimate.pose.tolist() == ia["pose_estimate"].tolist()
+    assert comp.last_frame.seq == fused.last_frame.seq == 300
