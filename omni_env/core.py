@@ -54,7 +54,6 @@ from .sim_plant import (
     PlantState,
     _plant_consts,
     _plant_row,
-    draw_key,
     reset_rows,
     sense,
 )
@@ -70,20 +69,81 @@ PARALLEL_MIN_ROBOTS = 256
 _MODE_WHEELS, _MODE_BODY = 0, 1
 
 
-def _period_impl(
-    actions, act_mode, act_scale, act_matrix, vmax_ref, refs,
-    # plant (sim_plant._plant_row)
-    pose, wheel, enc_rem, seq, t, ir_delay, slip, has_slip, slip_key, slip_std, ticks, vmax,
-    dv_max, gain, dt, inv_s, substeps, radius, slide, lines, sel, nsel, grp, scratch, mpc,
-    period, c, lo, hi, idx, off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true,
-    ir_adc, ir, collision,
-    # localizer (kernels._predict_row, _absolute_row)
-    x, P, odo, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, F, origins, angles, expected, eline,
-    wl, wv, sens, pidx, geo, par, pz, pvar, pacc, pline, pcross, fz, fvar, fcov,
-    # task and observation
-    route, count, index, tolerance, weights, near_distance, term_on_collision, terms, reward,
-    done, d_max, low, high, obs,
-):  # pragma: no cover - compiled by numba
+# -- arenas: many arrays as one kernel argument ---------------------------------------------------
+# numba's dispatch costs ~0.15 us per array argument; the core's ~70 arrays are therefore views
+# into four flat buffers (mutable float64 / int64 state, float64 / int64 constants), each with a
+# layout table of (offset, shape) rows, and the kernel rebuilds the views (a few ns each).
+
+# mutable float64 state, in this order (the kernel unpacks by position)
+_F_STATE = ("pose", "wheel", "enc_rem", "t", "ir_delay", "refs", "ir", "ir_true", "x", "P", "odo",
+            "xp", "Pp", "delta", "Q", "origins", "angles", "expected", "pz", "pvar", "pcross",
+            "fz", "fvar", "fcov", "reward", "terms")
+_I_STATE = ("seq", "encoders", "ir_adc", "eline", "pline", "count", "index")
+_F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_minv", "l_mounts",
+            "sens", "geo", "par", "weights", "d_max", "low", "high", "scalars")
+# scalars: vmax, dv_max, gain, dt, radius, metres_per_count, period, slip_std, tolerance,
+# near_distance; int scalars (in the int constants): action mode, loop ticks, pose substeps,
+# slide, terminate_on_collision, ADC normals per reading
+_I_CONST = ("pidx", "iscalars")
+
+
+def _arena(dtype: type, fields: list[tuple[str, tuple[int, ...]]]) -> tuple[
+        np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """(buffer, layout (K, 4) int64 rows offset, d0, d1, d2 (-1 past the field's ndim), named
+    views) for ``fields`` (name, shape), laid out one after the other."""
+    sizes = [int(np.prod(shape)) for _, shape in fields]
+    buf = np.zeros(max(sum(sizes), 1), dtype=dtype)
+    layout = np.full((len(fields), 4), -1, dtype=np.int64)  # -1: no such dimension
+    views, off = {}, 0
+    for k, ((name, shape), size) in enumerate(zip(fields, sizes)):
+        layout[k, 0] = off
+        layout[k, 1: 1 + len(shape)] = shape
+        views[name] = buf[off: off + size].reshape(shape)
+        off += size
+    return buf, layout, views
+
+
+# The views are numba.carray over a pointer into the buffer: a slice + reshape costs ~100 ns per
+# view (reshape goes through a C helper), a carray ~10 ns. The buffer is a kernel argument, so it
+# outlives every view made from it.
+
+
+def _v1(buf, lay, k):  # pragma: no cover - numba: view k of an arena, 1-D
+    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1],))
+
+
+def _v2(buf, lay, k):  # pragma: no cover - 2-D
+    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2]))
+
+
+def _v3(buf, lay, k):  # pragma: no cover - 3-D
+    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2], lay[k, 3]))
+
+
+def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
+                 grp, c, lo, hi, idx, off, wl, wv, route, scratch, slip, no_f, has_slip, keys,
+                 mode):  # pragma: no cover - compiled by numba
+    # the views of the arenas (orders: _F_STATE, _I_STATE, _F_CONST, _I_CONST)
+    pose, wheel, enc_rem, t = _v2(F, FL, 0), _v2(F, FL, 1), _v2(F, FL, 2), _v1(F, FL, 3)
+    ir_delay, refs, ir, ir_true = _v2(F, FL, 4), _v2(F, FL, 5), _v2(F, FL, 6), _v2(F, FL, 7)
+    x, P, odo, xp, Pp = _v2(F, FL, 8), _v3(F, FL, 9), _v2(F, FL, 10), _v2(F, FL, 11), _v3(F, FL, 12)
+    delta, Q, origins, angles = _v2(F, FL, 13), _v3(F, FL, 14), _v3(F, FL, 15), _v2(F, FL, 16)
+    expected, pz, pvar, pcross = _v2(F, FL, 17), _v3(F, FL, 18), _v3(F, FL, 19), _v2(F, FL, 20)
+    fz, fvar, fcov = _v2(F, FL, 21), _v2(F, FL, 22), _v3(F, FL, 23)
+    reward, terms = _v1(F, FL, 24), _v2(F, FL, 25)
+    seq, counts, ir_adc, eline = _v1(I, IL, 0), _v2(I, IL, 1), _v2(I, IL, 2), _v2(I, IL, 3)
+    pline, count, index = _v2(I, IL, 4), _v1(I, IL, 5), _v1(I, IL, 6)
+    act_scale, act_matrix, inv_s = _v1(C, CL, 0), _v2(C, CL, 1), _v2(C, CL, 2)
+    mounts, irc, l_odo, l_minv = _v2(C, CL, 3), _v2(C, CL, 4), _v1(C, CL, 5), _v2(C, CL, 6)
+    l_mounts, sens, geo, par = _v2(C, CL, 7), _v2(C, CL, 8), _v2(C, CL, 9), _v1(C, CL, 10)
+    weights, d_max, low, high = _v1(C, CL, 11), _v1(C, CL, 12), _v1(C, CL, 13), _v1(C, CL, 14)
+    sc = _v1(C, CL, 15)
+    vmax, dv_max, gain, dt, radius = sc[0], sc[1], sc[2], sc[3], sc[4]
+    mpc, period, slip_std, tolerance, near_distance = sc[5], sc[6], sc[7], sc[8], sc[9]
+    pidx, isc = _v2(K, KL, 0), _v1(K, KL, 1)
+    act_mode, ticks, substeps = isc[0], isc[1], isc[2]
+    slide, term_on_collision, stride = isc[3] != 0, isc[4] != 0, isc[5]
+    slip_key, adc_key = keys[0], keys[1]  # this period's noise keys (draw_key)
     bad = 0
     for r in _prange(pose.shape[0]):
         # the action: clipped to [-1, 1], scaled (env.action_to_wheels)
@@ -100,8 +160,8 @@ def _period_impl(
             for j in range(3):
                 refs[r, j] = b0 * act_matrix[j, 0] + b1 * act_matrix[j, 1] + b2 * act_matrix[j, 2]
                 peak = max(peak, abs(refs[r, j]))
-            if peak > vmax_ref:
-                scale = vmax_ref / max(peak, 1e-300)
+            if peak > vmax:
+                scale = vmax / max(peak, 1e-300)
                 for j in range(3):
                     refs[r, j] = refs[r, j] * scale
         px, py = pose[r, 0], pose[r, 1]
@@ -109,9 +169,9 @@ def _period_impl(
         _plant_row(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
                    slip_std, True, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
                    slide, lines, sel, nsel, grp, scratch, mpc, period, True, c, lo, hi, idx,
-                   off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc,
+                   off, mounts, irc, adc_key, stride, mode, False, counts, ir_true, ir_adc,
                    ir, collision)
-        lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, F,
+        lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, no_f,
                         origins, angles)
         for j in range(l_mounts.shape[0]):  # expected readings from the prior (eq. 6-8)
             best, bi = _cast_one(origins[r, j, 0], origins[r, j, 1], np.cos(angles[r, j]),
@@ -151,8 +211,22 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
 
 if HAVE_NUMBA:
     import numba as _numba
+    from numba.core import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _ptr_at(typingctx, arr, offset):  # pragma: no cover - compile-time
+        """The address of ``arr.flat[offset]``, typed as a pointer to its dtype."""
+        sig = _types.CPointer(arr.dtype)(arr, offset)
+
+        def codegen(context, builder, signature, args):
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            return builder.gep(ary.data, [args[1]])
+
+        return sig, codegen
 
     _prange = _numba.prange
+    _v1, _v2, _v3 = (_numba.njit(cache=True)(f) for f in (_v1, _v2, _v3))
     _period_ser, _period_par = jit_pair(_period_impl, error_model="numpy")
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
@@ -235,31 +309,58 @@ class SimCore:
         low, high = obs_lib.observation_bounds(self.d_max)
         self._low, self._high = low.astype(np.float64), high.astype(np.float64)
         self._weights = np.array([task.weights[k] for k in TERMS])
-        e, z = np.empty, np.zeros
-        self.state = PlantState.zeros(n, ns)
-        self.x, self.P, self.odo = z((n, 3)), np.tile(self.model.init_cov, (n, 1, 1)), z((n, 3))
-        self.refs = z((n, 3))
-        self.encoders = z((n, 3), dtype=np.int64)
-        self.ir, self.ir_true = np.full((n, ns), np.nan), np.full((n, ns), np.inf)
-        self.ir_adc = z((n, ns), dtype=np.int64)
+        shapes = {
+            "pose": (n, 3), "wheel": (n, 3), "enc_rem": (n, 3), "t": (n,), "ir_delay": (n, ns),
+            "refs": (n, 3), "ir": (n, ns), "ir_true": (n, ns), "x": (n, 3), "P": (n, 3, 3),
+            "odo": (n, 3), "xp": (n, 3), "Pp": (n, 3, 3), "delta": (n, 3), "Q": (n, 3, 3),
+            "origins": (n, ns, 2), "angles": (n, ns), "expected": (n, ns), "pz": (n, npair, 3),
+            "pvar": (n, npair, 3), "pcross": (n, npair), "fz": (n, 3), "fvar": (n, 3),
+            "fcov": (n, 3, 3), "reward": (n,), "terms": (n, len(TERMS)),
+            "seq": (n,), "encoders": (n, 3), "ir_adc": (n, ns), "eline": (n, ns),
+            "pline": (n, npair), "count": (n,), "index": (n,),
+        }
+        self._F, self._FL, _ = _arena(np.float64, [(k, shapes[k]) for k in _F_STATE])
+        self._I, self._IL, _ = _arena(np.int64, [(k, shapes[k]) for k in _I_STATE])
+        self._bind_views()
+        self.ir_delay[:] = np.inf
+        self.P[:] = self.model.init_cov
+        self.ir[:], self.ir_true[:], self.expected[:] = np.nan, np.inf, np.inf
+        self.pz[:], self.pvar[:], self.fz[:], self.fvar[:] = np.nan, np.inf, np.nan, np.inf
+        self.eline[:], self.pline[:], self.count[:] = -1, -1, 1
+        z = np.zeros
         self.collision = z(n, dtype=bool)
-        self.route = np.full((n, 1, 2), np.nan)
-        self.count, self.index = np.ones(n, dtype=np.int64), z(n, dtype=np.int64)
-        self.obs = z((n, obs_lib.OBS_DIM), dtype=np.float32)
-        self.reward, self.terms, self.done = z(n), z((n, len(TERMS))), z(n, dtype=bool)
-        # the localizer's intermediates (kept: Estimate diagnostics of the single env)
-        self.xp, self.Pp, self.delta, self.Q = e((n, 3)), e((n, 3, 3)), z((n, 3)), e((n, 3, 3))
-        self.origins, self.angles = e((n, ns, 2)), e((n, ns))
-        self.expected, self.eline = np.full((n, ns), np.inf), np.full((n, ns), -1, np.int64)
-        self.pz, self.pvar = np.full((n, npair, 3), np.nan), np.full((n, npair, 3), np.inf)
         self.pacc = z((n, npair, 2), dtype=bool)
-        self.pline, self.pcross = np.full((n, npair), -1, np.int64), z((n, npair))
-        self.fz, self.fvar = np.full((n, 3), np.nan), np.full((n, 3), np.inf)
-        self.fcov = z((n, 3, 3))
-        self._slip = (e((p.loop_steps, n, 3)) if self.slipping else np.ones((1, 1, 3)))
+        self.done = z(n, dtype=bool)
+        self.obs = z((n, obs_lib.OBS_DIM), dtype=np.float32)
+        self.route = np.full((n, 1, 2), np.nan)
+        vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = _plant_consts(p)
+        k = self.kconsts
+        mode_code, scale, matrix = self._act
+        t = self.task
+        consts = {
+            "act_scale": scale, "act_matrix": matrix, "inv_s": inv_s, "mounts": mounts,
+            "irc": irc, "l_odo": k.odo, "l_minv": k.inv_wheel, "l_mounts": k.mounts,
+            "sens": k.sens, "geo": k.geo, "par": k.par, "weights": self._weights,
+            "d_max": self.d_max, "low": self._low, "high": self._high,
+            "scalars": np.array([vmax, dv_max, gain, dt, p.body_radius, p.metres_per_count,
+                                 p.period, p.slip_std, t.waypoint_tolerance, t.near_distance]),
+        }
+        self._C, self._CL, cv = _arena(np.float64, [(k_, np.shape(consts[k_]))
+                                                    for k_ in _F_CONST])
+        for name, view in cv.items():
+            view[...] = consts[name]
+        iconsts = {"pidx": k.pidx, "iscalars": np.array([
+            mode_code, p.loop_steps, p.pose_substeps, int(p.slide),
+            int(t.terminate_on_collision), 1 if p.fast_adc else s_max])}
+        self._K, self._KL, kv = _arena(np.int64, [(k_, np.shape(iconsts[k_]))
+                                                  for k_ in _I_CONST])
+        for name, view in kv.items():
+            view[...] = iconsts[name]
+        self._slip = (np.empty((p.loop_steps, n, 3)) if self.slipping else np.ones((1, 1, 3)))
         self._walls: _Walls | None = None
         self._scratch = z((n, 1), dtype=np.int64)
-        self._consts = _plant_consts(p)
+        self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
+        self._noise_mode = 2 if p.fast_adc else 1  # _adc_one: exact or one-normal ADC noise
         self._kernel = _period_par if use_parallel(n, PARALLEL_MIN_ROBOTS) else _period_ser
 
     # -- setup --------------------------------------------------------------------------------
@@ -338,47 +439,37 @@ class SimCore:
         """Advance every robot one period with ``actions`` (N, 3) in [-1, 1] (clipped; the
         caller checks they are finite). Noise keys: slip first, then the ADC (as
         ``plant_step_batch``)."""
-        p, w, k = self.params, self._walls, self.kconsts
-        st = self.state
-        vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = self._consts
-        slip_key = np.uint64(0)
-        if self.slipping and slip_rng is not None:
-            slip_key, has_slip = draw_key(slip_rng), True
-        else:
-            has_slip = False
-        adc_key, mode = np.uint64(0), 0
+        w, keys = self._walls, self._keys
+        has_slip = self.slipping and slip_rng is not None
+        if has_slip:  # draw_key, into the keys array (one kernel argument)
+            keys[0] = slip_rng.bit_generator.random_raw()
+        mode = 0
         if self.sensor_noise and sensor_rng is not None:
-            adc_key, mode = draw_key(sensor_rng), (2 if p.fast_adc else 1)
-        act_mode, act_scale, act_matrix = self._act
+            keys[1] = sensor_rng.bit_generator.random_raw()
+            mode = self._noise_mode
         lines, sel, nsel = w.sweep
         c, lo, hi, idx, off = w.cast
         bad = self._kernel(
-            actions, act_mode, act_scale, act_matrix, vmax, self.refs,
-            st.pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay, self._slip, has_slip,
-            slip_key, float(p.slip_std), p.loop_steps, vmax, dv_max, gain, dt, inv_s,
-            p.pose_substeps, p.body_radius, p.slide, lines, sel, nsel, w.groups, self._scratch,
-            p.metres_per_count, p.period, c, lo, hi, idx, off, mounts, irc, adc_key,
-            1 if p.fast_adc else s_max, mode, False, self.encoders, self.ir_true, self.ir_adc,
-            self.ir, self.collision,
-            self.x, self.P, self.odo, k.odo, k.inv_wheel, k.mounts, self.xp, self.Pp,
-            self.delta, self.Q, _NO_F, self.origins, self.angles, self.expected, self.eline,
-            w.lines, w.visible, k.sens, k.pidx, k.geo, k.par, self.pz, self.pvar, self.pacc,
-            self.pline, self.pcross, self.fz, self.fvar, self.fcov,
-            self.route, self.count, self.index, self.task.waypoint_tolerance, self._weights,
-            self.task.near_distance, self.task.terminate_on_collision, self.terms, self.reward,
-            self.done, self.d_max, self._low, self._high, self.obs,
+            actions, self._F, self._FL, self._I, self._IL, self._C, self._CL, self._K,
+            self._KL, self.collision, self.pacc, self.done, self.obs, lines, sel, nsel,
+            w.groups, c, lo, hi, idx, off, w.lines, w.visible, self.route, self._scratch,
+            self._slip, _NO_F, has_slip, keys, mode,
         )
         if bad:
             raise ValueError(
                 "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
             )
 
-    # -- views for one robot (fresh objects) ----------------------------------------------------
-    @property
-    def pose(self) -> np.ndarray:
-        """(N, 3) true poses (the plant state, live)."""
-        return self.state.pose
+    def _bind_views(self) -> None:
+        """The named arrays of the module docstring: views into the state arenas."""
+        for names, buf, lay in ((_F_STATE, self._F, self._FL), (_I_STATE, self._I, self._IL)):
+            for name, (o, *shape) in zip(names, lay.tolist()):
+                shape = tuple(d for d in shape if d >= 0)
+                setattr(self, name, buf[o: o + int(np.prod(shape))].reshape(shape))
+        self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
+                                t=self.t, seq=self.seq, ir_delay=self.ir_delay)
 
+    # -- views for one robot (fresh objects) ----------------------------------------------------
     def frame(self, i: int = 0) -> RobotFrame:
         """Robot i's last RobotFrame (what the real robot would have sent), fresh arrays."""
         st = self.state
@@ -397,10 +488,13 @@ class SimCore:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_kernel"] = None  # numba dispatchers are found again on unpickling
+        for name in (*_F_STATE, *_I_STATE, "state"):  # views: rebuilt on the unpickled arenas
+            del state[name]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._bind_views()
         self._kernel = _period_par if use_parallel(self.n, PARALLEL_MIN_ROBOTS) else _period_ser
 
 

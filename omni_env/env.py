@@ -128,9 +128,8 @@ def action_to_wheels(action: np.ndarray, mode: str, robot: RobotParams) -> np.nd
 
 def _invalid_as_inf(ir: np.ndarray) -> np.ndarray:
     """A fresh float64 copy of IR distances with invalid (NaN) readings as inf."""
-    ir = np.array(ir, dtype=np.float64)
-    ir[np.isnan(ir)] = np.inf
-    return ir
+    ir = np.asarray(ir, dtype=np.float64)
+    return np.where(np.isnan(ir), np.inf, ir)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,12 +289,13 @@ class OmniNavEnv(gym.Env):
         self._action[0] = a
         core = self._core
         core.step(self._action, self._slip_rng, self._sensor_rng)
-        self._trail_true.append(core.pose[0].copy())
-        self._trail_est.append(core.x[0].copy())
-        if len(self._trail_true) > _TRAIL_MAX:
-            del self._trail_true[0], self._trail_est[0]
-        if self.render_mode == "human":
-            self.render()
+        if self.render_mode is not None:  # the trails are drawn, nothing else reads them
+            self._trail_true.append(core.pose[0].copy())
+            self._trail_est.append(core.x[0].copy())
+            if len(self._trail_true) > _TRAIL_MAX:
+                del self._trail_true[0], self._trail_est[0]
+            if self.render_mode == "human":
+                self.render()
         return (self._observation(), float(core.reward[0]), bool(core.done[0]), False,
                 self._info())
 

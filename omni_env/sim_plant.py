@@ -610,8 +610,9 @@ def _bits_np(key: np.uint64, c: np.ndarray) -> np.ndarray:
 
 
 def draw_key(rng: np.random.Generator) -> np.uint64:
-    """One period's 64-bit noise key from ``rng`` (one ``rng.integers`` call)."""
-    return rng.integers(0, 2**64, dtype=np.uint64)
+    """One period's 64-bit noise key from ``rng``: its next raw 64-bit output, the value
+    ``rng.integers(0, 2**64, dtype=np.uint64)`` returns, at a fifth of the cost."""
+    return np.uint64(rng.bit_generator.random_raw())
 
 
 def counter_normals(key: int | np.uint64, shape: tuple[int, ...], stream: int) -> np.ndarray:
