@@ -144,6 +144,9 @@ def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs
     act_mode, ticks, substeps = isc[0], isc[1], isc[2]
     slide, term_on_collision, stride = isc[3] != 0, isc[4] != 0, isc[5]
     slip_key, adc_key = keys[0], keys[1]  # this period's noise keys (draw_key)
+    l_dir = np.empty((l_mounts.shape[0], 2))  # the localizer's beam directions, robot frame
+    for j in range(l_mounts.shape[0]):
+        l_dir[j, 0], l_dir[j, 1] = np.cos(l_mounts[j, 2]), np.sin(l_mounts[j, 2])
     bad = 0
     for r in _prange(pose.shape[0]):
         # the action: clipped to [-1, 1], scaled (env.action_to_wheels)
@@ -173,9 +176,12 @@ def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs
                    ir, collision)
         lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, no_f,
                         origins, angles)
+        cn, sn = np.cos(xp[r, 2]), np.sin(xp[r, 2])
         for j in range(l_mounts.shape[0]):  # expected readings from the prior (eq. 6-8)
-            best, bi = _cast_one(origins[r, j, 0], origins[r, j, 1], np.cos(angles[r, j]),
-                                 np.sin(angles[r, j]), c, lo, hi, idx, off, g)
+            ux = cn * l_dir[j, 0] - sn * l_dir[j, 1]  # (cos, sin)(angles[r, j]), angle sum
+            uy = sn * l_dir[j, 0] + cn * l_dir[j, 1]
+            best, bi = _cast_one(origins[r, j, 0], origins[r, j, 1], ux, uy, c, lo, hi, idx,
+                                 off, g)
             expected[r, j] = best if bi >= 0 else np.inf
             eline[r, j] = bi
         bad += lk._absolute_row(r, xp, Pp, ir, expected, eline, wl, wv, sens, pidx, geo, par,
@@ -390,6 +396,12 @@ class SimCore:
             route = np.full((self.n, m, 2), np.nan)
             route[:, :keep] = self.route[:, :keep]
             self.route = route
+        if len(routes) and all(r is routes[0] for r in routes):  # one route for all rows
+            r = routes[0]
+            self.route[rows] = np.nan
+            self.route[rows, : len(r)] = r
+            self.count[rows] = len(r)
+            return
         for i, r in zip(rows, routes):
             self.route[i] = np.nan
             self.route[i, : len(r)] = r

@@ -784,8 +784,11 @@ def _plant_row_impl(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_s
         for j in range(ns):
             ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
             oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
-            a = th + mounts[j, 2]
-            best, _bi = _cast_one(ox, oy, np.cos(a), np.sin(a), c, lo, hi, idx, off, g)
+            # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's
+            # precomputed cos and sin (columns 3, 4): no trigonometry per beam
+            ux = ct * mounts[j, 3] - st * mounts[j, 4]
+            uy = st * mounts[j, 3] + ct * mounts[j, 4]
+            best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
             ir_true[r, j] = best
     for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
         d = ir_true[r, j]
@@ -923,10 +926,17 @@ def _plant_consts(params: PlantParams) -> tuple:
         k = (float(w.max_speed), float(w.max_accel * w.loop_dt),
              float(lag_gain(w.loop_dt, w.motor_tau)), float(w.loop_dt),
              np.ascontiguousarray(params.wheel_inv / params.pose_substeps),
-             np.array(params.mounts, dtype=np.float64), np.ascontiguousarray(irc),
+             _mounts_with_directions(params.mounts), np.ascontiguousarray(irc),
              int(m.samples.max()))
         _CONSTS[params] = k
     return k
+
+
+def _mounts_with_directions(mounts: np.ndarray) -> np.ndarray:
+    """(n, 5) sensor mounts x, y, angle [m, m, rad] (robot frame) with cos and sin of the angle
+    (the kernel turns beams by the angle-sum formula instead of a cos and a sin per beam)."""
+    m = np.asarray(mounts, dtype=np.float64)
+    return np.ascontiguousarray(np.column_stack([m, np.cos(m[:, 2]), np.sin(m[:, 2])]))
 
 
 def _run_plant(

@@ -142,6 +142,8 @@ class OmniNavVectorEnv(VectorEnv):
         n = self.num_envs
         self.worlds: list[World | None] = [self._shared_world] * n
         self.walls: Any = None if self._shared_world is None else self._shared_world.walls
+        if self.walls is not None:
+            self.core.set_walls(self.walls)
         self.steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._all = np.ones(n, dtype=bool)  # the info masks are copies of this
@@ -221,6 +223,15 @@ class OmniNavVectorEnv(VectorEnv):
         routes: list[np.ndarray] = []
         opt_pose = options.get("pose")
         opt_route = options.get("route")
+        core = self.core
+        shared = self._shared_world
+        if shared is not None and opt_pose is None and opt_route is None:
+            # the autoreset path: one world, its start and route for every row (no row loop)
+            core.set_routes(rows, [task_route(shared)] * len(rows))
+            core.reset_rows(rows, np.broadcast_to(shared.start, (len(rows), 3)),
+                            self._sensor_rng)
+            self._episode_started(rows)
+            return
         changed = False
         for k, i in enumerate(rows):  # per-env draws at reset only, never in the step
             if self._shared_world is None:  # as OmniNavEnv.reset: (world, plant) child streams
@@ -238,14 +249,16 @@ class OmniNavVectorEnv(VectorEnv):
             raise ValueError(f"reset poses must be finite, got {poses}")
         if changed and self._shared_world is None:
             self.walls = self._restack_walls(rows)
-        core = self.core
         core.set_walls(self.walls)
         core.set_routes(rows, routes)
         core.reset_rows(rows, poses, self._sensor_rng)
+        self._episode_started(rows)
+
+    def _episode_started(self, rows: np.ndarray) -> None:
         self.steps[rows] = 0
         if 0 in rows:
-            self._trail_true = [core.pose[0].copy()]
-            self._trail_est = [core.x[0].copy()]
+            self._trail_true = [self.core.pose[0].copy()]
+            self._trail_est = [self.core.x[0].copy()]
 
     def _restack_walls(self, rows: np.ndarray) -> WallBatch:
         """The per-env WallBatch after envs ``rows`` got new mazes (only those rows rebuilt)."""
