@@ -147,6 +147,7 @@ def _component_run(world, task, mode, steps, seed, slip_std=None):
                                                     index, task.waypoint_tolerance)
         terms, reward = tk.reward_terms(progress, reached, frame.collision, task, plant.ir_true)
         assert core.index[0] == index
+        np.testing.assert_allclose(core.terms[0], [float(terms[t]) for t in tk.TERMS], atol=1e-9)
         assert core.reward[0] == pytest.approx(float(reward), abs=1e-9)
         assert core.done[0] == bool(tk.terminated(index, n, frame.collision, task))
         want_obs = ob.build_observation(est.pose, est.cov, frame.ir, core.d_max,
