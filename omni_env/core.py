@@ -120,9 +120,22 @@ def _v3(buf, lay, k):  # pragma: no cover - 3-D
     return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2], lay[k, 3]))
 
 
+def _bare(a):  # pragma: no cover - numba: the same array without its reference count
+    return _numba.carray(_ptr_at(a, 0), a.shape)
+
+
 def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
                  grp, c, lo, hi, idx, off, wl, wv, route, scratch, slip, no_f, has_slip, keys,
                  mode):  # pragma: no cover - compiled by numba
+    # every array the robots share, as views without a reference count: with one, each call of
+    # a row function would count references on it from both threads (contended atomics)
+    actions, collision, pacc, done, obs = (_bare(actions), _bare(collision), _bare(pacc),
+                                           _bare(done), _bare(obs))
+    lines, sel, nsel, grp, c, lo = (_bare(lines), _bare(sel), _bare(nsel), _bare(grp), _bare(c),
+                                    _bare(lo))
+    hi, idx, off, wl, wv, route = (_bare(hi), _bare(idx), _bare(off), _bare(wl), _bare(wv),
+                                   _bare(route))
+    scratch, slip, keys, no_f = _bare(scratch), _bare(slip), _bare(keys), _bare(no_f)
     # the views of the arenas (orders: _F_STATE, _I_STATE, _F_CONST, _I_CONST)
     pose, wheel, enc_rem, t = _v2(F, FL, 0), _v2(F, FL, 1), _v2(F, FL, 2), _v1(F, FL, 3)
     ir_delay, refs, ir, ir_true = _v2(F, FL, 4), _v2(F, FL, 5), _v2(F, FL, 6), _v2(F, FL, 7)
@@ -232,7 +245,7 @@ if HAVE_NUMBA:
         return sig, codegen
 
     _prange = _numba.prange
-    _v1, _v2, _v3 = (_numba.njit(cache=True)(f) for f in (_v1, _v2, _v3))
+    _v1, _v2, _v3, _bare = (_numba.njit(cache=True)(f) for f in (_v1, _v2, _v3, _bare))
     _period_ser, _period_par = jit_pair(_period_impl, error_model="numpy")
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
