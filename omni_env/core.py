@@ -35,6 +35,12 @@ from typing import Any
 import numpy as np
 
 from . import observation as obs_lib
+from .arena import arena as _arena
+from .arena import bare as _bare
+from .arena import view1 as _v1
+from .arena import view2 as _v2
+from .arena import view3 as _v3
+from .arena import views as arena_views
 from .frames import RobotFrame
 from .kinematics import wheel_matrix_robot, wrap_angle
 from .localization import Estimate, Localizer, LocalizerModel
@@ -69,12 +75,9 @@ PARALLEL_MIN_ROBOTS = 256
 _MODE_WHEELS, _MODE_BODY = 0, 1
 
 
-# -- arenas: many arrays as one kernel argument ---------------------------------------------------
-# numba's dispatch costs ~0.15 us per array argument; the core's ~70 arrays are therefore views
-# into four flat buffers (mutable float64 / int64 state, float64 / int64 constants), each with a
-# layout table of (offset, shape) rows, and the kernel rebuilds the views (a few ns each).
-
-# mutable float64 state, in this order (the kernel unpacks by position)
+# The core's ~70 arrays live in four arenas (omni_env.arena: one kernel argument each, numba's
+# dispatch costs ~0.15 us per array argument): mutable float64 state, in this order (the kernel
+# unpacks by position)
 _F_STATE = ("pose", "wheel", "enc_rem", "t", "ir_delay", "refs", "ir", "ir_true", "x", "P", "odo",
             "xp", "Pp", "delta", "Q", "origins", "angles", "expected", "pz", "pvar", "pcross",
             "fz", "fvar", "fcov", "reward", "terms")
@@ -85,43 +88,6 @@ _F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_min
 # near_distance; int scalars (in the int constants): action mode, loop ticks, pose substeps,
 # slide, terminate_on_collision, ADC normals per reading
 _I_CONST = ("pidx", "iscalars")
-
-
-def _arena(dtype: type, fields: list[tuple[str, tuple[int, ...]]]) -> tuple[
-        np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """(buffer, layout (K, 4) int64 rows offset, d0, d1, d2 (-1 past the field's ndim), named
-    views) for ``fields`` (name, shape), laid out one after the other."""
-    sizes = [int(np.prod(shape)) for _, shape in fields]
-    buf = np.zeros(max(sum(sizes), 1), dtype=dtype)
-    layout = np.full((len(fields), 4), -1, dtype=np.int64)  # -1: no such dimension
-    views, off = {}, 0
-    for k, ((name, shape), size) in enumerate(zip(fields, sizes)):
-        layout[k, 0] = off
-        layout[k, 1: 1 + len(shape)] = shape
-        views[name] = buf[off: off + size].reshape(shape)
-        off += size
-    return buf, layout, views
-
-
-# The views are numba.carray over a pointer into the buffer: a slice + reshape costs ~100 ns per
-# view (reshape goes through a C helper), a carray ~10 ns. The buffer is a kernel argument, so it
-# outlives every view made from it.
-
-
-def _v1(buf, lay, k):  # pragma: no cover - numba: view k of an arena, 1-D
-    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1],))
-
-
-def _v2(buf, lay, k):  # pragma: no cover - 2-D
-    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2]))
-
-
-def _v3(buf, lay, k):  # pragma: no cover - 3-D
-    return _numba.carray(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2], lay[k, 3]))
-
-
-def _bare(a):  # pragma: no cover - numba: the same array without its reference count
-    return _numba.carray(_ptr_at(a, 0), a.shape)
 
 
 def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
@@ -230,22 +196,7 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
 
 if HAVE_NUMBA:
     import numba as _numba
-    from numba.core import types as _types
-    from numba.extending import intrinsic as _intrinsic
-
-    @_intrinsic
-    def _ptr_at(typingctx, arr, offset):  # pragma: no cover - compile-time
-        """The address of ``arr.flat[offset]``, typed as a pointer to its dtype."""
-        sig = _types.CPointer(arr.dtype)(arr, offset)
-
-        def codegen(context, builder, signature, args):
-            ary = context.make_array(signature.args[0])(context, builder, args[0])
-            return builder.gep(ary.data, [args[1]])
-
-        return sig, codegen
-
     _prange = _numba.prange
-    _v1, _v2, _v3, _bare = (_numba.njit(cache=True)(f) for f in (_v1, _v2, _v3, _bare))
     _period_ser, _period_par = jit_pair(_period_impl, error_model="numpy")
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
@@ -487,10 +438,9 @@ class SimCore:
 
     def _bind_views(self) -> None:
         """The named arrays of the module docstring: views into the state arenas."""
-        for names, buf, lay in ((_F_STATE, self._F, self._FL), (_I_STATE, self._I, self._IL)):
-            for name, (o, *shape) in zip(names, lay.tolist()):
-                shape = tuple(d for d in shape if d >= 0)
-                setattr(self, name, buf[o: o + int(np.prod(shape))].reshape(shape))
+        for name, view in {**arena_views(self._F, self._FL, _F_STATE),
+                           **arena_views(self._I, self._IL, _I_STATE)}.items():
+            setattr(self, name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
                                 t=self.t, seq=self.seq, ir_delay=self.ir_delay)
 
