@@ -21,7 +21,8 @@ filterpy ``Localizer``, tests/test_core.py).
 Arrays (row i = robot i; read them, do not resize them; the env copies what it hands out):
 ``pose`` (N, 3) true pose [m, m, rad] world frame; ``x``, ``P`` EKF mean and covariance;
 ``odo`` dead-reckoning pose; ``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true``
-exact ones (inf = nothing hit); ``ir_adc`` ADC sums; ``encoders`` (N, 3) increments [counts];
+exact ones (inf = nothing hit); ``expected`` the localizer's expected distances from the prior
+(NaN where not cast: a sensor whose pairs all have an invalid reading); ``ir_adc`` ADC sums; ``encoders`` (N, 3) increments [counts];
 ``collision`` (N,); ``route`` (N, M, 2) padded with NaN, ``count``, ``index`` (N,); ``obs``
 (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``task.TERMS`` order;
 ``done`` (N,) terminated.
@@ -155,8 +156,19 @@ def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs
                    ir, collision)
         lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, no_f,
                         origins, angles)
+        # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
+        # readings are valid: a pair with an invalid reading is rejected whatever it expects
+        need = 0
+        for p in range(pidx.shape[1]):
+            a, b = pidx[0, p], pidx[1, p]
+            if np.isfinite(ir[r, a]) and np.isfinite(ir[r, b]):
+                need |= (1 << a) | (1 << b)
         cn, sn = np.cos(xp[r, 2]), np.sin(xp[r, 2])
-        for j in range(l_mounts.shape[0]):  # expected readings from the prior (eq. 6-8)
+        for j in range(l_mounts.shape[0]):
+            if not (need >> j) & 1:
+                expected[r, j] = np.nan  # not cast
+                eline[r, j] = -1
+                continue
             ux = cn * l_dir[j, 0] - sn * l_dir[j, 1]  # (cos, sin)(angles[r, j]), angle sum
             uy = sn * l_dir[j, 0] + cn * l_dir[j, 1]
             best, bi = _cast_one(origins[r, j, 0], origins[r, j, 1], ux, uy, c, lo, hi, idx,
