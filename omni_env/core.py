@@ -22,10 +22,10 @@ Arrays (row i = robot i; read them, do not resize them; the env copies what it h
 ``pose`` (N, 3) true pose [m, m, rad] world frame; ``x``, ``P`` EKF mean and covariance;
 ``odo`` dead-reckoning pose; ``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true``
 exact ones (inf = nothing hit); ``expected`` the localizer's expected distances from the prior
-(NaN where not cast: a sensor whose pairs all have an invalid reading); ``ir_adc`` ADC sums; ``encoders`` (N, 3) increments [counts];
-``collision`` (N,); ``route`` (N, M, 2) padded with NaN, ``count``, ``index`` (N,); ``obs``
-(N, 17) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``task.TERMS`` order;
-``done`` (N,) terminated.
+(NaN where not cast: a sensor whose pairs all have an invalid reading); ``ir_adc`` ADC sums;
+``encoders`` (N, 3) increments [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with
+NaN, ``count``, ``index`` (N,); ``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5)
+weighted terms in ``task.TERMS`` order; ``done`` (N,) terminated.
 """
 
 from __future__ import annotations
