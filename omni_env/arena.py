@@ -14,6 +14,14 @@ docs/benchmarks.md):
   returns the same array without a reference count, so nothing is counted inside the loop
   (the parallel fused kernel went from 13.6 to 7.9 ms at N = 4096 with it).
 
+- **Memory locality.** Per-robot fields laid out one after the other (an (N, 3) pose array, then
+  an (N, 3, 3) covariance array, ...) make a kernel that walks the robots read ~30 separate
+  streams, more than the prefetchers follow: at N = 4096 a robot-step cost 5.6 us against 3.1 us
+  at N = 64. :func:`record_arena` lays them out robot by robot instead (one record of all of a
+  robot's fields per row of an (N, W) matrix); the views are strided ((N, 3) with a row stride of
+  W items), built by :func:`rview1` / :func:`rview2` / :func:`rview3` in the kernel and by
+  :func:`record_views` in Python.
+
 Views without a reference count do not keep their buffer alive: make them inside the kernel from
 its own arguments, which outlive the call, and never return them.
 """
@@ -22,7 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["arena", "bare", "view1", "view2", "view3", "views"]
+__all__ = ["arena", "bare", "record_arena", "record_views", "rview1", "rview2", "rview3",
+           "view1", "view2", "view3", "views"]
 
 
 def arena(dtype: type, fields: list[tuple[str, tuple[int, ...]]]) -> tuple[
@@ -51,6 +60,53 @@ def views(buf: np.ndarray, layout: np.ndarray, names: tuple[str, ...]) -> dict[s
         shape = tuple(d for d in shape if d >= 0)
         out[name] = buf[o: o + int(np.prod(shape))].reshape(shape)
     return out
+
+
+def record_arena(dtype: type, n: int, fields: list[tuple[str, tuple[int, ...]]]) -> tuple[
+        np.ndarray, np.ndarray, int, dict[str, np.ndarray]]:
+    """(buffer, layout, width, views) for per-robot ``fields`` (name, shape of one robot's part),
+    robot-major: robot i's record is row i of ``buffer.reshape(n, width)``.
+
+    ``layout`` is (K, 4) int64: offset in the record, then the field's shape with the leading n
+    (d0 = n, d1, d2; -1 past its ndim); ``views[name]`` is the (n, *shape) strided view.
+    """
+    sizes = [int(np.prod(shape)) for _, shape in fields]
+    width = max(sum(sizes), 1)
+    buf = np.zeros(n * width, dtype=dtype)
+    layout = np.full((len(fields), 4), -1, dtype=np.int64)
+    off = 0
+    for k, ((_, shape), size) in enumerate(zip(fields, sizes)):
+        layout[k, 0] = off
+        layout[k, 1: 2 + len(shape)] = (n, *shape)
+        off += size
+    return buf, layout, width, record_views(buf, layout, width, tuple(f for f, _ in fields))
+
+
+def record_views(buf: np.ndarray, layout: np.ndarray, width: int,
+                 names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The named (n, *shape) views of a record arena (strided, no copies)."""
+    rec = buf.reshape(-1, width)
+    out = {}
+    for name, (o, n, *shape) in zip(names, layout.tolist()):
+        shape = tuple(d for d in shape if d >= 0)
+        out[name] = rec[:, o: o + int(np.prod(shape))].reshape((n, *shape))
+    return out
+
+
+def rview1(buf, lay, k, width):  # pragma: no cover - numba: field k of a record arena, (n,)
+    s = buf.itemsize
+    return _strided(_ptr_at(buf, lay[k, 0]), (lay[k, 1],), (width * s,))
+
+
+def rview2(buf, lay, k, width):  # pragma: no cover - (n, d1)
+    s = buf.itemsize
+    return _strided(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2]), (width * s, s))
+
+
+def rview3(buf, lay, k, width):  # pragma: no cover - (n, d1, d2)
+    s = buf.itemsize
+    return _strided(_ptr_at(buf, lay[k, 0]), (lay[k, 1], lay[k, 2], lay[k, 3]),
+                    (width * s, lay[k, 3] * s, s))
 
 
 def view1(buf, lay, k):  # pragma: no cover - numba: view k of an arena, 1-D
@@ -90,4 +146,25 @@ else:
 
         return sig, codegen
 
-    view1, view2, view3, bare = (_numba.njit(cache=True)(f) for f in (view1, view2, view3, bare))
+    @_intrinsic
+    def _strided(typingctx, ptr, shape, strides):  # pragma: no cover - compile-time
+        """An array (layout 'A', no reference count) over ``ptr`` with the given shape and
+        strides [bytes] (both tuples of ints): numba.carray with strides."""
+        arrty = _types.Array(ptr.dtype, len(shape), "A")
+        sig = arrty(ptr, shape, strides)
+
+        def codegen(context, builder, signature, args):
+            from numba.core import cgutils
+            from numba.np.arrayobj import populate_array
+
+            ary = context.make_array(arrty)(context, builder)
+            itemsize = context.get_abi_sizeof(context.get_data_type(arrty.dtype))
+            populate_array(ary, data=args[0], shape=cgutils.unpack_tuple(builder, args[1]),
+                           strides=cgutils.unpack_tuple(builder, args[2]),
+                           itemsize=context.get_constant(_types.intp, itemsize), meminfo=None)
+            return ary._getvalue()
+
+        return sig, codegen
+
+    view1, view2, view3, bare, rview1, rview2, rview3 = (
+        _numba.njit(cache=True)(f) for f in (view1, view2, view3, bare, rview1, rview2, rview3))

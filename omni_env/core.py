@@ -38,10 +38,12 @@ import numpy as np
 from . import observation as obs_lib
 from .arena import arena as _arena
 from .arena import bare as _bare
+from .arena import record_arena, record_views
+from .arena import rview1 as _r1
+from .arena import rview2 as _r2
+from .arena import rview3 as _r3
 from .arena import view1 as _v1
 from .arena import view2 as _v2
-from .arena import view3 as _v3
-from .arena import views as arena_views
 from .frames import RobotFrame
 from .kinematics import wheel_matrix_robot, wrap_angle
 from .localization import Estimate, Localizer, LocalizerModel
@@ -91,7 +93,7 @@ _F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_min
 _I_CONST = ("pidx", "iscalars")
 
 
-def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
+def _period_impl(actions, F, FL, FW, I, IL, IW, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
                  grp, c, lo, hi, idx, off, wl, wv, route, scratch, slip, no_f, has_slip, keys,
                  mode):  # pragma: no cover - compiled by numba
     # every array the robots share, as views without a reference count: with one, each call of
@@ -104,15 +106,18 @@ def _period_impl(actions, F, FL, I, IL, C, CL, K, KL, collision, pacc, done, obs
                                    _bare(route))
     scratch, slip, keys, no_f = _bare(scratch), _bare(slip), _bare(keys), _bare(no_f)
     # the views of the arenas (orders: _F_STATE, _I_STATE, _F_CONST, _I_CONST)
-    pose, wheel, enc_rem, t = _v2(F, FL, 0), _v2(F, FL, 1), _v2(F, FL, 2), _v1(F, FL, 3)
-    ir_delay, refs, ir, ir_true = _v2(F, FL, 4), _v2(F, FL, 5), _v2(F, FL, 6), _v2(F, FL, 7)
-    x, P, odo, xp, Pp = _v2(F, FL, 8), _v3(F, FL, 9), _v2(F, FL, 10), _v2(F, FL, 11), _v3(F, FL, 12)
-    delta, Q, origins, angles = _v2(F, FL, 13), _v3(F, FL, 14), _v3(F, FL, 15), _v2(F, FL, 16)
-    expected, pz, pvar, pcross = _v2(F, FL, 17), _v3(F, FL, 18), _v3(F, FL, 19), _v2(F, FL, 20)
-    fz, fvar, fcov = _v2(F, FL, 21), _v2(F, FL, 22), _v3(F, FL, 23)
-    reward, terms = _v1(F, FL, 24), _v2(F, FL, 25)
-    seq, counts, ir_adc, eline = _v1(I, IL, 0), _v2(I, IL, 1), _v2(I, IL, 2), _v2(I, IL, 3)
-    pline, count, index = _v2(I, IL, 4), _v1(I, IL, 5), _v1(I, IL, 6)
+    pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
+    t, ir_delay, refs = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW), _r2(F, FL, 5, FW)
+    ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
+    P, odo, xp = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r2(F, FL, 11, FW)
+    Pp, delta, Q = _r3(F, FL, 12, FW), _r2(F, FL, 13, FW), _r3(F, FL, 14, FW)
+    origins, angles, expected = _r3(F, FL, 15, FW), _r2(F, FL, 16, FW), _r2(F, FL, 17, FW)
+    pz, pvar, pcross = _r3(F, FL, 18, FW), _r3(F, FL, 19, FW), _r2(F, FL, 20, FW)
+    fz, fvar, fcov = _r2(F, FL, 21, FW), _r2(F, FL, 22, FW), _r3(F, FL, 23, FW)
+    reward, terms = _r1(F, FL, 24, FW), _r2(F, FL, 25, FW)
+    seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
+    eline, pline = _r2(I, IL, 3, IW), _r2(I, IL, 4, IW)
+    count, index = _r1(I, IL, 5, IW), _r1(I, IL, 6, IW)
     act_scale, act_matrix, inv_s = _v1(C, CL, 0), _v2(C, CL, 1), _v2(C, CL, 2)
     mounts, irc, l_odo, l_minv = _v2(C, CL, 3), _v2(C, CL, 4), _v1(C, CL, 5), _v2(C, CL, 6)
     l_mounts, sens, geo, par = _v2(C, CL, 7), _v2(C, CL, 8), _v2(C, CL, 9), _v1(C, CL, 10)
@@ -291,18 +296,21 @@ class SimCore:
         low, high = obs_lib.observation_bounds(self.d_max)
         self._low, self._high = low.astype(np.float64), high.astype(np.float64)
         self._weights = np.array([task.weights[k] for k in TERMS])
-        shapes = {
-            "pose": (n, 3), "wheel": (n, 3), "enc_rem": (n, 3), "t": (n,), "ir_delay": (n, ns),
-            "refs": (n, 3), "ir": (n, ns), "ir_true": (n, ns), "x": (n, 3), "P": (n, 3, 3),
-            "odo": (n, 3), "xp": (n, 3), "Pp": (n, 3, 3), "delta": (n, 3), "Q": (n, 3, 3),
-            "origins": (n, ns, 2), "angles": (n, ns), "expected": (n, ns), "pz": (n, npair, 3),
-            "pvar": (n, npair, 3), "pcross": (n, npair), "fz": (n, 3), "fvar": (n, 3),
-            "fcov": (n, 3, 3), "reward": (n,), "terms": (n, len(TERMS)),
-            "seq": (n,), "encoders": (n, 3), "ir_adc": (n, ns), "eline": (n, ns),
-            "pline": (n, npair), "count": (n,), "index": (n,),
+        shapes = {  # one robot's part of each field (the arenas add the leading N)
+            "pose": (3,), "wheel": (3,), "enc_rem": (3,), "t": (), "ir_delay": (ns,),
+            "refs": (3,), "ir": (ns,), "ir_true": (ns,), "x": (3,), "P": (3, 3),
+            "odo": (3,), "xp": (3,), "Pp": (3, 3), "delta": (3,), "Q": (3, 3),
+            "origins": (ns, 2), "angles": (ns,), "expected": (ns,), "pz": (npair, 3),
+            "pvar": (npair, 3), "pcross": (npair,), "fz": (3,), "fvar": (3,),
+            "fcov": (3, 3), "reward": (), "terms": (len(TERMS),),
+            "seq": (), "encoders": (3,), "ir_adc": (ns,), "eline": (ns,),
+            "pline": (npair,), "count": (), "index": (),
         }
-        self._F, self._FL, _ = _arena(np.float64, [(k, shapes[k]) for k in _F_STATE])
-        self._I, self._IL, _ = _arena(np.int64, [(k, shapes[k]) for k in _I_STATE])
+        # robot-major records: one robot's state is contiguous (arena.record_arena)
+        self._F, self._FL, self._FW, _ = record_arena(np.float64, n,
+                                                      [(k, shapes[k]) for k in _F_STATE])
+        self._I, self._IL, self._IW, _ = record_arena(np.int64, n,
+                                                      [(k, shapes[k]) for k in _I_STATE])
         self._bind_views()
         self.ir_delay[:] = np.inf
         self.P[:] = self.model.init_cov
@@ -438,7 +446,8 @@ class SimCore:
         lines, sel, nsel = w.sweep
         c, lo, hi, idx, off = w.cast
         bad = self._kernel(
-            actions, self._F, self._FL, self._I, self._IL, self._C, self._CL, self._K,
+            actions, self._F, self._FL, self._FW, self._I, self._IL, self._IW, self._C,
+            self._CL, self._K,
             self._KL, self.collision, self.pacc, self.done, self.obs, lines, sel, nsel,
             w.groups, c, lo, hi, idx, off, w.lines, w.visible, self.route, self._scratch,
             self._slip, _NO_F, has_slip, keys, mode,
@@ -450,8 +459,8 @@ class SimCore:
 
     def _bind_views(self) -> None:
         """The named arrays of the module docstring: views into the state arenas."""
-        for name, view in {**arena_views(self._F, self._FL, _F_STATE),
-                           **arena_views(self._I, self._IL, _I_STATE)}.items():
+        for name, view in {**record_views(self._F, self._FL, self._FW, _F_STATE),
+                           **record_views(self._I, self._IL, self._IW, _I_STATE)}.items():
             setattr(self, name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
                                 t=self.t, seq=self.seq, ir_delay=self.ir_delay)

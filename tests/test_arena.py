@@ -6,7 +6,19 @@ import numba
 import numpy as np
 import pytest
 
-from omni_env.arena import arena, bare, view1, view2, view3, views
+from omni_env.arena import (
+    arena,
+    bare,
+    record_arena,
+    record_views,
+    rview1,
+    rview2,
+    rview3,
+    view1,
+    view2,
+    view3,
+    views,
+)
 
 
 def test_arena_lays_fields_out_in_order_and_views_share_the_buffer():
@@ -45,3 +57,23 @@ def test_bare_refuses_a_strided_array():
                                      ("d", (1, 2, 2))])
     with pytest.raises(ValueError, match="C-contiguous"):
         _roundtrip(buf, lay, np.zeros((2, 4), dtype=np.int64)[:, ::2])
+
+
+@numba.njit
+def _record_roundtrip(buf, lay, w):
+    a, t, p = rview2(buf, lay, 0, w), rview1(buf, lay, 1, w), rview3(buf, lay, 2, w)
+    a[0, 2] = 9.0
+    return p[2, 1, 2] + t[3] + a[1, 0], a.shape, p.shape
+
+
+def test_record_arena_is_robot_major_and_kernel_views_match_python_views():
+    buf, lay, width, v = record_arena(np.float64, 4, [("a", (3,)), ("t", ()), ("P", (3, 3))])
+    assert width == 13 and lay.tolist() == [[0, 4, 3, -1], [3, 4, -1, -1], [4, 4, 3, 3]]
+    assert v["a"].shape == (4, 3) and v["t"].shape == (4,) and v["P"].shape == (4, 3, 3)
+    v["P"][2, 1, 2], v["t"][3], v["a"][1, 0] = 7.0, 5.0, 2.0
+    assert buf[2 * 13 + 4 + 5] == 7.0 and buf[3 * 13 + 3] == 5.0  # robot 2's record, then 3's
+    total, ashape, pshape = _record_roundtrip(buf, lay, width)
+    assert total == 14.0 and ashape == (4, 3) and pshape == (4, 3, 3)
+    assert v["a"][0, 2] == 9.0
+    again = record_views(buf, lay, width, ("a", "t", "P"))
+    assert all(np.shares_memory(again[k], buf) for k in again)
