@@ -3,8 +3,8 @@
 Both environments run on a core: ``OmniNavVectorEnv`` on ``SimCore(N)``, ``OmniNavEnv`` on
 ``SimCore(1)`` (or, with an external plant such as the serial gate, on ``PlantCore``, the same
 arrays filled by ``plant.step`` and the filterpy ``Localizer``). One call of the kernel is the
-whole data flow of DESIGN section 1 for every robot, one robot per loop iteration (``prange``
-from ``PARALLEL_MIN_ROBOTS`` robots)::
+whole data flow of DESIGN section 1 for a range of robots, one robot per loop iteration (from
+``PARALLEL_MIN_ROBOTS`` robots, one range per core in threads: the kernel releases the GIL)::
 
     action -> wheel references (eq. 13 in body mode) -> plant (motors, motion, collisions, IR
     ray cast eq. 6-8, ADC chain eq. 1-2) -> odometry + EKF predict (eq. 13-18) -> expected
@@ -30,6 +30,7 @@ weighted terms in ``task.TERMS`` order; ``done`` (N,) terminated.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 from typing import Any
 
@@ -54,7 +55,6 @@ from .raycast import (
     _cast_one,
     _line_selection,
     _prepared,
-    jit_pair,
     use_parallel,
 )
 from .robot import RobotParams
@@ -71,9 +71,25 @@ from .wallmap import WallMap
 
 __all__ = ["PARALLEL_MIN_ROBOTS", "PlantCore", "SimCore"]
 
-# One parallel region per period pays from a few hundred robots (the plant kernel alone paid
-# from 256); below, the serial twin avoids the thread pool's wake-up.
+# From this many robots a step runs as one chunk of robots per core, in threads (the kernel
+# releases the GIL). numba's prange twin of the same loop ran a robot 1.6x slower than the
+# serial kernel on one thread (its outlined loop body optimizes worse), so the chunks are the
+# serial kernel itself.
 PARALLEL_MIN_ROBOTS = 256
+_POOL: concurrent.futures.ThreadPoolExecutor | None = None
+
+
+def _workers() -> int:
+    """Threads per parallel step: the cores numba may use (NUMBA_NUM_THREADS), at least 1."""
+    return max(1, int(_numba.get_num_threads())) if HAVE_NUMBA else 1
+
+
+def _pool() -> concurrent.futures.ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = concurrent.futures.ThreadPoolExecutor(max(1, _workers() - 1),
+                                                      thread_name_prefix="omni-core")
+    return _POOL
 
 _MODE_WHEELS, _MODE_BODY = 0, 1
 
@@ -82,9 +98,14 @@ _MODE_WHEELS, _MODE_BODY = 0, 1
 # dispatch costs ~0.15 us per array argument): mutable float64 state, in this order (the kernel
 # unpacks by position)
 _F_STATE = ("pose", "wheel", "enc_rem", "t", "ir_delay", "refs", "ir", "ir_true", "x", "P", "odo",
-            "xp", "Pp", "delta", "Q", "origins", "angles", "expected", "pz", "pvar", "pcross",
-            "fz", "fvar", "fcov", "reward", "terms")
-_I_STATE = ("seq", "encoders", "ir_adc", "eline", "pline", "count", "index")
+            "reward", "terms")
+_I_STATE = ("seq", "encoders", "ir_adc", "count", "index")
+# the localizer's intermediates: per robot when the core keeps diagnostics (the single env's
+# last_estimate), else one record per thread that every robot of the thread reuses (a zero row
+# stride: they stay in L1 and halve the memory a step streams)
+_F_LOCAL = ("xp", "Pp", "delta", "Q", "origins", "angles", "expected", "pz", "pvar", "pcross",
+            "fz", "fvar", "fcov")
+_I_LOCAL = ("eline", "pline", "pacc")
 _F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_minv", "l_mounts",
             "sens", "geo", "par", "weights", "d_max", "low", "high", "scalars")
 # scalars: vmax, dv_max, gain, dt, radius, metres_per_count, period, slip_std, tolerance,
@@ -93,31 +114,32 @@ _F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_min
 _I_CONST = ("pidx", "iscalars")
 
 
-def _period_impl(actions, F, FL, FW, I, IL, IW, C, CL, K, KL, collision, pacc, done, obs, lines, sel, nsel,
-                 grp, c, lo, hi, idx, off, wl, wv, route, scratch, slip, no_f, has_slip, keys,
-                 mode):  # pragma: no cover - compiled by numba
+def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
+                 collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv, route,
+                 scratch, slip, no_f, has_slip, keys, mode):  # pragma: no cover - numba
     # every array the robots share, as views without a reference count: with one, each call of
     # a row function would count references on it from both threads (contended atomics)
-    actions, collision, pacc, done, obs = (_bare(actions), _bare(collision), _bare(pacc),
-                                           _bare(done), _bare(obs))
+    actions, collision, done, obs = _bare(actions), _bare(collision), _bare(done), _bare(obs)
     lines, sel, nsel, grp, c, lo = (_bare(lines), _bare(sel), _bare(nsel), _bare(grp), _bare(c),
                                     _bare(lo))
     hi, idx, off, wl, wv, route = (_bare(hi), _bare(idx), _bare(off), _bare(wl), _bare(wv),
                                    _bare(route))
     scratch, slip, keys, no_f = _bare(scratch), _bare(slip), _bare(keys), _bare(no_f)
-    # the views of the arenas (orders: _F_STATE, _I_STATE, _F_CONST, _I_CONST)
+    # the views of the arenas (orders: _F_STATE, _F_LOCAL, _I_STATE, _I_LOCAL, _F_CONST,
+    # _I_CONST); LW = JW = 0 gives the local fields a zero row stride (one record for all)
     pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
     t, ir_delay, refs = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW), _r2(F, FL, 5, FW)
     ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
-    P, odo, xp = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r2(F, FL, 11, FW)
-    Pp, delta, Q = _r3(F, FL, 12, FW), _r2(F, FL, 13, FW), _r3(F, FL, 14, FW)
-    origins, angles, expected = _r3(F, FL, 15, FW), _r2(F, FL, 16, FW), _r2(F, FL, 17, FW)
-    pz, pvar, pcross = _r3(F, FL, 18, FW), _r3(F, FL, 19, FW), _r2(F, FL, 20, FW)
-    fz, fvar, fcov = _r2(F, FL, 21, FW), _r2(F, FL, 22, FW), _r3(F, FL, 23, FW)
-    reward, terms = _r1(F, FL, 24, FW), _r2(F, FL, 25, FW)
+    P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
+        _r2(F, FL, 12, FW)
+    xp, Pp, delta = _r2(L, LL, 0, LW), _r3(L, LL, 1, LW), _r2(L, LL, 2, LW)
+    Q, origins, angles = _r3(L, LL, 3, LW), _r3(L, LL, 4, LW), _r2(L, LL, 5, LW)
+    expected, pz, pvar = _r2(L, LL, 6, LW), _r3(L, LL, 7, LW), _r3(L, LL, 8, LW)
+    pcross, fz, fvar, fcov = _r2(L, LL, 9, LW), _r2(L, LL, 10, LW), _r2(L, LL, 11, LW), \
+        _r3(L, LL, 12, LW)
     seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
-    eline, pline = _r2(I, IL, 3, IW), _r2(I, IL, 4, IW)
-    count, index = _r1(I, IL, 5, IW), _r1(I, IL, 6, IW)
+    count, index = _r1(I, IL, 3, IW), _r1(I, IL, 4, IW)
+    eline, pline, pacc = _r2(J, JL, 0, JW), _r2(J, JL, 1, JW), _r3(J, JL, 2, JW)
     act_scale, act_matrix, inv_s = _v1(C, CL, 0), _v2(C, CL, 1), _v2(C, CL, 2)
     mounts, irc, l_odo, l_minv = _v2(C, CL, 3), _v2(C, CL, 4), _v1(C, CL, 5), _v2(C, CL, 6)
     l_mounts, sens, geo, par = _v2(C, CL, 7), _v2(C, CL, 8), _v2(C, CL, 9), _v1(C, CL, 10)
@@ -133,7 +155,7 @@ def _period_impl(actions, F, FL, FW, I, IL, IW, C, CL, K, KL, collision, pacc, d
     for j in range(l_mounts.shape[0]):
         l_dir[j, 0], l_dir[j, 1] = np.cos(l_mounts[j, 2]), np.sin(l_mounts[j, 2])
     bad = 0
-    for r in _prange(pose.shape[0]):
+    for r in range(r0, r1):
         # the action: clipped to [-1, 1], scaled (env.action_to_wheels)
         a0 = min(max(actions[r, 0], -1.0), 1.0)
         a1 = min(max(actions[r, 1], -1.0), 1.0)
@@ -213,13 +235,11 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
 
 if HAVE_NUMBA:
     import numba as _numba
-    _prange = _numba.prange
-    _period_ser, _period_par = jit_pair(_period_impl, error_model="numpy")
+    _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
 else:  # pragma: no cover - the envs need numba for the fused step
-    _prange = range
-    _period_ser = _period_par = _observe = _task_obs = None
+    _period = _observe = _task_obs = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -258,6 +278,8 @@ class SimCore:
             together when a wheel would exceed the limit).
         sensor_noise, slip: switch the IR noise / wheel slip off (``step``'s generators are then
             not drawn from).
+        diagnostics: keep every robot's localizer intermediates (``expected``, the pair
+            estimates, the fused fix: ``estimate(i)``); default only for N = 1.
 
     ``set_walls`` before the first ``reset_rows``; ``step`` advances every robot one period.
     """
@@ -270,6 +292,7 @@ class SimCore:
         action_mode: str = "wheels",
         sensor_noise: bool = True,
         slip: bool = True,
+        diagnostics: bool | None = None,
     ) -> None:
         if not HAVE_NUMBA:  # pragma: no cover
             raise RuntimeError("the simulated envs need numba (pip install numba)")
@@ -304,22 +327,33 @@ class SimCore:
             "pvar": (npair, 3), "pcross": (npair,), "fz": (3,), "fvar": (3,),
             "fcov": (3, 3), "reward": (), "terms": (len(TERMS),),
             "seq": (), "encoders": (3,), "ir_adc": (ns,), "eline": (ns,),
-            "pline": (npair,), "count": (), "index": (),
+            "pline": (npair,), "pacc": (npair, 2), "count": (), "index": (),
         }
         # robot-major records: one robot's state is contiguous (arena.record_arena)
         self._F, self._FL, self._FW, _ = record_arena(np.float64, n,
                                                       [(k, shapes[k]) for k in _F_STATE])
         self._I, self._IL, self._IW, _ = record_arena(np.int64, n,
                                                       [(k, shapes[k]) for k in _I_STATE])
+        # the localizer's intermediates: per robot with diagnostics, else one record per thread
+        self.diagnostics = n == 1 if diagnostics is None else bool(diagnostics)
+        rows = n if self.diagnostics else 1
+        self._locals = []
+        for _ in range(1 if self.diagnostics else _workers()):
+            fl = record_arena(np.float64, rows, [(k, shapes[k]) for k in _F_LOCAL])
+            il = record_arena(np.int64, rows, [(k, shapes[k]) for k in _I_LOCAL])
+            fl[1][:, 1], il[1][:, 1] = n, n  # the kernel's views span all N robots
+            width = (fl[2], il[2]) if self.diagnostics else (0, 0)
+            self._locals.append((fl[0], fl[1], width[0], il[0], il[1], width[1]))
         self._bind_views()
         self.ir_delay[:] = np.inf
         self.P[:] = self.model.init_cov
-        self.ir[:], self.ir_true[:], self.expected[:] = np.nan, np.inf, np.inf
-        self.pz[:], self.pvar[:], self.fz[:], self.fvar[:] = np.nan, np.inf, np.nan, np.inf
-        self.eline[:], self.pline[:], self.count[:] = -1, -1, 1
+        self.ir[:], self.ir_true[:] = np.nan, np.inf
+        self.count[:] = 1
+        if self.diagnostics:
+            self.expected[:], self.eline[:], self.pline[:] = np.inf, -1, -1
+            self.pz[:], self.pvar[:], self.fz[:], self.fvar[:] = np.nan, np.inf, np.nan, np.inf
         z = np.zeros
         self.collision = z(n, dtype=bool)
-        self.pacc = z((n, npair, 2), dtype=bool)
         self.done = z(n, dtype=bool)
         self.obs = z((n, obs_lib.OBS_DIM), dtype=np.float32)
         self.route = np.full((n, 1, 2), np.nan)
@@ -351,7 +385,6 @@ class SimCore:
         self._scratch = z((n, 1), dtype=np.int64)
         self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
         self._noise_mode = 2 if p.fast_adc else 1  # _adc_one: exact or one-normal ADC noise
-        self._kernel = _period_par if use_parallel(n, PARALLEL_MIN_ROBOTS) else _period_ser
 
     # -- setup --------------------------------------------------------------------------------
     @property
@@ -418,8 +451,9 @@ class SimCore:
         self.odo[rows] = start
         self.P[rows] = self.model.init_cov
         self.index[rows] = 0
-        self.fz[rows], self.fvar[rows], self.pacc[rows] = np.nan, np.inf, False
-        self.pz[rows], self.pvar[rows], self.expected[rows] = np.nan, np.inf, np.inf
+        if self.diagnostics:
+            self.fz[rows], self.fvar[rows], self.pacc[rows] = np.nan, np.inf, 0
+            self.pz[rows], self.pvar[rows], self.expected[rows] = np.nan, np.inf, np.inf
         self.reward[rows] = 0.0
         self.terms[rows] = 0.0
         self.done[rows] = False
@@ -445,22 +479,39 @@ class SimCore:
             mode = self._noise_mode
         lines, sel, nsel = w.sweep
         c, lo, hi, idx, off = w.cast
-        bad = self._kernel(
-            actions, self._F, self._FL, self._FW, self._I, self._IL, self._IW, self._C,
-            self._CL, self._K,
-            self._KL, self.collision, self.pacc, self.done, self.obs, lines, sel, nsel,
-            w.groups, c, lo, hi, idx, off, w.lines, w.visible, self.route, self._scratch,
-            self._slip, _NO_F, has_slip, keys, mode,
-        )
+        head = (actions, self._F, self._FL, self._FW)
+        tail = (self._I, self._IL, self._IW)
+        rest = (self._C, self._CL, self._K, self._KL, self.collision, self.done, self.obs,
+                lines, sel, nsel, w.groups, c, lo, hi, idx, off, w.lines, w.visible, self.route,
+                self._scratch, self._slip, _NO_F, has_slip, keys, mode)
+        n, k = self.n, min(_workers(), len(self._locals) if not self.diagnostics else _workers())
+        if k > 1 and use_parallel(n, PARALLEL_MIN_ROBOTS):
+            cuts = [n * i // k for i in range(k + 1)]
+            futures = [_pool().submit(_period, cuts[i], cuts[i + 1], *self._chunk_args(
+                i, head, tail, rest)) for i in range(1, k)]
+            bad = _period(0, cuts[1], *self._chunk_args(0, head, tail, rest))  # this thread
+            bad += sum(f.result() for f in futures)
+        else:
+            bad = _period(0, n, *self._chunk_args(0, head, tail, rest))
         if bad:
             raise ValueError(
                 "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
             )
 
+    def _chunk_args(self, i: int, head: tuple, tail: tuple, rest: tuple) -> tuple:
+        """The kernel's arguments for chunk i: its own local records without diagnostics."""
+        fl, fll, flw, il, ill, ilw = self._locals[0 if self.diagnostics else i]
+        return (*head, fl, fll, flw, *tail, il, ill, ilw, *rest)
+
     def _bind_views(self) -> None:
         """The named arrays of the module docstring: views into the state arenas."""
-        for name, view in {**record_views(self._F, self._FL, self._FW, _F_STATE),
-                           **record_views(self._I, self._IL, self._IW, _I_STATE)}.items():
+        named = {**record_views(self._F, self._FL, self._FW, _F_STATE),
+                 **record_views(self._I, self._IL, self._IW, _I_STATE)}
+        if self.diagnostics:
+            fl, fll, flw, il, ill, ilw = self._locals[0]
+            named.update(record_views(fl, fll, flw, _F_LOCAL))
+            named.update(record_views(il, ill, ilw, _I_LOCAL))
+        for name, view in named.items():
             setattr(self, name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
                                 t=self.t, seq=self.seq, ir_delay=self.ir_delay)
@@ -475,23 +526,26 @@ class SimCore:
                           true_pose=st.pose[i].copy())
 
     def estimate(self, i: int = 0) -> Estimate:
-        """Robot i's last localizer output (after a reset: the start, no absolute fix)."""
+        """Robot i's last localizer output (after a reset: the start, no absolute fix); needs
+        ``diagnostics``."""
+        if not self.diagnostics:
+            raise RuntimeError("SimCore(diagnostics=False) keeps no per-robot localizer output")
         return Estimate(pose=self.x[i].copy(), cov=self.P[i].copy(), abs_pose=self.fz[i].copy(),
-                        abs_var=self.fvar[i].copy(), pair_accept=self.pacc[i].copy(),
+                        abs_var=self.fvar[i].copy(), pair_accept=self.pacc[i].astype(bool),
                         odometry=self.odo[i].copy(), pair_pose=self.pz[i].copy(),
                         pair_var=self.pvar[i].copy(), expected=self.expected[i].copy())
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        state["_kernel"] = None  # numba dispatchers are found again on unpickling
         for name in (*_F_STATE, *_I_STATE, "state"):  # views: rebuilt on the unpickled arenas
             del state[name]
+        for name in (*_F_LOCAL, *_I_LOCAL):
+            state.pop(name, None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._bind_views()
-        self._kernel = _period_par if use_parallel(self.n, PARALLEL_MIN_ROBOTS) else _period_ser
 
 
 _NO_F = np.empty((0, 3, 3))  # _predict_row: do not store F
