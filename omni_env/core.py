@@ -21,8 +21,9 @@ filterpy ``Localizer``, tests/test_core.py).
 Arrays (row i = robot i; read them, do not resize them; the env copies what it hands out):
 ``pose`` (N, 3) true pose [m, m, rad] world frame; ``x``, ``P`` EKF mean and covariance;
 ``odo`` dead-reckoning pose; ``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true``
-exact ones (inf = nothing hit); ``expected`` the localizer's expected distances from the prior
-(NaN where not cast: a sensor whose pairs all have an invalid reading); ``ir_adc`` ADC sums;
+exact ones (inf = nothing hit); ``ir_adc`` ADC sums; with ``diagnostics`` (default for N = 1)
+also the localizer's intermediates: ``expected`` distances from the prior (NaN where not cast: a
+sensor whose pairs all have an invalid reading), the pair estimates and the fused fix;
 ``encoders`` (N, 3) increments [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with
 NaN, ``count``, ``index`` (N,); ``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5)
 weighted terms in ``task.TERMS`` order; ``done`` (N,) terminated.
@@ -116,7 +117,7 @@ _I_CONST = ("pidx", "iscalars")
 
 def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
                  collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv, route,
-                 scratch, slip, no_f, has_slip, keys, mode):  # pragma: no cover - numba
+                 scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
     # every array the robots share, as views without a reference count: with one, each call of
     # a row function would count references on it from both threads (contended atomics)
     actions, collision, done, obs = _bare(actions), _bare(collision), _bare(done), _bare(obs)
@@ -382,6 +383,7 @@ class SimCore:
             view[...] = iconsts[name]
         self._slip = (np.empty((p.loop_steps, n, 3)) if self.slipping else np.ones((1, 1, 3)))
         self._walls: _Walls | None = None
+        self._chunk_cache: tuple | None = None
         self._scratch = z((n, 1), dtype=np.int64)
         self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
         self._noise_mode = 2 if p.fast_adc else 1  # _adc_one: exact or one-normal ADC noise
@@ -469,7 +471,7 @@ class SimCore:
         """Advance every robot one period with ``actions`` (N, 3) in [-1, 1] (clipped; the
         caller checks they are finite). Noise keys: slip first, then the ADC (as
         ``plant_step_batch``)."""
-        w, keys = self._walls, self._keys
+        keys = self._keys
         has_slip = self.slipping and slip_rng is not None
         if has_slip:  # draw_key, into the keys array (one kernel argument)
             keys[0] = slip_rng.bit_generator.random_raw()
@@ -477,31 +479,45 @@ class SimCore:
         if self.sensor_noise and sensor_rng is not None:
             keys[1] = sensor_rng.bit_generator.random_raw()
             mode = self._noise_mode
-        lines, sel, nsel = w.sweep
-        c, lo, hi, idx, off = w.cast
-        head = (actions, self._F, self._FL, self._FW)
-        tail = (self._I, self._IL, self._IW)
-        rest = (self._C, self._CL, self._K, self._KL, self.collision, self.done, self.obs,
-                lines, sel, nsel, w.groups, c, lo, hi, idx, off, w.lines, w.visible, self.route,
-                self._scratch, self._slip, _NO_F, has_slip, keys, mode)
-        n, k = self.n, min(_workers(), len(self._locals) if not self.diagnostics else _workers())
-        if k > 1 and use_parallel(n, PARALLEL_MIN_ROBOTS):
-            cuts = [n * i // k for i in range(k + 1)]
-            futures = [_pool().submit(_period, cuts[i], cuts[i + 1], *self._chunk_args(
-                i, head, tail, rest)) for i in range(1, k)]
-            bad = _period(0, cuts[1], *self._chunk_args(0, head, tail, rest))  # this thread
+        chunks = self._chunks()
+        if len(chunks) > 1:
+            futures = [_pool().submit(_period, r0, r1, actions, *static, has_slip, mode)
+                       for r0, r1, static in chunks[1:]]
+            r0, r1, static = chunks[0]
+            bad = _period(r0, r1, actions, *static, has_slip, mode)  # in this thread
             bad += sum(f.result() for f in futures)
         else:
-            bad = _period(0, n, *self._chunk_args(0, head, tail, rest))
+            r0, r1, static = chunks[0]
+            bad = _period(r0, r1, actions, *static, has_slip, mode)
         if bad:
             raise ValueError(
                 "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
             )
 
-    def _chunk_args(self, i: int, head: tuple, tail: tuple, rest: tuple) -> tuple:
-        """The kernel's arguments for chunk i: its own local records without diagnostics."""
-        fl, fll, flw, il, ill, ilw = self._locals[0 if self.diagnostics else i]
-        return (*head, fl, fll, flw, *tail, il, ill, ilw, *rest)
+    def _chunks(self) -> list[tuple[int, int, tuple]]:
+        """(first robot, end, the kernel's other arguments) per chunk: one chunk, or one per
+        thread from PARALLEL_MIN_ROBOTS robots (each with its own local records without
+        diagnostics). Cached; rebuilt when the route array, the walls or the threads change."""
+        w = self._walls
+        arrays = (self.route, w, self._scratch)  # the objects the arguments are made of
+        threads = _workers() if use_parallel(self.n, PARALLEL_MIN_ROBOTS) else 1
+        cached = self._chunk_cache
+        if (cached is not None and cached[1] == threads
+                and all(a is b for a, b in zip(cached[0], arrays))):
+            return cached[2]
+        n = self.n
+        k = threads if self.diagnostics else min(threads, len(self._locals))
+        cuts = [n * i // k for i in range(k + 1)]
+        chunks = []
+        for i in range(k):
+            fl, fll, flw, il, ill, ilw = self._locals[0 if self.diagnostics else i]
+            static = (self._F, self._FL, self._FW, fl, fll, flw, self._I, self._IL, self._IW,
+                      il, ill, ilw, self._C, self._CL, self._K, self._KL, self.collision,
+                      self.done, self.obs, *w.sweep, w.groups, *w.cast, w.lines, w.visible,
+                      self.route, self._scratch, self._slip, _NO_F, self._keys)
+            chunks.append((cuts[i], cuts[i + 1], static))
+        self._chunk_cache = (arrays, threads, chunks)
+        return chunks
 
     def _bind_views(self) -> None:
         """The named arrays of the module docstring: views into the state arenas."""
@@ -541,6 +557,7 @@ class SimCore:
             del state[name]
         for name in (*_F_LOCAL, *_I_LOCAL):
             state.pop(name, None)
+        state["_chunk_cache"] = None  # holds the arrays themselves: rebuilt after unpickling
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:

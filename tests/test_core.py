@@ -15,6 +15,7 @@ from omni_env.env import OmniNavEnv, action_to_wheels, task_route
 from omni_env.localization import Localizer
 from omni_env.maze import generate_maze
 from omni_env.sim_plant import SimPlant
+from omni_env.vector_env import OmniNavVectorEnv
 
 D_MAX = np.array([0.3, 0.3, 0.3, 0.3, 0.25, 0.35])
 
@@ -207,3 +208,27 @@ def test_single_env_on_a_plant_equals_the_fused_env():
         assert ia["collision"] == ib["collision"]
     assert fused.last_estimate.pose.tolist() == ia["pose_estimate"].tolist()
     assert comp.last_frame.seq == fused.last_frame.seq == 300
+
+
+@pytest.mark.parametrize("n", [3, 300])  # 300: one chunk per thread, local records per thread
+def test_pickled_vector_env_continues_identically(n):
+    """The core's arrays are views into arenas and its kernel arguments are cached: a copy must
+    rebind both to its own buffers (a stale view would step the original's robots)."""
+    import copy
+    import pickle
+
+    venv = OmniNavVectorEnv(n, terminate_on_collision=False)
+    rng = np.random.default_rng(9)
+    venv.reset(seed=9)
+    for _ in range(5):
+        venv.step(rng.uniform(-1, 1, (n, 3)))
+    clones = [copy.deepcopy(venv), pickle.loads(pickle.dumps(venv))]
+    for _ in range(20):
+        a = rng.uniform(-1, 1, (n, 3))
+        want = venv.step(a)
+        for clone in clones:
+            got = clone.step(a)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            np.testing.assert_array_equal(got[4]["pose_estimate"], want[4]["pose_estimate"])
+    assert not np.shares_memory(clones[1].core.x, venv.core.x)
