@@ -91,7 +91,8 @@ def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
             if term or trunc:
                 env.reset()
 
-    for _ in range(8):  # warm-up: 512 steps (first calls, caches)
+    t_warm = time.perf_counter() + min(1.0, seconds)  # warm-up: first calls, caches, clocks
+    while time.perf_counter() < t_warm:
         step()
     rate, _ = _rate(step, seconds)
     return 64 * rate
