@@ -99,7 +99,7 @@ _MODE_WHEELS, _MODE_BODY = 0, 1
 # dispatch costs ~0.15 us per array argument): mutable float64 state, in this order (the kernel
 # unpacks by position)
 _F_STATE = ("pose", "wheel", "enc_rem", "t", "ir_delay", "refs", "ir", "ir_true", "x", "P", "odo",
-            "reward", "terms")
+            "reward", "terms", "prev_xy")
 _I_STATE = ("seq", "encoders", "ir_adc", "count", "index")
 # the localizer's intermediates: per robot when the core keeps diagnostics (the single env's
 # last_estimate), else one record per thread that every robot of the thread reuses (a zero row
@@ -133,6 +133,7 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
     P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
         _r2(F, FL, 12, FW)
+    prev = _r2(F, FL, 13, FW)
     xp, Pp, delta = _r2(L, LL, 0, LW), _r3(L, LL, 1, LW), _r2(L, LL, 2, LW)
     Q, origins, angles = _r3(L, LL, 3, LW), _r3(L, LL, 4, LW), _r2(L, LL, 5, LW)
     expected, pz, pvar = _r2(L, LL, 6, LW), _r3(L, LL, 7, LW), _r3(L, LL, 8, LW)
@@ -175,13 +176,17 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
                 scale = vmax / max(peak, 1e-300)
                 for j in range(3):
                     refs[r, j] = refs[r, j] * scale
-        px, py = pose[r, 0], pose[r, 1]
-        g = grp[r]
+        prev[r, 0], prev[r, 1] = pose[r, 0], pose[r, 1]
         _plant_row(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
                    slip_std, True, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
                    slide, lines, sel, nsel, grp, scratch, mpc, period, True, c, lo, hi, idx,
                    off, mounts, irc, adc_key, stride, mode, False, counts, ir_true, ir_adc,
                    ir, collision)
+    # second pass: the localizer, task and observation (two loops over the chunk ran 3-4 %
+    # faster than one loop with both bodies in alternating benchmark runs: smaller loop bodies)
+    for r in range(r0, r1):
+        g = grp[r]
+        px, py = prev[r, 0], prev[r, 1]
         lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, no_f,
                         origins, angles)
         # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
@@ -326,7 +331,7 @@ class SimCore:
             "odo": (3,), "xp": (3,), "Pp": (3, 3), "delta": (3,), "Q": (3, 3),
             "origins": (ns, 2), "angles": (ns,), "expected": (ns,), "pz": (npair, 3),
             "pvar": (npair, 3), "pcross": (npair,), "fz": (3,), "fvar": (3,),
-            "fcov": (3, 3), "reward": (), "terms": (len(TERMS),),
+            "fcov": (3, 3), "reward": (), "terms": (len(TERMS),), "prev_xy": (2,),
             "seq": (), "encoders": (3,), "ir_adc": (ns,), "eline": (ns,),
             "pline": (npair,), "pacc": (npair, 2), "count": (), "index": (),
         }
