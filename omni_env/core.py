@@ -92,6 +92,7 @@ def _pool() -> concurrent.futures.ThreadPoolExecutor:
                                                       thread_name_prefix="omni-core")
     return _POOL
 
+
 _MODE_WHEELS, _MODE_BODY = 0, 1
 
 
@@ -241,6 +242,7 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
 
 if HAVE_NUMBA:
     import numba as _numba
+
     _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
