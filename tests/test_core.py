@@ -232,3 +232,33 @@ def test_pickled_vector_env_continues_identically(n):
             np.testing.assert_array_equal(got[1], want[1])
             np.testing.assert_array_equal(got[4]["pose_estimate"], want[4]["pose_estimate"])
     assert not np.shares_memory(clones[1].core.x, venv.core.x)
+
+
+def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
+    """Chunks in threads (N >= PARALLEL_MIN_ROBOTS), one chunk, and per-robot diagnostics all
+    give identical steps: every robot's noise is indexed by the robot, not by its chunk."""
+    from omni_env import WORLDS_DIR
+    from omni_env import core as core_mod
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    n = 300
+    route = task_route(world)
+    runs = []
+    for threads_min, diagnostics in ((10**9, False), (1, False), (1, True)):
+        monkeypatch.setattr(core_mod, "PARALLEL_MIN_ROBOTS", threads_min)
+        core = SimCore(n, world.robot, tk.TaskParams(terminate_on_collision=False),
+                       diagnostics=diagnostics)
+        core.set_walls(world.walls)
+        core.set_routes(np.arange(n), [route] * n)
+        sensor_rng, slip_rng = np.random.default_rng(5).spawn(2)
+        core.reset_rows(np.arange(n), np.tile(world.start, (n, 1)), sensor_rng)
+        actions = np.random.default_rng(6).uniform(-1, 1, (25, n, 3))
+        for a in actions:
+            core.step(a, slip_rng, sensor_rng)
+        runs.append((core.x.copy(), core.P.copy(), core.obs.copy(), core.ir.copy(),
+                     core.reward.copy(), core.pose.copy()))
+        assert len(core._chunks()) == (1 if threads_min > n else core_mod._workers())
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other):
+            np.testing.assert_array_equal(a, b)
