@@ -2,8 +2,9 @@
 
 ``SimPlant`` produces, every control period (40 ms), exactly what the real robot sends: a
 ``RobotFrame`` with encoder increments, IR ADC sums and distances, a timestamp, the collision flag
-and the ground-truth pose beside it. It is the N = 1 case of a batched core that the vector env
-reuses, so there is one copy of the physics.
+and the ground-truth pose beside it. It is the N = 1 case of the batched plant below, whose
+per-robot row function (``_plant_row``) the envs' fused kernel (``omni_env.core``) runs too, so
+there is one copy of the physics.
 
 Batched core (for the vector env)
 ---------------------------------
