@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import os
 from typing import Any
 
 import numpy as np
@@ -91,6 +92,16 @@ def _pool() -> concurrent.futures.ThreadPoolExecutor:
         _POOL = concurrent.futures.ThreadPoolExecutor(max(1, _workers() - 1),
                                                       thread_name_prefix="omni-core")
     return _POOL
+
+
+def _forget_pool() -> None:
+    """In a forked child the pool's threads are gone: start a new pool there on first use
+    (SubprocVecEnv and multiprocessing fork processes that may step big cores)."""
+    global _POOL
+    _POOL = None
+
+
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 _MODE_WHEELS, _MODE_BODY = 0, 1

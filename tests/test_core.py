@@ -262,3 +262,27 @@ def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
     for other in runs[1:]:
         for a, b in zip(runs[0], other):
             np.testing.assert_array_equal(a, b)
+
+
+def test_a_forked_child_steps_a_threaded_core():
+    """The parent's thread pool does not survive fork: the child must start its own, not wait
+    forever on the parent's dead workers."""
+    import multiprocessing as mp
+
+    venv = OmniNavVectorEnv(300, terminate_on_collision=False)
+    venv.reset(seed=1)
+    venv.step(np.zeros((300, 3)))  # the parent's pool is up
+
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_step_in_child, args=(venv, q))
+    p.start()
+    p.join(30)
+    if p.is_alive():
+        p.kill()
+    assert p.exitcode == 0 and q.get(timeout=5) == 300
+
+
+def _step_in_child(venv, q):
+    obs, *_ = venv.step(np.zeros((300, 3)))
+    q.put(len(obs))
