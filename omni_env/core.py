@@ -168,6 +168,13 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     l_dir = np.empty((l_mounts.shape[0], 2))  # the localizer's beam directions, robot frame
     for j in range(l_mounts.shape[0]):
         l_dir[j, 0], l_dir[j, 1] = np.cos(l_mounts[j, 2]), np.sin(l_mounts[j, 2])
+    # the plant row's argument groups (sim_plant._plant_row_impl): motion, cast, no latency
+    p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
+    p_flags = (True, True, False, has_slip, mode)
+    p_noise = (slip, slip_key, slip_std, adc_key, stride)
+    p_motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
+    p_walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
+    p_out = (counts, ir_true, ir_adc, ir, collision)
     bad = 0
     for r in range(r0, r1):
         # the action: clipped to [-1, 1], scaled (env.action_to_wheels)
@@ -189,11 +196,8 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
                 for j in range(3):
                     refs[r, j] = refs[r, j] * scale
         prev[r, 0], prev[r, 1] = pose[r, 0], pose[r, 1]
-        _plant_row(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
-                   slip_std, True, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
-                   slide, lines, sel, nsel, grp, scratch, mpc, period, True, c, lo, hi, idx,
-                   off, mounts, irc, adc_key, stride, mode, False, counts, ir_true, ir_adc,
-                   ir, collision)
+        _plant_row(r, p_state, refs, p_flags, p_noise, p_motor, p_walls, scratch, mounts, irc,
+                   p_out)
     # second pass: the localizer, task and observation (two loops over the chunk ran 3-4 %
     # faster than one loop with both bodies in alternating benchmark runs: smaller loop bodies)
     for r in range(r0, r1):

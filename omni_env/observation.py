@@ -202,6 +202,6 @@ try:
     import numba as _numba
 
     _clip = _numba.njit(cache=True)(_clip)
-    observation_row = _numba.njit(cache=True)(observation_row)
+    observation_row = _numba.njit(cache=True, inline="always")(observation_row)  # inlined
 except ImportError:  # pragma: no cover - numba is a project dependency
     pass

@@ -698,9 +698,9 @@ def jit_pair(impl, **options):
 
 if HAVE_NUMBA:
     _prange = _numba.prange
-    _cast_one = _numba.njit(cache=True)(_cast_one_impl)
+    _cast_one = _numba.njit(cache=True, inline="always")(_cast_one_impl)
     _cast_ser, _cast_par = jit_pair(_cast_impl)
-    _sweep_sel = _numba.njit(cache=True)(_sweep_sel_impl)
+    _sweep_sel = _numba.njit(cache=True, inline="always")(_sweep_sel_impl)
     _sweep_ser, _sweep_par = jit_pair(_sweep_impl)
 else:  # pragma: no cover
     _prange = range

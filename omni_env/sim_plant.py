@@ -740,25 +740,41 @@ def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, sl
                 sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc,
                 adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
                 collision):  # pragma: no cover
-    # the plant step of every robot, one robot per iteration (_plant_row)
+    # the plant step of every robot, one robot per iteration (_plant_row, its arguments grouped)
+    state = (pose, wheel, enc_rem, seq, t, ir_delay)
+    flags = (do_motion, do_cast, latency, has_slip, mode)
+    noise = (slip, slip_key, slip_std, adc_key, stride)
+    motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
+    walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
+    out = (counts, ir_true, ir_adc, ir, collision)
     for r in _prange(pose.shape[0]):
-        _plant_row(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
-                   slip_std, do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
-                   slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
-                   off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
-                   collision)
+        _plant_row(r, state, refs, flags, noise, motor, walls, scratch, mounts, irc, out)
 
 
-def _plant_row_impl(r, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
-                    slip_std, do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
-                    slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
-                    off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc,
-                    ir, collision):  # pragma: no cover
-    # the whole plant step of robot r: motion (steps 1-5), encoders, sensor rays, ray cast
-    # (eq. 6-8) and the ADC chain (eq. 1-2). With do_motion False only the readings at the
-    # current pose (sense); with do_cast False ir_true holds the distances. With has_slip the
-    # slip factors of robot r are written into slip[:, r] (its own slice) from slip_key first;
-    # the ADC noise comes from adc_key (stride normals per reading).
+def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts, irc,
+                    out):  # pragma: no cover
+    """The whole plant step of robot r: motion (steps 1-5), encoders, sensor rays, ray cast
+    (eq. 6-8) and the ADC chain (eq. 1-2). The arguments come in groups (a call of more than 30
+    arguments compiles to a ``*args`` call, which numba cannot inline):
+
+    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)``, updated; refs (N, 3) [m/s];
+    - flags ``(do_motion, do_cast, latency, has_slip, mode)``: with do_motion False only the
+      readings at the current pose (sense); with do_cast False ir_true holds the distances;
+      mode as in _adc_one (-1: distances only);
+    - noise ``(slip, slip_key, slip_std, adc_key, stride)``: with has_slip the slip factors of
+      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
+      comes from adc_key (stride normals per reading);
+    - motor ``(ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)``;
+    - walls ``(lines, sel, nsel, grp, c, lo, hi, idx, off)`` (sweep selection, cast sets);
+    - scratch (N, L) int64 candidate lines; mounts (n, 5), irc: the sensor constants;
+    - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
+    """
+    pose, wheel, enc_rem, seq, t, ir_delay = state
+    do_motion, do_cast, latency, has_slip, mode = flags
+    slip, slip_key, slip_std, adc_key, stride = noise
+    ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period = motor
+    lines, sel, nsel, grp, c, lo, hi, idx, off = walls
+    counts, ir_true, ir_adc, ir, collision = out
     ns = mounts.shape[0]
     g = grp[r]
     if do_motion:
@@ -805,14 +821,18 @@ if HAVE_NUMBA:
     import numba as _numba
 
     _prange = _numba.prange
-    _wheel_tick = _numba.njit(cache=True)(_wheel_tick_impl)
-    _motion_row = _numba.njit(cache=True)(_motion_row_impl)
-    _adc_one = _numba.njit(cache=True)(_adc_one_impl)
+    # the row functions are inlined into their callers (numba IR inlining): as calls, each one
+    # re-read its ~40 array arguments and counted references on them; inlined, the fused core
+    # ran ~30 % faster (A/B in one process, docs/benchmarks.md)
+    _inline = _numba.njit(cache=True, inline="always")
+    _wheel_tick = _inline(_wheel_tick_impl)
+    _motion_row = _inline(_motion_row_impl)
+    _adc_one = _inline(_adc_one_impl)
     _mix = _numba.njit(cache=True)(_mix_impl)
     _bits = _numba.njit(cache=True)(_bits_impl)
-    _normal = _numba.njit(cache=True)(_normal_impl)
-    _slip_row = _numba.njit(cache=True)(_slip_row_impl)
-    _plant_row = _numba.njit(cache=True)(_plant_row_impl)
+    _normal = _inline(_normal_impl)
+    _slip_row = _inline(_slip_row_impl)
+    _plant_row = _inline(_plant_row_impl)
     _motion_ser, _motion_par = jit_pair(_motion_impl)
     _plant_ser, _plant_par = jit_pair(_plant_impl)
 else:  # pragma: no cover

@@ -237,6 +237,6 @@ def task_row(r, prev_x, prev_y, pose, route, count, index, tolerance, collision,
 try:
     import numba as _numba
 
-    task_row = _numba.njit(cache=True)(task_row)
+    task_row = _numba.njit(cache=True, inline="always")(task_row)  # inlined in the core
 except ImportError:  # pragma: no cover - numba is a project dependency
     pass

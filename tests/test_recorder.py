@@ -217,7 +217,8 @@ def test_replay_command(recorded, tmp_path):
     summary = json.loads((out / "replay.json").read_text())[0]
     assert summary["steps"] == STEPS
     assert summary["max_abs_diff_vs_recorded"]["pose"] <= 1e-9
-    assert summary["rmse_replayed"] == summary["rmse_recorded"]
+    # the env's fused EKF equals filterpy's to rounding, not bit for bit (tests/test_core.py)
+    assert summary["rmse_replayed"] == pytest.approx(summary["rmse_recorded"], rel=1e-12)
     assert summary["rmse_replayed"]["position"] < 0.05  # [m]
     assert (out / "episode_0000_errors.png").stat().st_size > 10_000
     assert "odometry_fit" in summary

@@ -418,8 +418,13 @@ def _twins(impl):
 
 if HAVE_NUMBA:
     for _f in (_wrap, _mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
-               _wsum, _update_one, _neg, _predict_row, _absolute_row):
+               _wsum, _neg):
         globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
+    # the row functions are inlined into their callers (the fused core among them): as calls
+    # they re-read their array arguments and count references on them (~16 % of the core)
+    for _f in (_update_one, _predict_row, _absolute_row):
+        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy",
+                                             inline="always")(_f)
     del _f
     _predict_ser, _predict_par = _twins(_predict_impl)
     _absolute_ser, _absolute_par = _twins(_absolute_impl)
