@@ -20,11 +20,11 @@ filterpy ``Localizer``, tests/test_core.py).
 
 Arrays (row i = robot i; read them, do not resize them; the env copies what it hands out):
 ``pose`` (N, 3) true pose [m, m, rad] world frame; ``x``, ``P`` EKF mean and covariance;
-``odo`` dead-reckoning pose; ``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true``
-exact ones (inf = nothing hit); ``ir_adc`` ADC sums; with ``diagnostics`` (default for N = 1)
-also the localizer's intermediates: ``expected`` distances from the prior (NaN where not cast: a
-sensor whose pairs all have an invalid reading), the pair estimates and the fused fix;
-``encoders`` (N, 3) increments [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with
+``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true`` exact ones (inf = nothing
+hit); ``ir_adc`` ADC sums; with ``diagnostics`` (default for N = 1) also ``odo``, the
+dead-reckoning pose (without, it stays at the start pose), and the localizer's intermediates:
+``expected`` distances from the prior (NaN where not cast: a sensor whose pairs all have an
+invalid reading), the pair estimates and the fused fix; ``encoders`` (N, 3) increments [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with
 NaN, ``count``, ``index`` (N,); ``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5)
 weighted terms in ``task.TERMS`` order; ``done`` (N,) terminated.
 """
@@ -226,12 +226,12 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
             eline[r, j] = bi
         bad += lk._absolute_row(r, xp, Pp, ir, expected, eline, wl, wv, sens, pidx, geo, par,
                                 True, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x, P)
-        # dead reckoning alone (kinematics.motion_model), for diagnostics
-        mid = odo[r, 2] + 0.5 * delta[r, 2]
-        cm, sm = np.cos(mid), np.sin(mid)
-        odo[r, 0] = odo[r, 0] + cm * delta[r, 0] - sm * delta[r, 1]
-        odo[r, 1] = odo[r, 1] + sm * delta[r, 0] + cm * delta[r, 1]
-        odo[r, 2] = lk._wrap(odo[r, 2] + delta[r, 2])
+        if LW != 0:  # with diagnostics: dead reckoning alone (kinematics.motion_model)
+            mid = odo[r, 2] + 0.5 * delta[r, 2]
+            cm, sm = np.cos(mid), np.sin(mid)
+            odo[r, 0] = odo[r, 0] + cm * delta[r, 0] - sm * delta[r, 1]
+            odo[r, 1] = odo[r, 1] + sm * delta[r, 0] + cm * delta[r, 1]
+            odo[r, 2] = lk._wrap(odo[r, 2] + delta[r, 2])
         task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, weights,
                  near_distance, term_on_collision, terms, reward, done)
         obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)

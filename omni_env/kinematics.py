@@ -41,6 +41,22 @@ _PI = float(np.pi)
 _TWO_PI = 2.0 * _PI
 
 
+def wrap_angle_scalar(a: float) -> float:
+    """``wrap_angle`` of one angle [rad], bit for bit, for numba kernels (compiled as
+    ``localization.kernels._wrap``): ``pi - ((pi - a) mod 2 pi)`` with Python's float mod (fmod,
+    plus 2 pi when the signs differ), skipping fmod where its result is known exactly: x itself
+    on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and x + 2 pi on (-2 pi, 0) (the
+    same addition Python's mod makes)."""
+    x = _PI - a
+    if x >= 0.0 and x < _TWO_PI:
+        return _PI - x
+    if x >= _TWO_PI and x < 2.0 * _TWO_PI:
+        return _PI - (x - _TWO_PI)
+    if x < 0.0 and x > -_TWO_PI:
+        return _PI - (x + _TWO_PI)
+    return _PI - x % _TWO_PI
+
+
 def wheel_matrix_robot(angles: np.ndarray, L: float) -> np.ndarray:
     """(3, 3) matrix M with wheel speeds = M @ (vx, vy, w) in the robot frame.
 

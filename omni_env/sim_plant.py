@@ -87,7 +87,7 @@ import numpy as np
 
 from .frames import RobotFrame
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
-from .kinematics import motion_model, wheel_matrix_robot
+from .kinematics import motion_model, wheel_matrix_robot, wrap_angle_scalar
 from .motors import encoder_counts, lag_gain, motor_step, slip_factors
 from .raycast import (
     CONTACT_SKIN,
@@ -482,7 +482,7 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_ma
                 x += t2 * rx
                 y += t2 * ry
             a = th + d2
-            th = np.pi - np.mod(np.pi - a, 2.0 * np.pi)  # wrap_angle
+            th = _wrap(a)  # wrap_angle, bit for bit, without fmod on (-3 pi, 3 pi)
     pose[r, 0] = x
     pose[r, 1] = y
     pose[r, 2] = th
@@ -828,6 +828,7 @@ if HAVE_NUMBA:
     _wheel_tick = _inline(_wheel_tick_impl)
     _motion_row = _inline(_motion_row_impl)
     _adc_one = _inline(_adc_one_impl)
+    _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
     _mix = _numba.njit(cache=True)(_mix_impl)
     _bits = _numba.njit(cache=True)(_bits_impl)
     _normal = _inline(_normal_impl)
@@ -838,7 +839,7 @@ if HAVE_NUMBA:
 else:  # pragma: no cover
     _prange = range
     _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
-    _mix = _bits = _normal = _slip_row = _plant_row = None
+    _wrap = _mix = _bits = _normal = _slip_row = _plant_row = None
     _plant_ser = _plant_par = None
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..kinematics import wrap_angle_scalar
 from ..raycast import use_parallel
 from ..wallmap import VERTICAL
 
@@ -99,23 +100,6 @@ class KernelConsts:
 # kernel bodies (plain Python, compiled by numba below)
 
 _prange = _numba.prange if HAVE_NUMBA else range
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a):
-    """kinematics.wrap_angle to (-pi, pi], bit for bit: ``pi - ((pi - a) mod 2 pi)`` with
-    Python's float mod (fmod, plus 2 pi when the signs differ), skipping fmod where its result is
-    known exactly: x itself on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and
-    x + 2 pi on (-2 pi, 0) (the same addition Python's mod makes)."""
-    x = _PI - a
-    if x >= 0.0 and x < _TWO_PI:
-        return _PI - x
-    if x >= _TWO_PI and x < 2.0 * _TWO_PI:
-        return _PI - (x - _TWO_PI)
-    if x < 0.0 and x > -_TWO_PI:
-        return _PI - (x + _TWO_PI)
-    return _PI - x % _TWO_PI
 
 
 def _mm(A, B):
@@ -417,7 +401,9 @@ def _twins(impl):
 
 
 if HAVE_NUMBA:
-    for _f in (_wrap, _mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
+    # kinematics.wrap_angle_scalar, compiled once here (the plant's motion uses it too)
+    _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
+    for _f in (_mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
                _wsum, _neg):
         globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
     # the row functions are inlined into their callers (the fused core among them): as calls
@@ -429,6 +415,7 @@ if HAVE_NUMBA:
     _predict_ser, _predict_par = _twins(_predict_impl)
     _absolute_ser, _absolute_par = _twins(_absolute_impl)
 else:  # pragma: no cover - the numpy reference path is used instead
+    _wrap = wrap_angle_scalar
     _predict_ser = _predict_par = _absolute_ser = _absolute_par = None
 # the serial kernels, called directly at N = 1 (Localizer): arguments as in predict_rays /
 # absolute_update with the KernelConsts fields spelled out; absolute_ser returns the count of
