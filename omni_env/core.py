@@ -14,7 +14,9 @@ whole data flow of DESIGN section 1 for a range of robots, one robot per loop it
 Each stage is the row function of its own module (``sim_plant._plant_row``,
 ``localization.kernels._predict_row`` / ``_absolute_row``, ``raycast._cast_one``,
 ``task.task_row``, ``observation.observation_row``): this module holds no equation of its own
-except the dead-reckoning pose (``kinematics.motion_model``) kept for diagnostics. Every stage
+except the dead-reckoning pose (``kinematics.motion_model``) kept for diagnostics. A reset of
+some rows is one kernel too (the plant's reset and first frame, the estimator and task fields,
+the observation), and so is the copy of the outputs the vector env's info hands out. Every stage
 is tested equal to its numpy reference, and the fused step to the component path (``SimPlant`` +
 filterpy ``Localizer``, tests/test_core.py).
 
@@ -48,7 +50,7 @@ from .arena import rview3 as _r3
 from .arena import view1 as _v1
 from .arena import view2 as _v2
 from .frames import RobotFrame
-from .kinematics import wheel_matrix_robot, wrap_angle
+from .kinematics import wheel_matrix_robot
 from .localization import Estimate, Localizer, LocalizerModel
 from .localization import kernels as lk
 from .raycast import (
@@ -65,8 +67,7 @@ from .sim_plant import (
     PlantState,
     _plant_consts,
     _plant_row,
-    reset_rows,
-    sense,
+    draw_key,
 )
 from .task import TERMS, TaskParams, task_row
 from .wallmap import WallMap
@@ -171,7 +172,7 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     # the plant row's argument groups (sim_plant._plant_row_impl): motion, cast, no latency
     p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
     p_flags = (True, True, False, has_slip, mode)
-    p_noise = (slip, slip_key, slip_std, adc_key, stride)
+    p_noise = (slip, slip_key, slip_std, adc_key, stride, 0)
     p_motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
     p_walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
     p_out = (counts, ir_true, ir_adc, ir, collision)
@@ -238,6 +239,73 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     return bad
 
 
+def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL, collision,
+                done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, route, scratch, slip,
+                init_cov, adc_key, mode):  # pragma: no cover - numba
+    # SimCore.reset_rows for robots rows[k] at poses[k]: sim_plant.reset_rows, then sense (the
+    # first frame's ADC on the distances just cast; its noise numbers the robots by k), the
+    # estimator and task fields, the observation. Views as in _period_impl.
+    pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
+    t, ir_delay, refs = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW), _r2(F, FL, 5, FW)
+    ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
+    P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
+        _r2(F, FL, 12, FW)
+    expected, pz, pvar = _r2(L, LL, 6, LW), _r3(L, LL, 7, LW), _r3(L, LL, 8, LW)
+    fz, fvar = _r2(L, LL, 10, LW), _r2(L, LL, 11, LW)
+    seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
+    count, index = _r1(I, IL, 3, IW), _r1(I, IL, 4, IW)
+    pacc = _r3(J, JL, 2, JW)
+    inv_s, mounts, irc = _v2(C, CL, 2), _v2(C, CL, 3), _v2(C, CL, 4)
+    d_max, low, high = _v1(C, CL, 12), _v1(C, CL, 13), _v1(C, CL, 14)
+    stride = _v1(K, KL, 1)[5]
+    ns = mounts.shape[0]
+    p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
+    p_flags = (False, True, False, False, mode)  # no motion; cast; no latency, no slip
+    p_motor = (0, 0.0, 0.0, 0.0, 0.0, inv_s, 0, 0.0, False, 1.0, 0.0)  # unused: no motion
+    p_walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
+    p_out = (counts, ir_true, ir_adc, ir, collision)
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        for j in range(3):
+            pose[r, j] = poses[k, j]
+            wheel[r, j] = 0.0
+            enc_rem[r, j] = 0.0
+        t[r] = 0.0
+        seq[r] = 0
+        p_noise = (slip, np.uint64(0), 0.0, adc_key, stride, (k - r) * ns * stride)
+        _plant_row(r, p_state, refs, p_flags, p_noise, p_motor, p_walls, scratch, mounts, irc,
+                   p_out)
+        for j in range(ns):
+            ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
+        for j in range(3):
+            counts[r, j] = 0
+        collision[r] = False
+        th = lk._wrap(poses[k, 2])
+        for q in range(2):
+            x[r, q] = odo[r, q] = poses[k, q]
+        x[r, 2] = odo[r, 2] = th
+        for a in range(3):
+            for b in range(3):
+                P[r, a, b] = init_cov[a, b]
+        index[r] = 0
+        if LW != 0:  # diagnostics: no absolute fix yet
+            for q in range(3):
+                fz[r, q] = np.nan
+                fvar[r, q] = np.inf
+            for p in range(pz.shape[1]):
+                for q in range(3):
+                    pz[r, p, q] = np.nan
+                    pvar[r, p, q] = np.inf
+                pacc[r, p, 0] = pacc[r, p, 1] = 0
+            for j in range(ns):
+                expected[r, j] = np.inf
+        reward[r] = 0.0
+        for q in range(terms.shape[1]):
+            terms[r, q] = 0.0
+        done[r] = False
+        obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
+
+
 def _observe_impl(rows, x, P, ir, d_max, route, count, index, low, high, obs):
     # the observations of robots ``rows`` (after a reset)
     for k in range(rows.shape[0]):
@@ -255,14 +323,36 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
         obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
 
 
+def _gather_impl(pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, o_P, o_ir_true,
+                 o_ir, o_terms, o_index, o_collision):
+    # fresh contiguous copies of the per-robot outputs, one pass over the robots' records (numpy
+    # copies of the strided arena views cost ~4 x as much); ir: NaN (invalid) as inf
+    for r in range(pose.shape[0]):
+        for j in range(3):
+            o_pose[r, j] = pose[r, j]
+            o_x[r, j] = x[r, j]
+            for k in range(3):
+                o_P[r, j, k] = P[r, j, k]
+        for j in range(ir.shape[1]):
+            o_ir_true[r, j] = ir_true[r, j]
+            v = ir[r, j]
+            o_ir[r, j] = np.inf if np.isnan(v) else v
+        for j in range(terms.shape[1]):
+            o_terms[j, r] = terms[r, j]
+        o_index[r] = index[r]
+        o_collision[r] = collision[r]
+
+
 if HAVE_NUMBA:
     import numba as _numba
 
     _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
+    _gather = _numba.njit(cache=True, error_model="numpy")(_gather_impl)
+    _reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
 else:  # pragma: no cover - the envs need numba for the fused step
-    _period = _observe = _task_obs = None
+    _period = _observe = _task_obs = _gather = _reset = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -429,19 +519,21 @@ class SimCore:
         lens = [len(r) for r in routes]
         if min(lens, default=1) < 1:
             raise ValueError("the route must have at least one waypoint")
-        others = np.ones(self.n, dtype=bool)
-        others[rows] = False
-        m = max(max(lens, default=1), int(self.count[others].max(initial=1)))
+        m = max(lens, default=1)
+        if m < self.route.shape[1]:  # shrink to the longest route still in use
+            others = np.ones(self.n, dtype=bool)
+            others[rows] = False
+            m = max(m, int(self.count[others].max(initial=1)))
         if m != self.route.shape[1]:
             keep = min(m, self.route.shape[1])
             route = np.full((self.n, m, 2), np.nan)
             route[:, :keep] = self.route[:, :keep]
             self.route = route
         if len(routes) and all(r is routes[0] for r in routes):  # one route for all rows
-            r = routes[0]
-            self.route[rows] = np.nan
-            self.route[rows, : len(r)] = r
-            self.count[rows] = len(r)
+            padded = np.full((m, 2), np.nan)
+            padded[: len(routes[0])] = routes[0]
+            self.route[rows] = padded
+            self.count[rows] = len(routes[0])
             return
         for i, r in zip(rows, routes):
             self.route[i] = np.nan
@@ -457,32 +549,21 @@ class SimCore:
         observation. Routes are set before (``set_routes``)."""
         if self._walls is None:
             raise RuntimeError("set_walls before reset_rows")
-        rows = np.asarray(rows, dtype=np.int64)
-        poses = np.asarray(poses, dtype=np.float64).reshape(len(rows), 3)
-        walls = self._walls.walls
-        st = self.state
-        reset_rows(st, rows, poses, walls, self.params)
-        rng = sensor_rng if self.sensor_noise else None
-        # the first frame reads the distances reset_rows cast (no second cast)
-        d, sums, dist = sense(st.pose[rows], walls, self.params, rng,
-                              true_dist=st.ir_delay[rows])
-        self.ir_true[rows], self.ir_adc[rows], self.ir[rows] = d, sums, dist
-        self.encoders[rows] = 0
-        self.collision[rows] = False
-        start = poses.copy()
-        start[:, 2] = wrap_angle(start[:, 2])
-        self.x[rows] = start
-        self.odo[rows] = start
-        self.P[rows] = self.model.init_cov
-        self.index[rows] = 0
-        if self.diagnostics:
-            self.fz[rows], self.fvar[rows], self.pacc[rows] = np.nan, np.inf, 0
-            self.pz[rows], self.pvar[rows], self.expected[rows] = np.nan, np.inf, np.inf
-        self.reward[rows] = 0.0
-        self.terms[rows] = 0.0
-        self.done[rows] = False
-        _observe(rows, self.x, self.P, self.ir, self.d_max, self.route, self.count, self.index,
-                 self._low, self._high, self.obs)
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(len(rows), 3)
+        if len(rows) == 0:
+            return
+        if rows.min() < 0 or rows.max() >= self.n:
+            raise IndexError(f"reset rows must be in [0, {self.n}), got {rows.min()}..{rows.max()}")
+        mode, key = 0, np.uint64(0)
+        if self.sensor_noise and sensor_rng is not None:  # sense's one key for the readings
+            mode, key = self._noise_mode, draw_key(sensor_rng)
+        w = self._walls
+        fl, fll, flw, il, ill, ilw = self._locals[0]
+        _reset(rows, poses, self._F, self._FL, self._FW, fl, fll, flw, self._I, self._IL,
+               self._IW, il, ill, ilw, self._C, self._CL, self._K, self._KL, self.collision,
+               self.done, self.obs, *w.sweep, w.groups, *w.cast, self.route, self._scratch,
+               self._slip, self.model.init_cov, key, mode)
 
     def step(
         self,
@@ -572,6 +653,21 @@ class SimCore:
                         abs_var=self.fvar[i].copy(), pair_accept=self.pacc[i].astype(bool),
                         odometry=self.odo[i].copy(), pair_pose=self.pz[i].copy(),
                         pair_var=self.pvar[i].copy(), expected=self.expected[i].copy())
+
+    def outputs(self) -> dict[str, np.ndarray]:
+        """Fresh contiguous copies of every robot's outputs (the vector env's info): ``pose``,
+        ``x`` (N, 3), ``P`` (N, 3, 3), ``ir_true``, ``ir`` (N, n) with invalid readings as inf,
+        ``terms`` (5, N) (one row per term), ``index``, ``collision`` (N,), ``route``."""
+        n, ns = self.n, self.ir.shape[1]
+        out = {"pose": np.empty((n, 3)), "x": np.empty((n, 3)), "P": np.empty((n, 3, 3)),
+               "ir_true": np.empty((n, ns)), "ir": np.empty((n, ns)),
+               "terms": np.empty((self.terms.shape[1], n)),
+               "index": np.empty(n, dtype=self.index.dtype),
+               "collision": np.empty(n, dtype=bool)}
+        _gather(self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
+                self.collision, *out.values())
+        out["route"] = self.route.copy()
+        return out
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

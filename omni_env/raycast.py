@@ -390,20 +390,47 @@ def _prepared(walls: Walls) -> tuple[np.ndarray, ...]:
     return prep
 
 
+# sets of up to this many lines are scanned from their start: a binary search costs more there
+# (the paper's maze: the same speed; a 16 x 16 maze, ~80 lines per set: 24 % faster casts)
+_SCAN_LINES = 8
+
+
+def _first_ahead_impl(c, g, k0, k1, s, p):  # pragma: no cover
+    """numba: the first k in [k0, k1) of a cast set whose line is not behind a beam from
+    coordinate p [m] (s = +1 for the sets in ascending c, -1 for descending). The lines before
+    it have s c < s p - margin, so their distance is negative by at least the margin (no
+    underflow to -0): exactly the lines the scan would skip, so the hits are unchanged."""
+    if k1 - k0 <= _SCAN_LINES:
+        return k0
+    target = s * p - 1e-9 * (1.0 + abs(p))
+    k = k0
+    n = k1 - k0
+    while n > 0:  # lower bound of target in s * c[g, k0:k1]
+        half = n >> 1
+        if s * c[g, k + half] < target:
+            k += half + 1
+            n -= half + 1
+        else:
+            n = half
+    return k
+
+
 def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
     """numba: (distance, line) of one beam of group g, no range limit (inf, -1 = no hit).
 
     A ray visits, per axis, only the visibility set its direction selects, in the order it meets
-    those lines (see _prepared), and stops at the first line farther than its best hit (the
-    distance is monotonic in c, also in floating point). The nearest hit wins, an exact tie the
-    lower line index, whatever the visiting order. The two axes are written out (faster)."""
+    those lines (see _prepared), from the first one not behind it (_first_ahead), and stops at
+    the first line farther than its best hit (the distance is monotonic in c, also in floating
+    point). The nearest hit wins, an exact tie the lower line index, whatever the visiting
+    order. The two axes are written out (faster)."""
     best = np.inf
     bi = -1
     # horizontal lines (y = c): across = y, along = x
     if dy > PARALLEL_EPS or dy < -PARALLEL_EPS:
         j = 0 if dy > 0.0 else 1
         inv = 1.0 / dy
-        for k in range(off[g, j], off[g, j + 1]):
+        k0 = _first_ahead(c, g, off[g, j], off[g, j + 1], 1.0 if dy > 0.0 else -1.0, py)
+        for k in range(k0, off[g, j + 1]):
             d = (c[g, k] - py) * inv  # eq. 7 (for y)
             if d > best:
                 break
@@ -417,7 +444,8 @@ def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
     if dx > PARALLEL_EPS or dx < -PARALLEL_EPS:
         j = 2 if dx > 0.0 else 3
         inv = 1.0 / dx
-        for k in range(off[g, j], off[g, j + 1]):
+        k0 = _first_ahead(c, g, off[g, j], off[g, j + 1], 1.0 if dx > 0.0 else -1.0, px)
+        for k in range(k0, off[g, j + 1]):
             d = (c[g, k] - px) * inv  # eq. 7
             if d > best:
                 break
@@ -698,10 +726,11 @@ def jit_pair(impl, **options):
 
 if HAVE_NUMBA:
     _prange = _numba.prange
+    _first_ahead = _numba.njit(cache=True, inline="always")(_first_ahead_impl)
     _cast_one = _numba.njit(cache=True, inline="always")(_cast_one_impl)
     _cast_ser, _cast_par = jit_pair(_cast_impl)
     _sweep_sel = _numba.njit(cache=True, inline="always")(_sweep_sel_impl)
     _sweep_ser, _sweep_par = jit_pair(_sweep_impl)
 else:  # pragma: no cover
     _prange = range
-    _cast_one = _cast_ser = _cast_par = _sweep_ser = _sweep_par = _sweep_sel = None
+    _first_ahead = _cast_one = _cast_ser = _cast_par = _sweep_ser = _sweep_par = _sweep_sel = None

@@ -743,7 +743,7 @@ def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, sl
     # the plant step of every robot, one robot per iteration (_plant_row, its arguments grouped)
     state = (pose, wheel, enc_rem, seq, t, ir_delay)
     flags = (do_motion, do_cast, latency, has_slip, mode)
-    noise = (slip, slip_key, slip_std, adc_key, stride)
+    noise = (slip, slip_key, slip_std, adc_key, stride, 0)
     motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
     walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
     out = (counts, ir_true, ir_adc, ir, collision)
@@ -761,9 +761,10 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
     - flags ``(do_motion, do_cast, latency, has_slip, mode)``: with do_motion False only the
       readings at the current pose (sense); with do_cast False ir_true holds the distances;
       mode as in _adc_one (-1: distances only);
-    - noise ``(slip, slip_key, slip_std, adc_key, stride)``: with has_slip the slip factors of
-      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
-      comes from adc_key (stride normals per reading);
+    - noise ``(slip, slip_key, slip_std, adc_key, stride, shift)``: with has_slip the slip
+      factors of robot r are written into slip[:, r] (its own slice) from slip_key first; the
+      ADC noise comes from adc_key (stride normals per reading), reading j of robot r taking
+      normals ``(r n + j) stride + shift`` on (shift != 0: robot r numbered as another row);
     - motor ``(ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)``;
     - walls ``(lines, sel, nsel, grp, c, lo, hi, idx, off)`` (sweep selection, cast sets);
     - scratch (N, L) int64 candidate lines; mounts (n, 5), irc: the sensor constants;
@@ -771,7 +772,7 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
     """
     pose, wheel, enc_rem, seq, t, ir_delay = state
     do_motion, do_cast, latency, has_slip, mode = flags
-    slip, slip_key, slip_std, adc_key, stride = noise
+    slip, slip_key, slip_std, adc_key, stride, shift = noise
     ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period = motor
     lines, sel, nsel, grp, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
@@ -812,7 +813,7 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
         if latency:
             d = ir_delay[r, j]
             ir_delay[r, j] = ir_true[r, j]
-        total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride, mode)
+        total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride + shift, mode)
         ir_adc[r, j] = np.int64(total)
         ir[r, j] = dist
 

@@ -48,7 +48,6 @@ from . import observation as obs_lib
 from .core import SimCore
 from .env import (
     MazeSpec,
-    _invalid_as_inf,
     resolve_robot,
     resolve_world,
     task_route,
@@ -326,17 +325,18 @@ class OmniNavVectorEnv(VectorEnv):
 
     def _info(self) -> dict[str, Any]:
         """The batched info of the core's current arrays (fresh arrays), with the masks."""
-        n, core = self.num_envs, self.core
-        terms = core.terms.T.copy()  # (5, N): one contiguous row per term
+        n = self.num_envs
+        out = self.core.outputs()
+        terms = out["terms"]  # (5, N): one contiguous row per term
         info: dict[str, Any] = {
-            "true_pose": core.pose.copy(),
-            "pose_estimate": core.x.copy(),
-            "pose_cov": core.P.copy(),
-            "ir_true": core.ir_true.copy(),
-            "ir_measured": _invalid_as_inf(core.ir),
-            "waypoint_index": core.index.copy(),
-            "route": core.route.copy(),
-            "collision": core.collision.copy(),
+            "true_pose": out["pose"],
+            "pose_estimate": out["x"],
+            "pose_cov": out["P"],
+            "ir_true": out["ir_true"],
+            "ir_measured": out["ir"],
+            "waypoint_index": out["index"],
+            "route": out["route"],
+            "collision": out["collision"],
             "reward_terms": {k: terms[j] for j, k in enumerate(TERMS)},
         }
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)

@@ -286,3 +286,56 @@ def test_a_forked_child_steps_a_threaded_core():
 def _step_in_child(venv, q):
     obs, *_ = venv.step(np.zeros((300, 3)))
     q.put(len(obs))
+
+
+@pytest.mark.parametrize("diagnostics", [False, True])
+def test_reset_rows_equals_the_stage_functions(diagnostics):
+    """The fused reset of a few rows: the plant's reset_rows + sense (the same ADC key), the EKF
+    at the wrapped pose with the initial covariance, build_observation; other rows untouched."""
+    from omni_env import WORLDS_DIR
+    from omni_env.kinematics import wrap_angle
+    from omni_env.sim_plant import PlantState, reset_rows, sense
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    n = 9
+    core = SimCore(n, world.robot, tk.TaskParams(), diagnostics=diagnostics)
+    core.set_walls(world.walls)
+    core.set_routes(np.arange(n), [task_route(world)] * n)
+    rng = np.random.default_rng(1)
+    core.reset_rows(np.arange(n), np.tile(world.start, (n, 1)), rng)
+    for a in np.random.default_rng(2).uniform(-1, 1, (5, n, 3)):
+        core.step(a, None, rng)
+    before = {k: getattr(core, k).copy() for k in ("pose", "x", "P", "ir", "obs", "index")}
+    rows = np.array([6, 2, 3])
+    poses = np.array([[0.3, 0.3, 7.0], [0.31, 0.29, -3.5], [0.3, 0.3, 0.2]])
+    key_rng = np.random.default_rng(7)
+    core.reset_rows(rows, poses, np.random.default_rng(7))
+
+    state = PlantState.zeros(len(rows), core.params.n_sensors)
+    reset_rows(state, slice(None), poses, world.walls, core.params)
+    d, sums, dist = sense(state.pose, world.walls, core.params, key_rng,
+                          true_dist=state.ir_delay)
+    start = poses.copy()
+    start[:, 2] = wrap_angle(start[:, 2])
+    np.testing.assert_array_equal(core.pose[rows], poses)
+    np.testing.assert_array_equal(core.ir_true[rows], d)
+    np.testing.assert_array_equal(core.ir_adc[rows], sums)
+    np.testing.assert_array_equal(core.ir[rows], dist)
+    np.testing.assert_array_equal(core.state.ir_delay[rows], state.ir_delay)
+    np.testing.assert_array_equal(core.x[rows], start)
+    np.testing.assert_array_equal(core.P[rows], np.broadcast_to(core.model.init_cov, (3, 3, 3)))
+    assert not core.encoders[rows].any() and not core.wheel[rows].any()
+    assert not core.index[rows].any() and not core.done[rows].any()
+    assert not core.reward[rows].any() and not core.terms[rows].any()
+    route = task_route(world)
+    obs = ob.build_observation(start, core.P[rows], dist, core.d_max, route[0], 0.0)
+    np.testing.assert_array_equal(core.obs[rows], np.asarray(obs, dtype=np.float32))
+    if diagnostics:
+        assert np.isnan(core.fz[rows]).all() and np.isinf(core.fvar[rows]).all()
+        assert np.isinf(core.expected[rows]).all() and not core.pacc[rows].any()
+    others = np.setdiff1d(np.arange(n), rows)
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(core, k)[others], v[others])
+    with pytest.raises(IndexError, match="reset rows"):
+        core.reset_rows(np.array([n]), poses[:1], None)

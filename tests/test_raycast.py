@@ -173,8 +173,8 @@ coord = st.floats(0.0, 2.0, allow_nan=False).map(lambda v: round(v, 2))
 
 
 @st.composite
-def wall_maps(draw):
-    n = draw(st.integers(1, 8))
+def wall_maps(draw, max_lines=8):
+    n = draw(st.integers(1, max_lines))
     h, v = [], []
     for _ in range(n):
         c, a, b = draw(coord), draw(coord), draw(coord)
@@ -202,6 +202,41 @@ def test_property_vs_brute_force(walls, ox, oy, angle) -> None:
             assert brute_force((ox, oy), angle, only, -1e-7) == pytest.approx(float(d), abs=1e-9)
         else:
             assert int(k) == -1
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    walls=wall_maps(max_lines=40),  # sets of more than 8 lines: the cast's binary search
+    ox=coord,  # on the 1 cm grid of the lines: beams from exactly on a line's coordinate
+    oy=coord,
+    angle=st.floats(-math.pi, math.pi),
+)
+def test_property_many_lines_numba_equals_numpy(walls, ox, oy, angle) -> None:
+    d_np, k_np = cast_rays(np.array([ox, oy]), np.array(angle), walls, backend="numpy")
+    for backend in BACKENDS:
+        d, k = cast_rays(np.array([ox, oy]), np.array(angle), walls, backend=backend)
+        assert int(k) == int(k_np) and float(d) == pytest.approx(float(d_np), abs=1e-12)
+        loose = brute_force((ox, oy), angle, walls, -1e-7)
+        strict = brute_force((ox, oy), angle, walls, 1e-7)
+        assert loose - 1e-9 <= float(d) <= strict + 1e-9
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_numba_equals_numpy_big_maze() -> None:
+    # a 14 x 14 maze: ~70 lines per cast set, the binary search to the first line ahead
+    from omni_env.maze import maze_to_world, random_maze
+
+    walls = maze_to_world(random_maze(np.random.default_rng(3), 14, 14, 0.1)).walls
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-0.1, 2.6, (3000, 2))
+    o[:1000] = np.round(o[:1000], 2)  # many beams from exactly on a line's coordinate
+    o[1000:1200, 0] = walls.lines[rng.integers(0, len(walls.lines), 200), 1]
+    a = rng.uniform(-4, 4, 3000)
+    a[:300] = rng.integers(-4, 5, 300) * (math.pi / 2)  # axis-parallel beams
+    d_np, k_np = cast_rays(o, a, walls, backend="numpy")
+    d_nb, k_nb = cast_rays(o, a, walls, backend="numba")
+    np.testing.assert_array_equal(k_np, k_nb)
+    np.testing.assert_allclose(d_np, d_nb, rtol=0, atol=1e-12)
 
 
 def random_rays(rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, ...]:
