@@ -602,12 +602,13 @@ class SimCore:
         thread from PARALLEL_MIN_ROBOTS robots (each with its own local records without
         diagnostics). Cached; rebuilt when the route array, the walls or the threads change."""
         w = self._walls
-        arrays = (self.route, w, self._scratch)  # the objects the arguments are made of
         threads = _workers() if use_parallel(self.n, PARALLEL_MIN_ROBOTS) else 1
         cached = self._chunk_cache
-        if (cached is not None and cached[1] == threads
-                and all(a is b for a, b in zip(cached[0], arrays))):
-            return cached[2]
+        if cached is not None:  # the objects the arguments are made of, and the threads
+            route, walls, scratch, k = cached[0]
+            if (route is self.route and walls is w and scratch is self._scratch
+                    and k == threads):
+                return cached[1]
         n = self.n
         k = threads if self.diagnostics else min(threads, len(self._locals))
         cuts = [n * i // k for i in range(k + 1)]
@@ -619,7 +620,7 @@ class SimCore:
                       self.done, self.obs, *w.sweep, w.groups, *w.cast, w.lines, w.visible,
                       self.route, self._scratch, self._slip, _NO_F, self._keys)
             chunks.append((cuts[i], cuts[i + 1], static))
-        self._chunk_cache = (arrays, threads, chunks)
+        self._chunk_cache = ((self.route, w, self._scratch, threads), chunks)
         return chunks
 
     def _bind_views(self) -> None:

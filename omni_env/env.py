@@ -128,8 +128,9 @@ def action_to_wheels(action: np.ndarray, mode: str, robot: RobotParams) -> np.nd
 
 def _invalid_as_inf(ir: np.ndarray) -> np.ndarray:
     """A fresh float64 copy of IR distances with invalid (NaN) readings as inf."""
-    ir = np.asarray(ir, dtype=np.float64)
-    return np.where(np.isnan(ir), np.inf, ir)
+    out = np.array(ir, dtype=np.float64)
+    out[np.isnan(out)] = np.inf  # (np.where costs 2-3x as much on the six readings of a step)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
