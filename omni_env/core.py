@@ -67,6 +67,7 @@ from .sim_plant import (
     PlantState,
     _plant_consts,
     _plant_row,
+    _readings_row,
     draw_key,
 )
 from .task import TERMS, TaskParams, task_row
@@ -172,7 +173,7 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     # the plant row's argument groups (sim_plant._plant_row_impl): motion, cast, no latency
     p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
     p_flags = (True, True, False, has_slip, mode)
-    p_noise = (slip, slip_key, slip_std, adc_key, stride, 0)
+    p_noise = (slip, slip_key, slip_std, adc_key, stride)
     p_motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
     p_walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
     p_out = (counts, ir_true, ir_adc, ir, collision)
@@ -240,13 +241,13 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
 
 
 def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL, collision,
-                done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, route, scratch, slip,
-                init_cov, adc_key, mode):  # pragma: no cover - numba
+                done, obs, grp, c, lo, hi, idx, off, route, init_cov, adc_key,
+                mode):  # pragma: no cover - numba
     # SimCore.reset_rows for robots rows[k] at poses[k]: sim_plant.reset_rows, then sense (the
     # first frame's ADC on the distances just cast; its noise numbers the robots by k), the
     # estimator and task fields, the observation. Views as in _period_impl.
     pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
-    t, ir_delay, refs = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW), _r2(F, FL, 5, FW)
+    t, ir_delay = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW)
     ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
     P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
         _r2(F, FL, 12, FW)
@@ -255,15 +256,11 @@ def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, 
     seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
     count, index = _r1(I, IL, 3, IW), _r1(I, IL, 4, IW)
     pacc = _r3(J, JL, 2, JW)
-    inv_s, mounts, irc = _v2(C, CL, 2), _v2(C, CL, 3), _v2(C, CL, 4)
+    mounts, irc = _v2(C, CL, 3), _v2(C, CL, 4)
     d_max, low, high = _v1(C, CL, 12), _v1(C, CL, 13), _v1(C, CL, 14)
     stride = _v1(K, KL, 1)[5]
     ns = mounts.shape[0]
-    p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
-    p_flags = (False, True, False, False, mode)  # no motion; cast; no latency, no slip
-    p_motor = (0, 0.0, 0.0, 0.0, 0.0, inv_s, 0, 0.0, False, 1.0, 0.0)  # unused: no motion
-    p_walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
-    p_out = (counts, ir_true, ir_adc, ir, collision)
+    cast = (c, lo, hi, idx, off)
     for k in range(rows.shape[0]):
         r = rows[k]
         for j in range(3):
@@ -272,9 +269,9 @@ def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, 
             enc_rem[r, j] = 0.0
         t[r] = 0.0
         seq[r] = 0
-        p_noise = (slip, np.uint64(0), 0.0, adc_key, stride, (k - r) * ns * stride)
-        _plant_row(r, p_state, refs, p_flags, p_noise, p_motor, p_walls, scratch, mounts, irc,
-                   p_out)
+        # the first frame: cast at the pose, the ADC on those distances (no latency)
+        _readings_row(r, grp[r], pose, mounts, irc, cast, True, False, mode, adc_key, stride,
+                      (k - r) * ns * stride, ir_true, ir_delay, ir_adc, ir)
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
         for j in range(3):
@@ -562,8 +559,8 @@ class SimCore:
         fl, fll, flw, il, ill, ilw = self._locals[0]
         _reset(rows, poses, self._F, self._FL, self._FW, fl, fll, flw, self._I, self._IL,
                self._IW, il, ill, ilw, self._C, self._CL, self._K, self._KL, self.collision,
-               self.done, self.obs, *w.sweep, w.groups, *w.cast, self.route, self._scratch,
-               self._slip, self.model.init_cov, key, mode)
+               self.done, self.obs, w.groups, *w.cast, self.route, self.model.init_cov, key,
+               mode)
 
     def step(
         self,

@@ -743,7 +743,7 @@ def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, sl
     # the plant step of every robot, one robot per iteration (_plant_row, its arguments grouped)
     state = (pose, wheel, enc_rem, seq, t, ir_delay)
     flags = (do_motion, do_cast, latency, has_slip, mode)
-    noise = (slip, slip_key, slip_std, adc_key, stride, 0)
+    noise = (slip, slip_key, slip_std, adc_key, stride)
     motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
     walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
     out = (counts, ir_true, ir_adc, ir, collision)
@@ -761,10 +761,9 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
     - flags ``(do_motion, do_cast, latency, has_slip, mode)``: with do_motion False only the
       readings at the current pose (sense); with do_cast False ir_true holds the distances;
       mode as in _adc_one (-1: distances only);
-    - noise ``(slip, slip_key, slip_std, adc_key, stride, shift)``: with has_slip the slip
-      factors of robot r are written into slip[:, r] (its own slice) from slip_key first; the
-      ADC noise comes from adc_key (stride normals per reading), reading j of robot r taking
-      normals ``(r n + j) stride + shift`` on (shift != 0: robot r numbered as another row);
+    - noise ``(slip, slip_key, slip_std, adc_key, stride)``: with has_slip the slip factors of
+      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
+      comes from adc_key (stride normals per reading, _readings_row);
     - motor ``(ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)``;
     - walls ``(lines, sel, nsel, grp, c, lo, hi, idx, off)`` (sweep selection, cast sets);
     - scratch (N, L) int64 candidate lines; mounts (n, 5), irc: the sensor constants;
@@ -772,11 +771,10 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
     """
     pose, wheel, enc_rem, seq, t, ir_delay = state
     do_motion, do_cast, latency, has_slip, mode = flags
-    slip, slip_key, slip_std, adc_key, stride, shift = noise
+    slip, slip_key, slip_std, adc_key, stride = noise
     ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period = motor
     lines, sel, nsel, grp, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
-    ns = mounts.shape[0]
     g = grp[r]
     if do_motion:
         if has_slip:
@@ -793,6 +791,19 @@ def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts,
             enc_rem[r, j] = acc - whole
         seq[r] += 1
         t[r] = seq[r] * period  # after seq += 1: no drift from summing T
+    _readings_row(r, g, pose, mounts, irc, (c, lo, hi, idx, off), do_cast, latency, mode,
+                  adc_key, stride, 0, ir_true, ir_delay, ir_adc, ir)
+
+
+def _readings_row_impl(r, g, pose, mounts, irc, cast, do_cast, latency, mode, adc_key, stride,
+                       shift, ir_true, ir_delay, ir_adc, ir):  # pragma: no cover
+    """Robot r's IR readings at its pose: the ray cast (eq. 6-8, with do_cast; else ir_true
+    holds the distances) against cast sets ``(c, lo, hi, idx, off)`` of group g, then the ADC
+    chain (eq. 1-2; mode as in _adc_one, -1: distances only) on them, or with latency on the
+    previous period's distances (ir_delay, then set to these). Reading j takes the ADC-stream
+    normals from ``(r n + j) stride + shift`` on (shift != 0: robot r numbered as another row)."""
+    c, lo, hi, idx, off = cast
+    ns = mounts.shape[0]
     if do_cast:  # raycast.sensor_rays + cast_rays
         x = pose[r, 0]
         y = pose[r, 1]
@@ -834,13 +845,14 @@ if HAVE_NUMBA:
     _bits = _numba.njit(cache=True)(_bits_impl)
     _normal = _inline(_normal_impl)
     _slip_row = _inline(_slip_row_impl)
+    _readings_row = _inline(_readings_row_impl)
     _plant_row = _inline(_plant_row_impl)
     _motion_ser, _motion_par = jit_pair(_motion_impl)
     _plant_ser, _plant_par = jit_pair(_plant_impl)
 else:  # pragma: no cover
     _prange = range
     _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
-    _wrap = _mix = _bits = _normal = _slip_row = _plant_row = None
+    _wrap = _mix = _bits = _normal = _slip_row = _readings_row = _plant_row = None
     _plant_ser = _plant_par = None
 
 
