@@ -129,6 +129,18 @@ _F_CONST = ("act_scale", "act_matrix", "inv_s", "mounts", "irc", "l_odo", "l_min
 _I_CONST = ("pidx", "iscalars")
 
 
+def _f_state_impl(F, FL, FW):  # pragma: no cover - numba: the _F_STATE views, in that order
+    return (_r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW), _r1(F, FL, 3, FW),
+            _r2(F, FL, 4, FW), _r2(F, FL, 5, FW), _r2(F, FL, 6, FW), _r2(F, FL, 7, FW),
+            _r2(F, FL, 8, FW), _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW),
+            _r2(F, FL, 12, FW), _r2(F, FL, 13, FW))
+
+
+def _i_state_impl(I, IL, IW):  # pragma: no cover - numba: the _I_STATE views, in that order
+    return (_r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW), _r1(I, IL, 3, IW),
+            _r1(I, IL, 4, IW))
+
+
 def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
                  collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv, route,
                  scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
@@ -142,19 +154,14 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     scratch, slip, keys, no_f = _bare(scratch), _bare(slip), _bare(keys), _bare(no_f)
     # the views of the arenas (orders: _F_STATE, _F_LOCAL, _I_STATE, _I_LOCAL, _F_CONST,
     # _I_CONST); LW = JW = 0 gives the local fields a zero row stride (one record for all)
-    pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
-    t, ir_delay, refs = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW), _r2(F, FL, 5, FW)
-    ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
-    P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
-        _r2(F, FL, 12, FW)
-    prev = _r2(F, FL, 13, FW)
+    pose, wheel, enc_rem, t, ir_delay, refs, ir, ir_true, x, P, odo, reward, terms, prev = \
+        _f_state(F, FL, FW)
     xp, Pp, delta = _r2(L, LL, 0, LW), _r3(L, LL, 1, LW), _r2(L, LL, 2, LW)
     Q, origins, angles = _r3(L, LL, 3, LW), _r3(L, LL, 4, LW), _r2(L, LL, 5, LW)
     expected, pz, pvar = _r2(L, LL, 6, LW), _r3(L, LL, 7, LW), _r3(L, LL, 8, LW)
     pcross, fz, fvar, fcov = _r2(L, LL, 9, LW), _r2(L, LL, 10, LW), _r2(L, LL, 11, LW), \
         _r3(L, LL, 12, LW)
-    seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
-    count, index = _r1(I, IL, 3, IW), _r1(I, IL, 4, IW)
+    seq, counts, ir_adc, count, index = _i_state(I, IL, IW)
     eline, pline, pacc = _r2(J, JL, 0, JW), _r2(J, JL, 1, JW), _r3(J, JL, 2, JW)
     act_scale, act_matrix, inv_s = _v1(C, CL, 0), _v2(C, CL, 1), _v2(C, CL, 2)
     mounts, irc, l_odo, l_minv = _v2(C, CL, 3), _v2(C, CL, 4), _v1(C, CL, 5), _v2(C, CL, 6)
@@ -246,15 +253,11 @@ def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, 
     # SimCore.reset_rows for robots rows[k] at poses[k]: sim_plant.reset_rows, then sense (the
     # first frame's ADC on the distances just cast; its noise numbers the robots by k), the
     # estimator and task fields, the observation. Views as in _period_impl.
-    pose, wheel, enc_rem = _r2(F, FL, 0, FW), _r2(F, FL, 1, FW), _r2(F, FL, 2, FW)
-    t, ir_delay = _r1(F, FL, 3, FW), _r2(F, FL, 4, FW)
-    ir, ir_true, x = _r2(F, FL, 6, FW), _r2(F, FL, 7, FW), _r2(F, FL, 8, FW)
-    P, odo, reward, terms = _r3(F, FL, 9, FW), _r2(F, FL, 10, FW), _r1(F, FL, 11, FW), \
-        _r2(F, FL, 12, FW)
+    pose, wheel, enc_rem, t, ir_delay, _, ir, ir_true, x, P, odo, reward, terms, _ = \
+        _f_state(F, FL, FW)
     expected, pz, pvar = _r2(L, LL, 6, LW), _r3(L, LL, 7, LW), _r3(L, LL, 8, LW)
     fz, fvar = _r2(L, LL, 10, LW), _r2(L, LL, 11, LW)
-    seq, counts, ir_adc = _r1(I, IL, 0, IW), _r2(I, IL, 1, IW), _r2(I, IL, 2, IW)
-    count, index = _r1(I, IL, 3, IW), _r1(I, IL, 4, IW)
+    seq, counts, ir_adc, count, index = _i_state(I, IL, IW)
     pacc = _r3(J, JL, 2, JW)
     mounts, irc = _v2(C, CL, 3), _v2(C, CL, 4)
     d_max, low, high = _v1(C, CL, 12), _v1(C, CL, 13), _v1(C, CL, 14)
@@ -343,12 +346,15 @@ def _gather_impl(pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, 
 if HAVE_NUMBA:
     import numba as _numba
 
+    _f_state = _numba.njit(cache=True, inline="always")(_f_state_impl)
+    _i_state = _numba.njit(cache=True, inline="always")(_i_state_impl)
     _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
     _gather = _numba.njit(cache=True, error_model="numpy")(_gather_impl)
     _reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
 else:  # pragma: no cover - the envs need numba for the fused step
+    _f_state = _i_state = None
     _period = _observe = _task_obs = _gather = _reset = None
 
 
