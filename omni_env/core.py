@@ -59,6 +59,7 @@ from .raycast import (
     _cast_one,
     _line_selection,
     _prepared,
+    readonly,
     use_parallel,
 )
 from .robot import RobotParams
@@ -378,8 +379,8 @@ class _Walls:
         else:
             wl, wv = walls.lines[None], walls.visible_from_low[None]
             groups = np.zeros(n, dtype=np.int64)
-        return cls(walls, _line_selection(walls), _prepared(walls), np.ascontiguousarray(wl),
-                   np.ascontiguousarray(wv), groups)
+        return cls(walls, _line_selection(walls), _prepared(walls),
+                   readonly(np.ascontiguousarray(wl)), readonly(np.ascontiguousarray(wv)), groups)
 
 
 class SimCore:
@@ -552,8 +553,9 @@ class SimCore:
         observation. Routes are set before (``set_routes``)."""
         if self._walls is None:
             raise RuntimeError("set_walls before reset_rows")
-        rows = np.ascontiguousarray(rows, dtype=np.int64)
-        poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(len(rows), 3)
+        # writable copies: a read-only argument would compile the kernel a second time
+        rows = np.array(rows, dtype=np.int64)
+        poses = np.array(poses, dtype=np.float64, order="C").reshape(len(rows), 3)
         if len(rows) == 0:
             return
         if rows.min() < 0 or rows.max() >= self.n:

@@ -589,6 +589,16 @@ def _sweep_numpy(px, py, qx, qy, radius, walls):
 _SEL_CACHE: weakref.WeakKeyDictionary[object, tuple] = weakref.WeakKeyDictionary()
 
 
+def readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (its base keeps its flags). The kernels get the map's arrays
+    read-only whatever their source (a WallMap's are read-only, a WallBatch's are not): numba
+    compiles a kernel once per argument type, and read-only is part of the type (the fused
+    kernel takes ~70 s to compile)."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
 def _line_selection(walls: Walls) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For the numba sweeps: lines (B, L, 4) contiguous, the valid rows of each group first
     (B, L) int64, and their count (B,) int64 (cached per walls object)."""
@@ -596,7 +606,7 @@ def _line_selection(walls: Walls) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if out is None:
         lines, _, valid, _ = _as_batch(walls)
         sel = np.ascontiguousarray(np.argsort(~valid, axis=1, kind="stable").astype(np.int64))
-        out = (np.ascontiguousarray(lines), sel, valid.sum(axis=1).astype(np.int64))
+        out = (readonly(np.ascontiguousarray(lines)), sel, valid.sum(axis=1).astype(np.int64))
         _SEL_CACHE[walls] = out
     return out
 

@@ -210,7 +210,7 @@ class RobotFirmware:
         status = (sl.STATUS_WATCHDOG if self.tripped else 0) | (
             sl.STATUS_MOTORS_ENABLED if self.enabled and not self.tripped else 0)
         tf = sl.TelemetryFrame(
-            self.seq, int(round(now * 1000.0)) & 0xFFFFFFFF,
+            self.seq, round(now * 1000.0) & 0xFFFFFFFF,
             tuple(int(e) for e in np.clip(enc, -32768, 32767)),
             tuple(int(a) for a in np.clip(adc, 0, 0xFFFF)), status,
         )

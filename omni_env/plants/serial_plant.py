@@ -20,6 +20,7 @@ one command frame and returns when the next telemetry frame has arrived.
 
 from __future__ import annotations
 
+import contextlib
 import select
 import time
 from dataclasses import dataclass, field
@@ -292,7 +293,7 @@ class SerialPlant:
 
     def stop(self) -> None:
         """Stop the wheels (best effort, also on a failing link)."""
-        try:
+        with contextlib.suppress(Exception):  # stopping must never raise
             if not self.ser.is_open:
                 return
             for _ in range(2):
@@ -300,17 +301,13 @@ class SerialPlant:
                 self._cmd_seq = (self._cmd_seq + 1) & 0xFFFF
                 self.ser.write(sl.encode_frame(cmd))
             self.ser.flush()
-        except Exception:  # noqa: BLE001 - stopping must never raise
-            pass
         self._refs = np.zeros(3)
 
     def close(self) -> None:
         """Stop the wheels and close the port and the vision socket."""
         self.stop()
-        try:
+        with contextlib.suppress(Exception):  # closing must never raise either
             self.ser.close()
-        except Exception:  # noqa: BLE001
-            pass
         if self.vision is not None:
             self.vision.close()
 
