@@ -42,11 +42,11 @@ _TWO_PI = 2.0 * _PI
 
 
 def wrap_angle_scalar(a: float) -> float:
-    """``wrap_angle`` of one angle [rad], bit for bit, for numba kernels (compiled as
-    ``localization.kernels._wrap``): ``pi - ((pi - a) mod 2 pi)`` with Python's float mod (fmod,
-    plus 2 pi when the signs differ), skipping fmod where its result is known exactly: x itself
-    on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and x + 2 pi on (-2 pi, 0) (the
-    same addition Python's mod makes)."""
+    """``wrap_angle`` of one angle [rad], bit for bit, for numba kernels (compiled as ``_wrap``
+    in ``localization.kernels`` and ``sim_plant``): ``pi - ((pi - a) mod 2 pi)`` with Python's
+    float mod (fmod, plus 2 pi when the signs differ), skipping fmod where its result is known
+    exactly: x itself on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and x + 2 pi on
+    (-2 pi, 0) (the same addition Python's mod makes)."""
     x = _PI - a
     if x >= 0.0 and x < _TWO_PI:
         return _PI - x

@@ -186,7 +186,9 @@ def test_kernel_wrap_equals_wrap_angle_bit_for_bit() -> None:
     k = np.arange(-8, 9) * math.pi
     a = np.concatenate([np.random.default_rng(1).uniform(-40, 40, 20000), k,
                         np.nextafter(k, 10), np.nextafter(k, -10), [0.0, -0.0, 1e-300, 1e15]])
-    got = np.array([kernels._wrap(v) for v in a])
+    from omni_env import sim_plant
+
     want = wrap_angle(a)
-    np.testing.assert_array_equal(got, want)
-    assert math.isnan(kernels._wrap(math.nan))
+    for wrap in (kernels._wrap, sim_plant._wrap):  # the localizer's and the plant's heading
+        np.testing.assert_array_equal(np.array([wrap(v) for v in a]), want)
+        assert math.isnan(wrap(math.nan))
