@@ -26,9 +26,10 @@ Arrays (row i = robot i; read them, do not resize them; the env copies what it h
 hit); ``ir_adc`` ADC sums; with ``diagnostics`` (default for N = 1) also ``odo``, the
 dead-reckoning pose (without, it stays at the start pose), and the localizer's intermediates:
 ``expected`` distances from the prior (NaN where not cast: a sensor whose pairs all have an
-invalid reading), the pair estimates and the fused fix; ``encoders`` (N, 3) increments [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with
-NaN, ``count``, ``index`` (N,); ``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5)
-weighted terms in ``task.TERMS`` order; ``done`` (N,) terminated.
+invalid reading), the pair estimates and the fused fix; ``encoders`` (N, 3) increments
+[counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with NaN, ``count``, ``index`` (N,);
+``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``task.TERMS``
+order; ``done`` (N,) terminated.
 """
 
 from __future__ import annotations
@@ -325,7 +326,7 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
 
 
 def _gather_impl(pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, o_P, o_ir_true,
-                 o_ir, o_terms, o_index, o_collision):
+                 o_ir, o_terms, o_index, o_collision):  # pragma: no cover - numba
     # fresh contiguous copies of the per-robot outputs, one pass over the robots' records (numpy
     # copies of the strided arena views cost ~4 x as much); ir: NaN (invalid) as inf
     for r in range(pose.shape[0]):
