@@ -143,12 +143,13 @@ def _i_state_impl(I, IL, IW):  # pragma: no cover - numba: the _I_STATE views, i
             _r1(I, IL, 4, IW))
 
 
-def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
+def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
                  collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv, route,
                  scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
     # every array the robots share, as views without a reference count: with one, each call of
     # a row function would count references on it from both threads (contended atomics)
-    actions, collision, done, obs = _bare(actions), _bare(collision), _bare(done), _bare(obs)
+    actions, skip, collision = _bare(actions), _bare(skip), _bare(collision)
+    done, obs = _bare(done), _bare(obs)
     lines, sel, nsel, grp, c, lo = (_bare(lines), _bare(sel), _bare(nsel), _bare(grp), _bare(c),
                                     _bare(lo))
     hi, idx, off, wl, wv, route = (_bare(hi), _bare(idx), _bare(off), _bare(wl), _bare(wv),
@@ -188,6 +189,8 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     p_out = (counts, ir_true, ir_adc, ir, collision)
     bad = 0
     for r in range(r0, r1):
+        if skip[r]:  # not advanced this period (reset before the call, SimCore.step)
+            continue
         # the action: clipped to [-1, 1], scaled (env.action_to_wheels)
         a0 = min(max(actions[r, 0], -1.0), 1.0)
         a1 = min(max(actions[r, 1], -1.0), 1.0)
@@ -212,10 +215,12 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
     # second pass: the localizer, task and observation (two loops over the chunk ran 3-4 %
     # faster than one loop with both bodies in alternating benchmark runs: smaller loop bodies)
     for r in range(r0, r1):
+        if skip[r]:
+            continue
         g = grp[r]
         px, py = prev[r, 0], prev[r, 1]
-        lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q, no_f,
-                        origins, angles)
+        cn, sn = lk._predict_row(r, x, P, counts, l_odo, l_minv, l_mounts, xp, Pp, delta, Q,
+                                 no_f, origins, angles)  # cos, sin of the predicted heading
         # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
         # readings are valid: a pair with an invalid reading is rejected whatever it expects
         need = 0
@@ -223,7 +228,6 @@ def _period_impl(r0, r1, actions, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C,
             a, b = pidx[0, p], pidx[1, p]
             if np.isfinite(ir[r, a]) and np.isfinite(ir[r, b]):
                 need |= (1 << a) | (1 << b)
-        cn, sn = np.cos(xp[r, 2]), np.sin(xp[r, 2])
         for j in range(l_mounts.shape[0]):
             if not (need >> j) & 1:
                 expected[r, j] = np.nan  # not cast
@@ -325,11 +329,11 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
         obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
 
 
-def _gather_impl(pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, o_P, o_ir_true,
-                 o_ir, o_terms, o_index, o_collision):  # pragma: no cover - numba
-    # fresh contiguous copies of the per-robot outputs, one pass over the robots' records (numpy
+def _gather_impl(r0, r1, pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, o_P,
+                 o_ir_true, o_ir, o_terms, o_index, o_collision):  # pragma: no cover - numba
+    # fresh contiguous copies of robots r0..r1-1's outputs, one pass over their records (numpy
     # copies of the strided arena views cost ~4 x as much); ir: NaN (invalid) as inf
-    for r in range(pose.shape[0]):
+    for r in range(r0, r1):
         for j in range(3):
             o_pose[r, j] = pose[r, j]
             o_x[r, j] = x[r, j]
@@ -351,7 +355,7 @@ if HAVE_NUMBA:
     _f_state = _numba.njit(cache=True, inline="always")(_f_state_impl)
     _i_state = _numba.njit(cache=True, inline="always")(_i_state_impl)
     _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
-    _gather = _numba.njit(cache=True, error_model="numpy")(_gather_impl)
+    _gather = _numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
     _reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
@@ -503,6 +507,7 @@ class SimCore:
         self._chunk_cache: tuple | None = None
         self._scratch = z((n, 1), dtype=np.int64)
         self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
+        self._no_skip = z(n, dtype=bool)  # step's default: every robot advances
         self._noise_mode = 2 if p.fast_adc else 1  # _adc_one: exact or one-normal ADC noise
 
     # -- setup --------------------------------------------------------------------------------
@@ -576,10 +581,18 @@ class SimCore:
         actions: np.ndarray,
         slip_rng: np.random.Generator | None,
         sensor_rng: np.random.Generator | None,
+        skip: np.ndarray | None = None,
     ) -> None:
         """Advance every robot one period with ``actions`` (N, 3) in [-1, 1] (clipped; the
         caller checks they are finite). Noise keys: slip first, then the ADC (as
-        ``plant_step_batch``)."""
+        ``plant_step_batch``). ``skip`` (N,) bool: robots left as they are (the vector env's
+        envs that were just reset: their episode starts with this step's outputs); a robot's
+        noise does not depend on which others run."""
+        if skip is None:
+            skip = self._no_skip
+        elif skip.shape != (self.n,) or skip.dtype != np.bool_:
+            raise ValueError(f"skip must be a bool array of shape ({self.n},), got "
+                             f"{skip.dtype} {skip.shape}")
         keys = self._keys
         has_slip = self.slipping and slip_rng is not None
         if has_slip:  # draw_key, into the keys array (one kernel argument)
@@ -590,14 +603,14 @@ class SimCore:
             mode = self._noise_mode
         chunks = self._chunks()
         if len(chunks) > 1:
-            futures = [_pool().submit(_period, r0, r1, actions, *static, has_slip, mode)
+            futures = [_pool().submit(_period, r0, r1, actions, skip, *static, has_slip, mode)
                        for r0, r1, static in chunks[1:]]
             r0, r1, static = chunks[0]
-            bad = _period(r0, r1, actions, *static, has_slip, mode)  # in this thread
+            bad = _period(r0, r1, actions, skip, *static, has_slip, mode)  # in this thread
             bad += sum(f.result() for f in futures)
         else:
             r0, r1, static = chunks[0]
-            bad = _period(r0, r1, actions, *static, has_slip, mode)
+            bad = _period(r0, r1, actions, skip, *static, has_slip, mode)
         if bad:
             raise ValueError(
                 "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
@@ -671,8 +684,13 @@ class SimCore:
                "terms": np.empty((self.terms.shape[1], n)),
                "index": np.empty(n, dtype=self.index.dtype),
                "collision": np.empty(n, dtype=bool)}
-        _gather(self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
-                self.collision, *out.values())
+        arrays = (self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
+                  self.collision, *out.values())
+        chunks = self._chunks()  # the step's ranges of robots, one per thread
+        futures = [_pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
+        _gather(chunks[0][0], chunks[0][1], *arrays)  # the first range in this thread
+        for f in futures:
+            f.result()
         out["route"] = self.route.copy()
         return out
 

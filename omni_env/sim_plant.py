@@ -717,10 +717,19 @@ def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
         if mode == 1:
             sd = np.sqrt(ns * var_v) * scale
             vs = v * scale
+            # two running sums of whole counts (exact in any order below 2^53): half the chain
+            # of dependent additions
             total = 0.0
-            for k in range(int(ns)):
+            odd = 0.0
+            for k in range(0, int(ns) - 1, 2):
                 x = _normal(key, STREAM_ADC, base + k) * sd + vs
                 total += min(max(np.rint(x), 0.0), amax)
+                x = _normal(key, STREAM_ADC, base + k + 1) * sd + vs
+                odd += min(max(np.rint(x), 0.0), amax)
+            if int(ns) % 2:
+                x = _normal(key, STREAM_ADC, base + int(ns) - 1) * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+            total += odd
         else:
             var_s = ns * var_v * scale ** 2
             x = _normal(key, STREAM_ADC, base) * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v

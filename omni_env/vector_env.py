@@ -280,23 +280,26 @@ class OmniNavVectorEnv(VectorEnv):
         if not a.flags.c_contiguous:
             a = np.ascontiguousarray(a)
         core = self.core
-        core.step(a, self._slip_rng, self._sensor_rng)
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        skip = None
+        if next_step:
+            rows = np.flatnonzero(self._autoreset)
+            if len(rows):  # these envs ended last step: this step starts their next episode
+                self._reset_rows(rows)  # (their reward 0, not terminated, the reset's obs)
+                skip = self._autoreset  # and does not advance them (their actions are ignored)
+        core.step(a, self._slip_rng, self._sensor_rng, skip)
         obs = core.obs.copy()
         reward = core.reward.copy()
         term = core.done.copy()
-        self.steps += 1
+        if skip is None:
+            self.steps += 1
+        else:
+            self.steps[~skip] += 1
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
         else:
             truncated = self.steps >= self.max_episode_steps  # as TimeLimit
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            rows = np.flatnonzero(self._autoreset)
-            if len(rows):  # these envs ended last step: this step starts their next episode
-                self._reset_rows(rows)
-                obs[rows] = core.obs[rows]
-                reward[rows] = 0.0
-                term[rows] = False
-                truncated[rows] = False
+        if next_step:
             info = self._info()
             self._autoreset = term | truncated
         else:  # SAME_STEP

@@ -264,6 +264,45 @@ def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
             np.testing.assert_array_equal(a, b)
 
 
+def test_skipped_robots_are_left_as_they_are_and_the_others_as_without_skip():
+    """step(skip=mask): the masked robots' state and outputs stay bit for bit; the others step
+    exactly as in a run without the mask (same keys: every robot's noise is its own), threaded
+    chunks included."""
+    from omni_env import WORLDS_DIR
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    n = 300  # >= PARALLEL_MIN_ROBOTS: the mask crosses the chunks
+    route = task_route(world)
+    skip = np.zeros(n, dtype=bool)
+    skip[[0, 7, 149, 150, 151, 299]] = True
+    cores = []
+    for mask in (None, skip):
+        core = SimCore(n, world.robot, tk.TaskParams(terminate_on_collision=False))
+        core.set_walls(world.walls)
+        core.set_routes(np.arange(n), [route] * n)
+        sensor_rng, slip_rng = np.random.default_rng(3).spawn(2)
+        core.reset_rows(np.arange(n), np.tile(world.start, (n, 1)), sensor_rng)
+        before = (core._F.reshape(n, -1).copy(), core._I.reshape(n, -1).copy(),
+                  core.obs.copy(), core.collision.copy(), core.done.copy())
+        for a in np.random.default_rng(4).uniform(-1, 1, (6, n, 3)):
+            core.step(a, slip_rng, sensor_rng, skip=mask)
+        cores.append(core)
+    full, masked = cores
+    keep = ~skip
+    for name in ("pose", "wheel", "x", "P", "ir", "ir_true", "reward", "terms", "encoders",
+                 "ir_adc", "index"):
+        np.testing.assert_array_equal(getattr(masked, name)[keep], getattr(full, name)[keep])
+    np.testing.assert_array_equal(masked.obs[keep], full.obs[keep])
+    assert not np.array_equal(masked.pose[keep], world.start)  # the others did move
+    after = (masked._F.reshape(n, -1), masked._I.reshape(n, -1), masked.obs, masked.collision,
+             masked.done)
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a[skip], b[skip])
+    with pytest.raises(ValueError, match="skip must be a bool array"):
+        masked.step(np.zeros((n, 3)), None, None, skip=np.zeros(n, dtype=int))
+
+
 def test_a_forked_child_steps_a_threaded_core():
     """The parent's thread pool does not survive fork: the child must start its own, not wait
     forever on the parent's dead workers."""

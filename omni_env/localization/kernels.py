@@ -145,6 +145,21 @@ def _store(M, i, A):
     M[i, 2, 0], M[i, 2, 1], M[i, 2, 2] = A[6], A[7], A[8]
 
 
+def _rows(A, m0, m1, m2):
+    """diag(m) A for 0/1 masks m, as selects (m = 1 keeps a row, m = 0 zeroes it): the product's
+    value without its 18 multiplications by 0 and 1."""
+    return (A[0] if m0 else 0.0, A[1] if m0 else 0.0, A[2] if m0 else 0.0,
+            A[3] if m1 else 0.0, A[4] if m1 else 0.0, A[5] if m1 else 0.0,
+            A[6] if m2 else 0.0, A[7] if m2 else 0.0, A[8] if m2 else 0.0)
+
+
+def _cols(A, m0, m1, m2):
+    """A diag(m) for 0/1 masks m, as selects (see _rows)."""
+    return (A[0] if m0 else 0.0, A[1] if m1 else 0.0, A[2] if m2 else 0.0,
+            A[3] if m0 else 0.0, A[4] if m1 else 0.0, A[5] if m2 else 0.0,
+            A[6] if m0 else 0.0, A[7] if m1 else 0.0, A[8] if m2 else 0.0)
+
+
 def _inv3(S):
     """Closed-form inverse (adjugate / determinant) of a 3 x 3 row-major 9-tuple."""
     c00 = S[4] * S[8] - S[5] * S[7]
@@ -178,7 +193,8 @@ def _predict_impl(x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, 
 
 def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                  origins, angles):
-    """Robot i of :func:`predict_rays` (F stored only when F_out has N rows)."""
+    """Robot i of :func:`predict_rays` (F stored only when F_out has N rows); returns the
+    cosine and sine of the predicted heading (the fused kernel turns the beams with them)."""
     ns = mounts.shape[0]
     store_f = F_out.shape[0] == x.shape[0]
     mpc, c0, slip, qxy2, qth2 = odo[0], odo[1], odo[2], odo[3], odo[4]
@@ -213,6 +229,7 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
         origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
         origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
         angles[i, k] = tn + mounts[k, 2]
+    return cn, sn
 
 
 def _var_d(d, sens, k, use_q):
@@ -361,26 +378,22 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
 def _update_one(x, P, i, z, Rin, x_out, P_out):
     """Eq. 19-21 for robot i as ekf.ekf_update: S~ = M (P + R) M + (I - M), K = P M S~^-1 M
     (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized."""
-    m0 = 1.0 if math.isfinite(Rin[0]) else 0.0
-    m1 = 1.0 if math.isfinite(Rin[4]) else 0.0
-    m2 = 1.0 if math.isfinite(Rin[8]) else 0.0
-    M = (m0, 0.0, 0.0, 0.0, m1, 0.0, 0.0, 0.0, m2)
-    R = (Rin[0] * m0 if m0 > 0 else 0.0, Rin[1] if m0 * m1 > 0 else 0.0,
-         Rin[2] if m0 * m2 > 0 else 0.0, Rin[3] if m1 * m0 > 0 else 0.0,
-         Rin[4] if m1 > 0 else 0.0, Rin[5] if m1 * m2 > 0 else 0.0,
-         Rin[6] if m2 * m0 > 0 else 0.0, Rin[7] if m2 * m1 > 0 else 0.0,
-         Rin[8] if m2 > 0 else 0.0)
+    m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
+    m1 = math.isfinite(Rin[4])
+    m2 = math.isfinite(Rin[8])
+    R = _cols(_rows(Rin, m0, m1, m2), m0, m1, m2)  # M R M
     Pi = _load(P, i)
-    IM = (1.0 - m0, 0.0, 0.0, 0.0, 1.0 - m1, 0.0, 0.0, 0.0, 1.0 - m2)
-    S = _add(_mm(_mm(M, _add(Pi, R)), M), IM)  # eq. 19 (H P H^T + R, embedded)
-    K = _mm(_mm(_mm(Pi, M), _inv3(S)), M)  # eq. 19
-    y0 = z[i, 0] - x[i, 0] if m0 > 0 else 0.0
-    y1 = z[i, 1] - x[i, 1] if m1 > 0 else 0.0
-    y2 = _wrap(z[i, 2] - x[i, 2]) if m2 > 0 else 0.0
+    IM = (0.0 if m0 else 1.0, 0.0, 0.0, 0.0, 0.0 if m1 else 1.0, 0.0, 0.0, 0.0,
+          0.0 if m2 else 1.0)
+    S = _add(_cols(_rows(_add(Pi, R), m0, m1, m2), m0, m1, m2), IM)  # eq. 19 (embedded)
+    K = _cols(_mm(_cols(Pi, m0, m1, m2), _inv3(S)), m0, m1, m2)  # eq. 19: P M S~^-1 M
+    y0 = z[i, 0] - x[i, 0] if m0 else 0.0
+    y1 = z[i, 1] - x[i, 1] if m1 else 0.0
+    y2 = _wrap(z[i, 2] - x[i, 2]) if m2 else 0.0
     x_out[i, 0] = x[i, 0] + (K[0] * y0 + K[1] * y1 + K[2] * y2)  # eq. 21
     x_out[i, 1] = x[i, 1] + (K[3] * y0 + K[4] * y1 + K[5] * y2)
     x_out[i, 2] = _wrap(x[i, 2] + (K[6] * y0 + K[7] * y1 + K[8] * y2))
-    A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(_mm(K, M)))  # I - K M
+    A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(K))  # I - K M (K M = K)
     Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
     _store(P_out, i, _sym(Pn))
 
@@ -403,8 +416,8 @@ def _twins(impl):
 if HAVE_NUMBA:
     # kinematics.wrap_angle_scalar, compiled once here (the plant's motion uses it too)
     _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-    for _f in (_mm, _mmt, _add, _sym, _load, _store, _inv3, _odo_cov, _var_d, _exp_gated,
-               _wsum, _neg):
+    for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _odo_cov, _var_d,
+               _exp_gated, _wsum, _neg):
         globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
     # the row functions are inlined into their callers (the fused core among them): as calls
     # they re-read their array arguments and count references on them (~16 % of the core)
