@@ -34,9 +34,7 @@ order; ``done`` (N,) terminated.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
-import os
 from typing import Any
 
 import numpy as np
@@ -61,7 +59,6 @@ from .raycast import (
     _line_selection,
     _prepared,
     readonly,
-    use_parallel,
 )
 from .robot import RobotParams
 from .sim_plant import (
@@ -73,39 +70,16 @@ from .sim_plant import (
     draw_key,
 )
 from .task import TERMS, TaskParams, task_row
+from .threads import pool, split, workers
 from .wallmap import WallMap
 
 __all__ = ["PARALLEL_MIN_ROBOTS", "PlantCore", "SimCore"]
 
 # From this many robots a step runs as one chunk of robots per core, in threads (the kernel
-# releases the GIL). numba's prange twin of the same loop ran a robot 1.6x slower than the
-# serial kernel on one thread (its outlined loop body optimizes worse), so the chunks are the
-# serial kernel itself.
+# releases the GIL; omni_env.threads). numba's prange twin of the same loop ran a robot 1.6x
+# slower than the serial kernel on one thread (its outlined loop body optimizes worse), so the
+# chunks are the serial kernel itself.
 PARALLEL_MIN_ROBOTS = 256
-_POOL: concurrent.futures.ThreadPoolExecutor | None = None
-
-
-def _workers() -> int:
-    """Threads per parallel step: the cores numba may use (NUMBA_NUM_THREADS), at least 1."""
-    return max(1, int(_numba.get_num_threads())) if HAVE_NUMBA else 1
-
-
-def _pool() -> concurrent.futures.ThreadPoolExecutor:
-    global _POOL
-    if _POOL is None:
-        _POOL = concurrent.futures.ThreadPoolExecutor(max(1, _workers() - 1),
-                                                      thread_name_prefix="omni-core")
-    return _POOL
-
-
-def _forget_pool() -> None:
-    """In a forked child the pool's threads are gone: start a new pool there on first use
-    (SubprocVecEnv and multiprocessing fork processes that may step big cores)."""
-    global _POOL
-    _POOL = None
-
-
-os.register_at_fork(after_in_child=_forget_pool)
 
 
 _MODE_WHEELS, _MODE_BODY = 0, 1
@@ -460,7 +434,7 @@ class SimCore:
         self.diagnostics = n == 1 if diagnostics is None else bool(diagnostics)
         rows = n if self.diagnostics else 1
         self._locals = []
-        for _ in range(1 if self.diagnostics else _workers()):
+        for _ in range(1 if self.diagnostics else workers()):
             fl = record_arena(np.float64, rows, [(k, shapes[k]) for k in _F_LOCAL])
             il = record_arena(np.int64, rows, [(k, shapes[k]) for k in _I_LOCAL])
             fl[1][:, 1], il[1][:, 1] = n, n  # the kernel's views span all N robots
@@ -603,7 +577,7 @@ class SimCore:
             mode = self._noise_mode
         chunks = self._chunks()
         if len(chunks) > 1:
-            futures = [_pool().submit(_period, r0, r1, actions, skip, *static, has_slip, mode)
+            futures = [pool().submit(_period, r0, r1, actions, skip, *static, has_slip, mode)
                        for r0, r1, static in chunks[1:]]
             r0, r1, static = chunks[0]
             bad = _period(r0, r1, actions, skip, *static, has_slip, mode)  # in this thread
@@ -621,25 +595,23 @@ class SimCore:
         thread from PARALLEL_MIN_ROBOTS robots (each with its own local records without
         diagnostics). Cached; rebuilt when the route array, the walls or the threads change."""
         w = self._walls
-        threads = _workers() if use_parallel(self.n, PARALLEL_MIN_ROBOTS) else 1
+        ranges = split(self.n, PARALLEL_MIN_ROBOTS,
+                       None if self.diagnostics else len(self._locals))
         cached = self._chunk_cache
-        if cached is not None:  # the objects the arguments are made of, and the threads
-            route, walls, scratch, k = cached[0]
+        if cached is not None:  # the objects the arguments are made of, and the ranges
+            route, walls, scratch, key = cached[0]
             if (route is self.route and walls is w and scratch is self._scratch
-                    and k == threads):
+                    and key == ranges):
                 return cached[1]
-        n = self.n
-        k = threads if self.diagnostics else min(threads, len(self._locals))
-        cuts = [n * i // k for i in range(k + 1)]
         chunks = []
-        for i in range(k):
+        for i, (r0, r1) in enumerate(ranges):
             fl, fll, flw, il, ill, ilw = self._locals[0 if self.diagnostics else i]
             static = (self._F, self._FL, self._FW, fl, fll, flw, self._I, self._IL, self._IW,
                       il, ill, ilw, self._C, self._CL, self._K, self._KL, self.collision,
                       self.done, self.obs, *w.sweep, w.groups, *w.cast, w.lines, w.visible,
                       self.route, self._scratch, self._slip, _NO_F, self._keys)
-            chunks.append((cuts[i], cuts[i + 1], static))
-        self._chunk_cache = ((self.route, w, self._scratch, threads), chunks)
+            chunks.append((r0, r1, static))
+        self._chunk_cache = ((self.route, w, self._scratch, ranges), chunks)
         return chunks
 
     def _bind_views(self) -> None:
@@ -687,7 +659,7 @@ class SimCore:
         arrays = (self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
                   self.collision, *out.values())
         chunks = self._chunks()  # the step's ranges of robots, one per thread
-        futures = [_pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
+        futures = [pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
         _gather(chunks[0][0], chunks[0][1], *arrays)  # the first range in this thread
         for f in futures:
             f.result()
@@ -706,6 +678,8 @@ class SimCore:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._bind_views()
+        if self._walls is not None:  # unpickled arrays are writable: read-only again, or the
+            self._walls = _Walls.prepare(self._walls.walls, self.n)  # kernel compiles anew
 
 
 _NO_F = np.empty((0, 3, 3))  # _predict_row: do not store F

@@ -33,14 +33,13 @@ of ``omni_env.sim_plant``.
 
 from __future__ import annotations
 
-import os
-import types
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .threads import run_ranges, split
 from .wallmap import HORIZONTAL, WallMap
 
 try:  # optional accelerator
@@ -60,35 +59,17 @@ __all__ = [
     "Walls",
     "cast_rays",
     "circle_clearance",
-    "jit_pair",
     "sensor_rays",
-    "set_numba_parallel",
     "sweep_circle",
-    "use_parallel",
 ]
 
 EXTENT_TOL = 1e-9  # [m] a hit this far beyond a line's end still counts (inclusive extent)
 PARALLEL_EPS = 1e-12  # [-] direction components this small are parallel to the line: no hit
 CONTACT_SKIN = 1e-9  # [m] a circle this close to (or this deep into) a wall counts as touching
 
-# Above this many rays the numba kernels run in parallel (prange); below, a serial kernel avoids
-# the thread start-up cost (the single-robot simulator casts 6 rays per step). On a machine whose
-# cores are busy with other work the parallel kernels can be slower than the serial ones:
-# ``set_numba_parallel(False)`` or the environment variable OMNI_NAV_NUMBA_PARALLEL=0 turns them
-# off (results are identical either way).
-_PARALLEL_MIN_RAYS = 4096
-_PARALLEL = os.environ.get("OMNI_NAV_NUMBA_PARALLEL", "1") != "0"
-
-
-def set_numba_parallel(enabled: bool) -> None:
-    """Allow (default) or forbid the parallel numba kernels for big batches."""
-    global _PARALLEL
-    _PARALLEL = bool(enabled)
-
-
-def use_parallel(n_items: int, threshold: int = _PARALLEL_MIN_RAYS) -> bool:
-    """Whether a kernel over ``n_items`` independent items should run its parallel twin."""
-    return _PARALLEL and n_items >= threshold
+# From this many rays the numba kernels run in threads (omni_env.threads); below, one call
+# avoids the threads' start-up cost (the single-robot simulator casts 6 rays per step)
+PARALLEL_MIN_RAYS = 4096
 
 
 @dataclass(frozen=True, eq=False)
@@ -311,8 +292,8 @@ def cast_rays(
         prep = _prepared(walls)
         dist = np.empty((b, r))
         line = np.empty((b, r), dtype=np.int64)
-        kernel = _cast_par if use_parallel(b * r) else _cast_ser
-        kernel(ox, oy, ux, uy, *prep, float(max_range), dist, line)
+        run_ranges(_cast_nb, split(b * r, PARALLEL_MIN_RAYS), ox, oy, ux, uy, *prep,
+                   float(max_range), dist, line)
     else:
         dist, line = _cast_numpy(ox, oy, ux, uy, walls, float(max_range))
     return dist.reshape(shape), line.reshape(shape)
@@ -458,10 +439,11 @@ def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
     return best, bi
 
 
-def _cast_impl(ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist, line):  # pragma: no cover
-    # numba twin of _cast_numpy (same arithmetic), one ray per iteration
-    nb, nr = ox.shape
-    for q in _prange(nb * nr):
+def _cast_impl(q0, q1, ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist,
+               line):  # pragma: no cover
+    # numba twin of _cast_numpy (same arithmetic) for the flat rays q0..q1-1 (of (nb, nr))
+    nr = ox.shape[1]
+    for q in range(q0, q1):
         g = q // nr
         r = q - g * nr
         best, bi = _cast_one(ox[g, r], oy[g, r], ux[g, r], uy[g, r], c, lo, hi, idx, off, g)
@@ -518,8 +500,8 @@ def sweep_circle(
         lines, sel, nsel = _line_selection(walls)
         t = np.empty((b, r))
         nrm = np.empty((b, r, 2))
-        kernel = _sweep_par if use_parallel(b * r) else _sweep_ser
-        kernel(px, py, qx, qy, float(radius), lines, sel, nsel, t, nrm)
+        run_ranges(_sweep_nb, split(b * r, PARALLEL_MIN_RAYS), px, py, qx, qy, float(radius),
+                   lines, sel, nsel, t, nrm)
     else:
         t, nrm = _sweep_numpy(px, py, qx, qy, float(radius), walls)
     return t.reshape(shape), nrm.reshape(shape + (2,))
@@ -677,9 +659,11 @@ def _sweep_sel_impl(px, py, qx, qy, radius, lines, g, sel, nsel):  # pragma: no 
     return 1.0, 0.0, 0.0
 
 
-def _sweep_impl(px, py, qx, qy, radius, lines, sel, nsel, t_out, nrm):  # pragma: no cover
-    nb, nr = px.shape
-    for q in _prange(nb * nr):
+def _sweep_impl(q0, q1, px, py, qx, qy, radius, lines, sel, nsel, t_out,
+                nrm):  # pragma: no cover
+    # numba twin of _sweep_numpy for the flat circles q0..q1-1 (of (nb, nr))
+    nr = px.shape[1]
+    for q in range(q0, q1):
         g = q // nr
         r = q - g * nr
         t, nx, ny = _sweep_sel(px[g, r], py[g, r], qx[g, r], qy[g, r], radius, lines, g, sel[g],
@@ -716,31 +700,11 @@ def circle_clearance(centres: np.ndarray, walls: Walls) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # numba compilation
 
-
-
-def jit_pair(impl, **options):
-    """(serial, parallel) numba twins of one kernel, each with its own on-disk cache
-    (``options``: further ``njit`` options, e.g. ``error_model``).
-
-    numba names a cache file after the Python function, so two ``njit(cache=True)`` of one
-    function (serial and ``parallel=True``) would share it and load each other's machine code;
-    the parallel twin is therefore compiled from a renamed copy of the function.
-    """
-    copy = types.FunctionType(impl.__code__.replace(co_name=impl.__name__ + "_par"),
-                              impl.__globals__, impl.__name__ + "_par", impl.__defaults__,
-                              impl.__closure__)
-    copy.__qualname__ = impl.__qualname__ + "_par"
-    return (_numba.njit(cache=True, **options)(impl),
-            _numba.njit(cache=True, parallel=True, **options)(copy))
-
-
 if HAVE_NUMBA:
-    _prange = _numba.prange
     _first_ahead = _numba.njit(cache=True, inline="always")(_first_ahead_impl)
     _cast_one = _numba.njit(cache=True, inline="always")(_cast_one_impl)
-    _cast_ser, _cast_par = jit_pair(_cast_impl)
+    _cast_nb = _numba.njit(cache=True, nogil=True)(_cast_impl)
     _sweep_sel = _numba.njit(cache=True, inline="always")(_sweep_sel_impl)
-    _sweep_ser, _sweep_par = jit_pair(_sweep_impl)
+    _sweep_nb = _numba.njit(cache=True, nogil=True)(_sweep_impl)
 else:  # pragma: no cover
-    _prange = range
-    _first_ahead = _cast_one = _cast_ser = _cast_par = _sweep_ser = _sweep_par = _sweep_sel = None
+    _first_ahead = _cast_one = _cast_nb = _sweep_nb = _sweep_sel = None

@@ -29,8 +29,8 @@ Batched core (for the vector env)
   robot, padded); everything else is identical.
 - ``backend="auto"`` runs the whole period as one fused numba kernel when numba is importable:
   per robot the motion ticks with their swept collisions, the encoder counts, the sensor rays,
-  the ray cast and the ADC chain with its distances, in one pass (parallel over robots from 256
-  robots unless ``raycast.set_numba_parallel(False)`` or OMNI_NAV_NUMBA_PARALLEL=0). ``sense``
+  the ray cast and the ADC chain with its distances, in one pass (one range of robots per core
+  in threads from 256 robots, ``omni_env.threads``). ``sense``
   and ``reset_rows`` use the same kernel without the motion. ``backend="numpy"`` is the
   reference path (``advance_motion``, ``raycast.cast_rays``, ``ir_sensor.adc_sums``); the two
   are tested equal, noise included (tests/test_sim_plant.py).
@@ -99,14 +99,16 @@ from .raycast import (
     _resolve_backend,
     _sweep_sel,
     cast_rays,
-    jit_pair,
     sensor_rays,
     sweep_circle,
-    use_parallel,
 )
 from .robot import RobotParams, WheelParams
+from .threads import run_ranges, split
 from .wallmap import WallMap
 from .world import World
+
+# From this many robots the plant kernels run one range of robots per core in threads
+PARALLEL_MIN_ROBOTS = 256
 
 __all__ = [
     "STREAM_ADC",
@@ -374,10 +376,9 @@ def advance_motion(
         lines, sel, nsel = _line_selection(walls)
         travel = np.empty((n, 3))
         collision = np.empty(n, dtype=bool)
-        kernel = _motion_par if use_parallel(n, 256) else _motion_ser
         w = params.wheels
-        kernel(
-            state.pose, state.wheel, np.ascontiguousarray(refs, dtype=np.float64),
+        run_ranges(
+            _motion_nb, split(n, PARALLEL_MIN_ROBOTS), state.pose, state.wheel, np.ascontiguousarray(refs, dtype=np.float64),
             np.ones((1, 1, 3)) if slip is None else np.ascontiguousarray(slip), slip is not None,
             params.loop_steps, w.max_speed, w.max_accel * w.loop_dt,
             lag_gain(w.loop_dt, w.motor_tau), w.loop_dt,
@@ -489,12 +490,11 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_ma
     return tr0, tr1, tr2, hit
 
 
-def _motion_impl(pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt, inv_s,
-                 substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
+def _motion_impl(r0, r1, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt,
+                 inv_s, substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
                  collision):  # pragma: no cover
-    # numba twin of the numpy loop in advance_motion (one robot per iteration)
-    n = pose.shape[0]
-    for r in _prange(n):
+    # numba twin of the numpy loop in advance_motion for robots r0..r1-1, one per iteration
+    for r in range(r0, r1):
         g = r * per_env  # per_env: 1 with one map per robot, 0 with a shared map
         tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax,
                                          dv_max, gain, dt, inv_s, substeps, radius, slide,
@@ -744,19 +744,19 @@ def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
     return total, dist
 
 
-def _plant_impl(pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key, slip_std,
-                do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, lines,
-                sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx, off, mounts, irc,
-                adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
+def _plant_impl(r0, r1, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
+                slip_std, do_motion, ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
+                off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
                 collision):  # pragma: no cover
-    # the plant step of every robot, one robot per iteration (_plant_row, its arguments grouped)
+    # the plant step of robots r0..r1-1, one per iteration (_plant_row, its arguments grouped)
     state = (pose, wheel, enc_rem, seq, t, ir_delay)
     flags = (do_motion, do_cast, latency, has_slip, mode)
     noise = (slip, slip_key, slip_std, adc_key, stride)
     motor = (ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)
     walls = (lines, sel, nsel, grp, c, lo, hi, idx, off)
     out = (counts, ir_true, ir_adc, ir, collision)
-    for r in _prange(pose.shape[0]):
+    for r in range(r0, r1):
         _plant_row(r, state, refs, flags, noise, motor, walls, scratch, mounts, irc, out)
 
 
@@ -841,7 +841,6 @@ def _readings_row_impl(r, g, pose, mounts, irc, cast, do_cast, latency, mode, ad
 if HAVE_NUMBA:
     import numba as _numba
 
-    _prange = _numba.prange
     # the row functions are inlined into their callers (numba IR inlining): as calls, each one
     # re-read its ~40 array arguments and counted references on them; inlined, the fused core
     # ran ~30 % faster (A/B in one process, docs/benchmarks.md)
@@ -856,13 +855,11 @@ if HAVE_NUMBA:
     _slip_row = _inline(_slip_row_impl)
     _readings_row = _inline(_readings_row_impl)
     _plant_row = _inline(_plant_row_impl)
-    _motion_ser, _motion_par = jit_pair(_motion_impl)
-    _plant_ser, _plant_par = jit_pair(_plant_impl)
+    _motion_nb = _numba.njit(cache=True, nogil=True)(_motion_impl)
+    _plant_nb = _numba.njit(cache=True, nogil=True)(_plant_impl)
 else:  # pragma: no cover
-    _prange = range
-    _wheel_tick = _motion_row = _adc_one = _motion_ser = _motion_par = None
+    _wheel_tick = _motion_row = _adc_one = _motion_nb = _plant_nb = None
     _wrap = _mix = _bits = _normal = _slip_row = _readings_row = _plant_row = None
-    _plant_ser = _plant_par = None
 
 
 def plant_step_batch(
@@ -1034,9 +1031,8 @@ def _run_plant(
     out = PlantOutput(np.zeros((n, 3), dtype=np.int64), ir_true,
                       np.empty((n, ns), dtype=np.int64), np.empty((n, ns)),
                       np.zeros(n, dtype=bool))
-    kernel = _plant_par if use_parallel(n, 256) else _plant_ser
-    kernel(
-        pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay,
+    run_ranges(
+        _plant_nb, split(n, PARALLEL_MIN_ROBOTS), pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay,
         _DUMMY.wheel if refs is None else refs,
         slip, has_slip, np.uint64(0) if slip_key is None else np.uint64(slip_key),
         float(params.slip_std), do_motion, params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,

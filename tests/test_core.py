@@ -15,6 +15,7 @@ from omni_env.env import OmniNavEnv, action_to_wheels, task_route
 from omni_env.localization import Localizer
 from omni_env.maze import generate_maze
 from omni_env.sim_plant import SimPlant
+from omni_env.threads import workers
 from omni_env.vector_env import OmniNavVectorEnv
 
 D_MAX = np.array([0.3, 0.3, 0.3, 0.3, 0.25, 0.35])
@@ -213,15 +214,19 @@ def test_single_env_on_a_plant_equals_the_fused_env():
 @pytest.mark.parametrize("n", [3, 300])  # 300: one chunk per thread, local records per thread
 def test_pickled_vector_env_continues_identically(n):
     """The core's arrays are views into arenas and its kernel arguments are cached: a copy must
-    rebind both to its own buffers (a stale view would step the original's robots)."""
+    rebind both to its own buffers (a stale view would step the original's robots), and hand
+    the kernel the same array types (read-only maps: else the kernel compiles again, ~70 s)."""
     import copy
     import pickle
+
+    from omni_env import core as core_mod
 
     venv = OmniNavVectorEnv(n, terminate_on_collision=False)
     rng = np.random.default_rng(9)
     venv.reset(seed=9)
     for _ in range(5):
         venv.step(rng.uniform(-1, 1, (n, 3)))
+    signatures = len(core_mod._period.signatures)
     clones = [copy.deepcopy(venv), pickle.loads(pickle.dumps(venv))]
     for _ in range(20):
         a = rng.uniform(-1, 1, (n, 3))
@@ -232,6 +237,7 @@ def test_pickled_vector_env_continues_identically(n):
             np.testing.assert_array_equal(got[1], want[1])
             np.testing.assert_array_equal(got[4]["pose_estimate"], want[4]["pose_estimate"])
     assert not np.shares_memory(clones[1].core.x, venv.core.x)
+    assert len(core_mod._period.signatures) == signatures  # no new specialization
 
 
 def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
@@ -258,7 +264,7 @@ def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
             core.step(a, slip_rng, sensor_rng)
         runs.append((core.x.copy(), core.P.copy(), core.obs.copy(), core.ir.copy(),
                      core.reward.copy(), core.pose.copy()))
-        assert len(core._chunks()) == (1 if threads_min > n else core_mod._workers())
+        assert len(core._chunks()) == (1 if threads_min > n else workers())
     for other in runs[1:]:
         for a, b in zip(runs[0], other):
             np.testing.assert_array_equal(a, b)

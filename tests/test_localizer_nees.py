@@ -240,7 +240,9 @@ def test_kernels_reject_non_positive_variances(world):
             localize_step(x, P, np.zeros((1, 3)), d, world.walls, model, backend=backend)
 
 
-def test_parallel_kernel_twins_equal_the_serial_ones(world, mc, monkeypatch):
+def test_kernels_in_threads_equal_one_range(world, mc, monkeypatch):
+    """From PARALLEL_MIN_ROBOTS robots the kernels run one range per thread: the same numbers."""
+    from omni_env import threads
     from omni_env.localization import LocalizerModel, kernels, localize_step
 
     model = LocalizerModel.from_robot(_slipping(world.robot))
@@ -249,7 +251,8 @@ def test_parallel_kernel_twins_equal_the_serial_ones(world, mc, monkeypatch):
         args = (x, P, mc.encoders[:, k], mc.ir[:, k], world.walls, model)
         serial = _fix_fields(*localize_step(*args))
         with monkeypatch.context() as m:
-            m.setattr(kernels, "_parallel", lambda n: True)
+            m.setattr(kernels, "PARALLEL_MIN_ROBOTS", 2)
+            m.setattr(threads, "workers", lambda: 3)  # three ranges, whatever the machine
             par = _fix_fields(*localize_step(*args))
         for name in serial:
             np.testing.assert_array_equal(par[name], serial[name], err_msg=name)

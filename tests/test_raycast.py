@@ -15,10 +15,9 @@ from omni_env.raycast import (
     cast_rays,
     circle_clearance,
     sensor_rays,
-    set_numba_parallel,
     sweep_circle,
-    use_parallel,
 )
+from omni_env.threads import parallel_enabled, set_parallel, split
 from omni_env.wallmap import WallMap
 
 BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
@@ -246,7 +245,7 @@ def random_rays(rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.nd
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 def test_numba_equals_numpy_large_batch() -> None:
     rng = np.random.default_rng(5)
-    o, a = random_rays(rng, (700, 6))  # 4200 rays: the parallel kernel
+    o, a = random_rays(rng, (700, 6))  # 4200 rays: ranges in threads
     d_np, k_np = cast_rays(o, a, WALLS, backend="numpy")
     d_nb, k_nb = cast_rays(o, a, WALLS, backend="numba")
     np.testing.assert_array_equal(k_np, k_nb)
@@ -255,13 +254,13 @@ def test_numba_equals_numpy_large_batch() -> None:
     np.testing.assert_array_equal(k_nb2, k_np[:10])
     d, _ = cast_rays(o, a, WALLS, max_range=0.5, backend="numba")
     assert np.all((d <= 0.5) | np.isinf(d))
-    before = use_parallel(10**9)
-    set_numba_parallel(False)  # the serial kernel on the big batch: same answer
+    before = parallel_enabled()
+    set_parallel(False)  # the big batch in one range, in this thread: same answer
     try:
-        assert not use_parallel(10**6)
+        assert split(10**6, 1) == [(0, 10**6)]
         _, k_ser = cast_rays(o, a, WALLS, backend="numba")
     finally:
-        set_numba_parallel(before)
+        set_parallel(before)
     np.testing.assert_array_equal(k_ser, k_np)
 
 

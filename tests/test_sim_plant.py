@@ -445,7 +445,7 @@ def test_counter_normals_kernel_equals_numpy() -> None:
 def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
     import numba
 
-    from omni_env.raycast import set_numba_parallel
+    from omni_env.threads import set_parallel
 
     n = 300
     params = PlantParams.from_robot(ROBOT, slip_std=0.05)
@@ -457,7 +457,7 @@ def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
     threads = numba.get_num_threads()
     try:
         for parallel, nthreads in ((False, 1), (True, 1), (True, threads)):
-            set_numba_parallel(parallel)
+            set_parallel(parallel)
             numba.set_num_threads(nthreads)
             state = PlantState.zeros(n, params.n_sensors)
             reset_rows(state, slice(None), start, ROOM.walls, params)
@@ -473,7 +473,7 @@ def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
             assert slip_rng.integers(2**62) == a.integers(2**62)
             assert sensor_rng.integers(2**62) == b.integers(2**62)
     finally:
-        set_numba_parallel(True)
+        set_parallel(True)
         numba.set_num_threads(threads)
     for pose, adc in results[1:]:
         np.testing.assert_array_equal(pose, results[0][0])

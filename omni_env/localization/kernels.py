@@ -1,7 +1,7 @@
 """Fused numba kernels of the localization pipeline (the batched hot path, also used at N = 1).
 
-Two kernels per period, one robot per loop iteration (serial; ``prange`` twins from
-``PARALLEL_MIN_ROBOTS`` robots on):
+Two kernels per period, one robot per loop iteration (from ``PARALLEL_MIN_ROBOTS`` robots one
+range of robots per core in threads, ``omni_env.threads``):
 
 - :func:`predict_rays`: odometry (inverse of eq. 13), Q (see :mod:`.ekf`), the EKF predict
   (eq. 14-18) and the sensor rays at the predicted pose (section IV.C).
@@ -18,13 +18,12 @@ They evaluate the same formulas in the same order as the numpy reference (``pair
 from __future__ import annotations
 
 import math
-import types
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..kinematics import wrap_angle_scalar
-from ..raycast import use_parallel
+from ..threads import run_ranges, split
 from ..wallmap import VERTICAL
 
 try:  # numba is a project dependency; the numpy reference runs without it
@@ -45,11 +44,9 @@ __all__ = [
     "predict_ser",
 ]
 
-# The prange twins pay from a few thousand robots when a core is free: at N = 4096 on this 2-core
-# machine (quiet, load < 1) the whole vector env ran at 313k-403k env-steps/s with them against
-# 224k-351k without (alternating runs, 2026-12-14); under heavy load (another job on one core)
-# they were ~30% slower instead. raycast's switch (set_numba_parallel / OMNI_NAV_NUMBA_PARALLEL=0)
-# turns them off.
+# Threads pay from a few thousand robots when a core is free (these kernels are the component
+# path; the envs run the fused core). omni_env.threads.set_parallel(False) or
+# OMNI_NAV_NUMBA_PARALLEL=0 keeps them in the calling thread.
 PARALLEL_MIN_ROBOTS = 2048
 
 # indices into KernelConsts.par
@@ -99,7 +96,6 @@ class KernelConsts:
 # ---------------------------------------------------------------------------------------------
 # kernel bodies (plain Python, compiled by numba below)
 
-_prange = _numba.prange if HAVE_NUMBA else range
 
 
 def _mm(A, B):
@@ -184,9 +180,9 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
-def _predict_impl(x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
+def _predict_impl(r0, r1, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                   origins, angles):
-    for i in _prange(x.shape[0]):
+    for i in range(r0, r1):
         _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                      origins, angles)
 
@@ -258,10 +254,10 @@ def _wsum(pvar, i, c):
     return ws
 
 
-def _absolute_impl(x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
-                   pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
+def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
+                   do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
     bad = 0
-    for i in _prange(x.shape[0]):
+    for i in range(r0, r1):
         bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
                              do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
                              P_out)
@@ -402,17 +398,6 @@ def _neg(A):
     return (-A[0], -A[1], -A[2], -A[3], -A[4], -A[5], -A[6], -A[7], -A[8])
 
 
-def _twins(impl):
-    """(serial, parallel) njit twins with separate on-disk caches (numba names the cache file
-    after the function, so the parallel one is compiled from a renamed copy)."""
-    copy = types.FunctionType(impl.__code__.replace(co_name=impl.__name__ + "_par"),
-                              impl.__globals__, impl.__name__ + "_par", impl.__defaults__,
-                              impl.__closure__)
-    copy.__qualname__ = impl.__qualname__ + "_par"
-    return (_numba.njit(cache=True, error_model="numpy")(impl),
-            _numba.njit(cache=True, parallel=True, error_model="numpy")(copy))
-
-
 if HAVE_NUMBA:
     # kinematics.wrap_angle_scalar, compiled once here (the plant's motion uses it too)
     _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
@@ -425,19 +410,15 @@ if HAVE_NUMBA:
         globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy",
                                              inline="always")(_f)
     del _f
-    _predict_ser, _predict_par = _twins(_predict_impl)
-    _absolute_ser, _absolute_par = _twins(_absolute_impl)
+    _predict_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_predict_impl)
+    _absolute_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_absolute_impl)
 else:  # pragma: no cover - the numpy reference path is used instead
     _wrap = wrap_angle_scalar
-    _predict_ser = _predict_par = _absolute_ser = _absolute_par = None
-# the serial kernels, called directly at N = 1 (Localizer): arguments as in predict_rays /
-# absolute_update with the KernelConsts fields spelled out; absolute_ser returns the count of
+    _predict_nb = _absolute_nb = None
+# the kernels, called directly at N = 1 (Localizer): arguments (0, N, then as in predict_rays /
+# absolute_update with the KernelConsts fields spelled out); absolute_ser returns the count of
 # non-positive variances
-predict_ser, absolute_ser = _predict_ser, _absolute_ser
-
-
-def _parallel(n: int) -> bool:
-    return n >= PARALLEL_MIN_ROBOTS and use_parallel(n, PARALLEL_MIN_ROBOTS)
+predict_ser, absolute_ser = _predict_nb, _absolute_nb
 
 
 def predict_rays(x, P, enc, k: KernelConsts, x_out, P_out, delta_out, Q_out, F_out, origins,
@@ -446,9 +427,8 @@ def predict_rays(x, P, enc, k: KernelConsts, x_out, P_out, delta_out, Q_out, F_o
     predicted pose, into the given (C-contiguous float64) outputs: x_out (N, 3), P_out, Q_out
     (N, 3, 3), delta_out (N, 3) [m, m, rad], F_out (N, 3, 3) or (0, 3, 3) to skip it,
     origins (N, n, 2) [m], angles (N, n) [rad]. ``enc`` (N, 3) float64 [counts]."""
-    kern = _predict_par if _parallel(x.shape[0]) else _predict_ser
-    kern(x, P, enc, k.odo, k.inv_wheel, k.mounts, x_out, P_out, delta_out, Q_out, F_out,
-         origins, angles)
+    run_ranges(_predict_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, enc, k.odo,
+               k.inv_wheel, k.mounts, x_out, P_out, delta_out, Q_out, F_out, origins, angles)
 
 
 def absolute_update(x, P, ir, expected, line, wall_lines, wall_vis, k: KernelConsts,
@@ -458,9 +438,10 @@ def absolute_update(x, P, ir, expected, line, wall_lines, wall_vis, k: KernelCon
     (N, 3) [m, m, rad], P (N, 3, 3), readings ir (N, n) [m], expected (N, n) [m] and line (N, n)
     from the ray cast; wall_lines (B, L, 4) and wall_vis (B, L) (B = 1: one map for all, else
     B = N). Outputs as in :class:`.pairs.PairEstimates` and :class:`.localizer.AbsoluteFix`."""
-    kern = _absolute_par if _parallel(x.shape[0]) else _absolute_ser
-    bad = kern(x, P, ir, expected, line, wall_lines, wall_vis, k.sens, k.pidx, k.geo, k.par,
-               do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out)
+    bad = sum(run_ranges(_absolute_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, ir,
+                         expected, line, wall_lines, wall_vis, k.sens, k.pidx, k.geo, k.par,
+                         do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
+                         P_out))
     if bad:
         raise ValueError(
             "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"

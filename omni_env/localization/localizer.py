@@ -344,8 +344,8 @@ class Localizer:
         f = ekf.filter
         xp, delta, F, Q = self._xp, self._delta, self._F, self._Q
         # odometry, Q, F and the predicted state (eq. 13-17) and the rays at it, one kernel
-        kernels.predict_ser(f.x[None], f.P[None], enc[None], k.odo, k.inv_wheel, k.mounts, xp,
-                            self._Pp, delta, Q, F, self._origins, self._angles)
+        kernels.predict_ser(0, 1, f.x[None], f.P[None], enc[None], k.odo, k.inv_wheel,
+                            k.mounts, xp, self._Pp, delta, Q, F, self._origins, self._angles)
         ekf.predict_prepared(F[0], Q[0], delta[0], xp[0].copy())  # filterpy: eq. 14-18
         expected, line = cast_rays(self._origins, self._angles, walls)  # eq. 6-8
         npair = self._n_pairs
@@ -353,7 +353,7 @@ class Localizer:
         pz, pvar, pacc = e((1, npair, 3)), e((1, npair, 3)), e((1, npair, 2), dtype=bool)
         pline, pcross = e((1, npair), dtype=np.int64), e((1, npair))
         fz, fvar, fcov = e((1, 3)), e((1, 3)), e((1, 3, 3))
-        if kernels.absolute_ser(xp, self._Pp, ir[None], expected, line, walls.lines[None],
+        if kernels.absolute_ser(0, 1, xp, self._Pp, ir[None], expected, line, walls.lines[None],
                                 walls.visible_from_low[None],
                                 k.sens, k.pidx, k.geo, k.par, False, pz, pvar, pacc, pline,
                                 pcross, fz, fvar, fcov, self._xn, self._Pn):  # eq. 5, 9-12, 11
