@@ -85,6 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arena import bare as _bare
 from .frames import RobotFrame
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
 from .kinematics import motion_model, wheel_matrix_robot, wrap_angle_scalar
@@ -494,6 +495,11 @@ def _motion_impl(r0, r1, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max,
                  inv_s, substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
                  collision):  # pragma: no cover
     # numba twin of the numpy loop in advance_motion for robots r0..r1-1, one per iteration
+    # (bare views, as in _plant_impl)
+    pose, wheel, refs, slip, inv_s = _bare(pose), _bare(wheel), _bare(refs), _bare(slip), \
+        _bare(inv_s)
+    lines, sel, nsel, scratch = _bare(lines), _bare(sel), _bare(nsel), _bare(scratch)
+    travel, collision = _bare(travel), _bare(collision)
     for r in range(r0, r1):
         g = r * per_env  # per_env: 1 with one map per robot, 0 with a shared map
         tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax,
@@ -749,7 +755,18 @@ def _plant_impl(r0, r1, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_
                 slide, lines, sel, nsel, grp, scratch, mpc, period, do_cast, c, lo, hi, idx,
                 off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
                 collision):  # pragma: no cover
-    # the plant step of robots r0..r1-1, one per iteration (_plant_row, its arguments grouped)
+    # the plant step of robots r0..r1-1, one per iteration (_plant_row, its arguments grouped),
+    # on views without a reference count (arena.bare: else the grouped arrays' counts are
+    # touched per robot, contended between threads; 1.0 -> 1.5 M robot-steps/s on two threads)
+    pose, wheel, enc_rem, seq, t, ir_delay = (_bare(pose), _bare(wheel), _bare(enc_rem),
+                                              _bare(seq), _bare(t), _bare(ir_delay))
+    refs, slip, lines, sel, nsel, grp = (_bare(refs), _bare(slip), _bare(lines), _bare(sel),
+                                         _bare(nsel), _bare(grp))
+    scratch, c, lo, hi, idx, off = (_bare(scratch), _bare(c), _bare(lo), _bare(hi), _bare(idx),
+                                    _bare(off))
+    inv_s, mounts, irc = _bare(inv_s), _bare(mounts), _bare(irc)
+    counts, ir_true, ir_adc, ir, collision = (_bare(counts), _bare(ir_true), _bare(ir_adc),
+                                              _bare(ir), _bare(collision))
     state = (pose, wheel, enc_rem, seq, t, ir_delay)
     flags = (do_motion, do_cast, latency, has_slip, mode)
     noise = (slip, slip_key, slip_std, adc_key, stride)

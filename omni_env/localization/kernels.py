@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arena import bare as _bare
 from ..kinematics import wrap_angle_scalar
 from ..threads import run_ranges, split
 from ..wallmap import VERTICAL
@@ -182,6 +183,12 @@ def _odo_cov(M, w0, w1, w2):
 
 def _predict_impl(r0, r1, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                   origins, angles):
+    # robots r0..r1-1 on views without a reference count (arena.bare: uncontended threads)
+    x, P, enc, odo, Minv, mounts = _bare(x), _bare(P), _bare(enc), _bare(odo), _bare(Minv), \
+        _bare(mounts)
+    x_out, P_out, delta_out, Q_out, F_out = _bare(x_out), _bare(P_out), _bare(delta_out), \
+        _bare(Q_out), _bare(F_out)
+    origins, angles = _bare(origins), _bare(angles)
     for i in range(r0, r1):
         _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                      origins, angles)
@@ -256,6 +263,14 @@ def _wsum(pvar, i, c):
 
 def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
                    do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
+    # robots r0..r1-1 on bare views (as _predict_impl)
+    x, P, ir, expected, eline, wl = _bare(x), _bare(P), _bare(ir), _bare(expected), \
+        _bare(eline), _bare(wl)
+    wvis, sens, pidx, geo, par = _bare(wvis), _bare(sens), _bare(pidx), _bare(geo), _bare(par)
+    pz, pvar, pacc, pline, pcross = _bare(pz), _bare(pvar), _bare(pacc), _bare(pline), \
+        _bare(pcross)
+    fz, fvar, fcov, x_out, P_out = _bare(fz), _bare(fvar), _bare(fcov), _bare(x_out), \
+        _bare(P_out)
     bad = 0
     for i in range(r0, r1):
         bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
