@@ -117,9 +117,9 @@ def _i_state_impl(I, IL, IW):  # pragma: no cover - numba: the _I_STATE views, i
             _r1(I, IL, 4, IW))
 
 
-def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K, KL,
-                 collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv, route,
-                 scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
+def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K,
+                 KL, collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv,
+                 route, scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
     # every array the robots share, as views without a reference count: with one, each call of
     # a row function would count references on it from both threads (contended atomics)
     actions, skip, collision = _bare(actions), _bare(skip), _bare(collision)

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arena import bare as _bare
+from .arena import uncounted as _nc
 from .threads import run_ranges, split
 from .wallmap import HORIZONTAL, WallMap
 
@@ -443,10 +443,10 @@ def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
 def _cast_impl(q0, q1, ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist,
                line):  # pragma: no cover
     # numba twin of _cast_numpy (same arithmetic) for the flat rays q0..q1-1 (of (nb, nr)), on
-    # views without a reference count (arena.bare: else threads contend on the counts)
-    ox, oy, ux, uy, dist, line = _bare(ox), _bare(oy), _bare(ux), _bare(uy), _bare(dist), \
-        _bare(line)
-    c, lo, hi, idx, off = _bare(c), _bare(lo), _bare(hi), _bare(idx), _bare(off)
+    # views without a reference count (arena.uncounted: else threads contend on the counts)
+    ox, oy, ux, uy, dist, line = _nc(ox), _nc(oy), _nc(ux), _nc(uy), _nc(dist), \
+        _nc(line)
+    c, lo, hi, idx, off = _nc(c), _nc(lo), _nc(hi), _nc(idx), _nc(off)
     nr = ox.shape[1]
     for q in range(q0, q1):
         g = q // nr
@@ -667,9 +667,9 @@ def _sweep_sel_impl(px, py, qx, qy, radius, lines, g, sel, nsel):  # pragma: no 
 def _sweep_impl(q0, q1, px, py, qx, qy, radius, lines, sel, nsel, t_out,
                 nrm):  # pragma: no cover
     # numba twin of _sweep_numpy for the flat circles q0..q1-1 (of (nb, nr)), bare views
-    px, py, qx, qy, t_out, nrm = _bare(px), _bare(py), _bare(qx), _bare(qy), _bare(t_out), \
-        _bare(nrm)
-    lines, sel, nsel = _bare(lines), _bare(sel), _bare(nsel)
+    px, py, qx, qy, t_out, nrm = _nc(px), _nc(py), _nc(qx), _nc(qy), _nc(t_out), \
+        _nc(nrm)
+    lines, sel, nsel = _nc(lines), _nc(sel), _nc(nsel)
     nr = px.shape[1]
     for q in range(q0, q1):
         g = q // nr

@@ -85,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arena import bare as _bare
+from .arena import uncounted as _nc
 from .frames import RobotFrame
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
 from .kinematics import motion_model, wheel_matrix_robot, wrap_angle_scalar
@@ -379,7 +379,8 @@ def advance_motion(
         collision = np.empty(n, dtype=bool)
         w = params.wheels
         run_ranges(
-            _motion_nb, split(n, PARALLEL_MIN_ROBOTS), state.pose, state.wheel, np.ascontiguousarray(refs, dtype=np.float64),
+            _motion_nb, split(n, PARALLEL_MIN_ROBOTS), state.pose, state.wheel,
+            np.ascontiguousarray(refs, dtype=np.float64),
             np.ones((1, 1, 3)) if slip is None else np.ascontiguousarray(slip), slip is not None,
             params.loop_steps, w.max_speed, w.max_accel * w.loop_dt,
             lag_gain(w.loop_dt, w.motor_tau), w.loop_dt,
@@ -496,10 +497,10 @@ def _motion_impl(r0, r1, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max,
                  collision):  # pragma: no cover
     # numba twin of the numpy loop in advance_motion for robots r0..r1-1, one per iteration
     # (bare views, as in _plant_impl)
-    pose, wheel, refs, slip, inv_s = _bare(pose), _bare(wheel), _bare(refs), _bare(slip), \
-        _bare(inv_s)
-    lines, sel, nsel, scratch = _bare(lines), _bare(sel), _bare(nsel), _bare(scratch)
-    travel, collision = _bare(travel), _bare(collision)
+    pose, wheel, refs, slip, inv_s = _nc(pose), _nc(wheel), _nc(refs), _nc(slip), \
+        _nc(inv_s)
+    lines, sel, nsel, scratch = _nc(lines), _nc(sel), _nc(nsel), _nc(scratch)
+    travel, collision = _nc(travel), _nc(collision)
     for r in range(r0, r1):
         g = r * per_env  # per_env: 1 with one map per robot, 0 with a shared map
         tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax,
@@ -756,17 +757,17 @@ def _plant_impl(r0, r1, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_
                 off, mounts, irc, adc_key, stride, mode, latency, counts, ir_true, ir_adc, ir,
                 collision):  # pragma: no cover
     # the plant step of robots r0..r1-1, one per iteration (_plant_row, its arguments grouped),
-    # on views without a reference count (arena.bare: else the grouped arrays' counts are
+    # on views without a reference count (arena.uncounted: else the grouped arrays' counts are
     # touched per robot, contended between threads; 1.0 -> 1.5 M robot-steps/s on two threads)
-    pose, wheel, enc_rem, seq, t, ir_delay = (_bare(pose), _bare(wheel), _bare(enc_rem),
-                                              _bare(seq), _bare(t), _bare(ir_delay))
-    refs, slip, lines, sel, nsel, grp = (_bare(refs), _bare(slip), _bare(lines), _bare(sel),
-                                         _bare(nsel), _bare(grp))
-    scratch, c, lo, hi, idx, off = (_bare(scratch), _bare(c), _bare(lo), _bare(hi), _bare(idx),
-                                    _bare(off))
-    inv_s, mounts, irc = _bare(inv_s), _bare(mounts), _bare(irc)
-    counts, ir_true, ir_adc, ir, collision = (_bare(counts), _bare(ir_true), _bare(ir_adc),
-                                              _bare(ir), _bare(collision))
+    pose, wheel, enc_rem, seq, t, ir_delay = (_nc(pose), _nc(wheel), _nc(enc_rem),
+                                              _nc(seq), _nc(t), _nc(ir_delay))
+    refs, slip, lines, sel, nsel, grp = (_nc(refs), _nc(slip), _nc(lines), _nc(sel),
+                                         _nc(nsel), _nc(grp))
+    scratch, c, lo, hi, idx, off = (_nc(scratch), _nc(c), _nc(lo), _nc(hi), _nc(idx),
+                                    _nc(off))
+    inv_s, mounts, irc = _nc(inv_s), _nc(mounts), _nc(irc)
+    counts, ir_true, ir_adc, ir, collision = (_nc(counts), _nc(ir_true), _nc(ir_adc),
+                                              _nc(ir), _nc(collision))
     state = (pose, wheel, enc_rem, seq, t, ir_delay)
     flags = (do_motion, do_cast, latency, has_slip, mode)
     noise = (slip, slip_key, slip_std, adc_key, stride)
@@ -1049,8 +1050,8 @@ def _run_plant(
                       np.empty((n, ns), dtype=np.int64), np.empty((n, ns)),
                       np.zeros(n, dtype=bool))
     run_ranges(
-        _plant_nb, split(n, PARALLEL_MIN_ROBOTS), pose, st.wheel, st.enc_rem, st.seq, st.t, st.ir_delay,
-        _DUMMY.wheel if refs is None else refs,
+        _plant_nb, split(n, PARALLEL_MIN_ROBOTS), pose, st.wheel, st.enc_rem, st.seq, st.t,
+        st.ir_delay, _DUMMY.wheel if refs is None else refs,
         slip, has_slip, np.uint64(0) if slip_key is None else np.uint64(slip_key),
         float(params.slip_std), do_motion, params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,
         params.body_radius, params.slide, lines, sel, nsel, groups, scratch,

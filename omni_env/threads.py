@@ -5,9 +5,10 @@ predict and update) is one serial loop over rows ``range(r0, r1)`` compiled with
 ``nogil=True``. From a threshold of rows, :func:`run_ranges` cuts the rows into one range per
 core and runs the ranges in a thread pool (the first in the calling thread). Rows are
 independent and every random number is indexed by its row, so the results do not depend on the
-number of threads. numba's ``prange`` twins of the same loops were avoided: their outlined loop
-bodies ran a robot 1.6x slower on one thread, and each twin compiled for as long again (~75 s
-for the plant's).
+number of threads. numba's ``prange`` twins of the same loops were dropped: the fused core's ran
+a robot 1.6x slower on one thread, the components' no faster per thread than these, and each
+twin compiled for as long again (~75 s for the plant's). The kernels work on reference-count-free
+views of their arrays (``arena.uncounted``), or two threads contend on the counts.
 
 ``set_parallel(False)`` or the environment variable OMNI_NAV_NUMBA_PARALLEL=0 keeps every kernel
 in the calling thread (on a machine whose cores are busy with other work that can be faster).

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -16,7 +18,7 @@ def test_split_covers_every_row_once(n, k, monkeypatch):
     monkeypatch.setattr(threads, "workers", lambda: k)
     ranges = threads.split(n, 256)
     assert ranges[0][0] == 0 and ranges[-1][1] == n
-    assert all(a1 == b0 for (_, a1), (b0, _) in zip(ranges, ranges[1:]))
+    assert all(a1 == b0 for (_, a1), (b0, _) in itertools.pairwise(ranges))
     assert all(r1 > r0 for r0, r1 in ranges)
     assert len(ranges) == (min(k, n) if n >= 256 else 1)
     sizes = [r1 - r0 for r0, r1 in ranges]
@@ -64,3 +66,35 @@ def test_sweep_in_threads_equals_numpy():
     np.testing.assert_allclose(t_nb, t_np, rtol=0, atol=1e-12)
     hit = t_np < 1
     np.testing.assert_allclose(n_nb[hit], n_np[hit], rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_a_strided_plant_state_steps_like_a_contiguous_one():
+    """The component kernels take their arrays without reference counts when C-contiguous
+    (arena.uncounted) and as they are otherwise: a state of strided views (every other row of
+    bigger arrays) steps to the same numbers, in threads, and is written in place."""
+    from omni_env import WORLDS_DIR
+    from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    params = PlantParams.from_robot(world.robot, slip_std=0.05)
+    n = 300  # ranges in threads
+    start = np.tile(world.start, (n, 1))
+    dense = PlantState.zeros(n, params.n_sensors)
+    big = PlantState.zeros(2 * n, params.n_sensors)
+    strided = PlantState(**{k: getattr(big, k)[::2] for k in
+                            ("pose", "wheel", "enc_rem", "t", "seq", "ir_delay")})
+    assert not strided.pose.flags.c_contiguous
+    refs = np.random.default_rng(1).uniform(-0.5, 0.5, (n, 3))
+    outs = []
+    for state in (dense, strided):
+        reset_rows(state, slice(None), start, world.walls, params)
+        rng = np.random.default_rng(2)
+        for _ in range(5):
+            out = plant_step_batch(state, refs, world.walls, params, slip_rng=rng, sensor_rng=rng)
+        outs.append((state.pose.copy(), out.ir_adc.copy(), out.encoders.copy()))
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(big.pose[::2], outs[1][0])  # written into the views
+    assert not np.array_equal(outs[0][0], start)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arena import bare as _bare
+from ..arena import uncounted as _nc
 from ..kinematics import wrap_angle_scalar
 from ..threads import run_ranges, split
 from ..wallmap import VERTICAL
@@ -183,12 +183,12 @@ def _odo_cov(M, w0, w1, w2):
 
 def _predict_impl(r0, r1, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                   origins, angles):
-    # robots r0..r1-1 on views without a reference count (arena.bare: uncontended threads)
-    x, P, enc, odo, Minv, mounts = _bare(x), _bare(P), _bare(enc), _bare(odo), _bare(Minv), \
-        _bare(mounts)
-    x_out, P_out, delta_out, Q_out, F_out = _bare(x_out), _bare(P_out), _bare(delta_out), \
-        _bare(Q_out), _bare(F_out)
-    origins, angles = _bare(origins), _bare(angles)
+    # robots r0..r1-1 on views without a reference count (arena.uncounted: uncontended threads)
+    x, P, enc, odo, Minv, mounts = _nc(x), _nc(P), _nc(enc), _nc(odo), _nc(Minv), \
+        _nc(mounts)
+    x_out, P_out, delta_out, Q_out, F_out = _nc(x_out), _nc(P_out), _nc(delta_out), \
+        _nc(Q_out), _nc(F_out)
+    origins, angles = _nc(origins), _nc(angles)
     for i in range(r0, r1):
         _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                      origins, angles)
@@ -264,13 +264,13 @@ def _wsum(pvar, i, c):
 def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
                    do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
     # robots r0..r1-1 on bare views (as _predict_impl)
-    x, P, ir, expected, eline, wl = _bare(x), _bare(P), _bare(ir), _bare(expected), \
-        _bare(eline), _bare(wl)
-    wvis, sens, pidx, geo, par = _bare(wvis), _bare(sens), _bare(pidx), _bare(geo), _bare(par)
-    pz, pvar, pacc, pline, pcross = _bare(pz), _bare(pvar), _bare(pacc), _bare(pline), \
-        _bare(pcross)
-    fz, fvar, fcov, x_out, P_out = _bare(fz), _bare(fvar), _bare(fcov), _bare(x_out), \
-        _bare(P_out)
+    x, P, ir, expected, eline, wl = _nc(x), _nc(P), _nc(ir), _nc(expected), \
+        _nc(eline), _nc(wl)
+    wvis, sens, pidx, geo, par = _nc(wvis), _nc(sens), _nc(pidx), _nc(geo), _nc(par)
+    pz, pvar, pacc, pline, pcross = _nc(pz), _nc(pvar), _nc(pacc), _nc(pline), \
+        _nc(pcross)
+    fz, fvar, fcov, x_out, P_out = _nc(fz), _nc(fvar), _nc(fcov), _nc(x_out), \
+        _nc(P_out)
     bad = 0
     for i in range(r0, r1):
         bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
