@@ -666,7 +666,7 @@ def _sweep_sel_impl(px, py, qx, qy, radius, lines, g, sel, nsel):  # pragma: no 
 
 def _sweep_impl(q0, q1, px, py, qx, qy, radius, lines, sel, nsel, t_out,
                 nrm):  # pragma: no cover
-    # numba twin of _sweep_numpy for the flat circles q0..q1-1 (of (nb, nr)), bare views
+    # numba twin of _sweep_numpy for the flat circles q0..q1-1 (of (nb, nr)), uncounted views
     px, py, qx, qy, t_out, nrm = _nc(px), _nc(py), _nc(qx), _nc(qy), _nc(t_out), \
         _nc(nrm)
     lines, sel, nsel = _nc(lines), _nc(sel), _nc(nsel)

@@ -496,7 +496,7 @@ def _motion_impl(r0, r1, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max,
                  inv_s, substeps, radius, slide, lines, sel, nsel, per_env, scratch, travel,
                  collision):  # pragma: no cover
     # numba twin of the numpy loop in advance_motion for robots r0..r1-1, one per iteration
-    # (bare views, as in _plant_impl)
+    # (views without a reference count, as in _plant_impl)
     pose, wheel, refs, slip, inv_s = _nc(pose), _nc(wheel), _nc(refs), _nc(slip), \
         _nc(inv_s)
     lines, sel, nsel, scratch = _nc(lines), _nc(sel), _nc(nsel), _nc(scratch)

@@ -98,7 +98,6 @@ class KernelConsts:
 # kernel bodies (plain Python, compiled by numba below)
 
 
-
 def _mm(A, B):
     """A @ B for 3 x 3 matrices held as row-major 9-tuples (stack values, no allocation)."""
     return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
@@ -263,7 +262,7 @@ def _wsum(pvar, i, c):
 
 def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
                    do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    # robots r0..r1-1 on bare views (as _predict_impl)
+    # robots r0..r1-1 on views without a reference count (as _predict_impl)
     x, P, ir, expected, eline, wl = _nc(x), _nc(P), _nc(ir), _nc(expected), \
         _nc(eline), _nc(wl)
     wvis, sens, pidx, geo, par = _nc(wvis), _nc(sens), _nc(pidx), _nc(geo), _nc(par)
