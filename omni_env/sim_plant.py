@@ -758,7 +758,7 @@ def _plant_impl(r0, r1, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_
                 collision):  # pragma: no cover
     # the plant step of robots r0..r1-1, one per iteration (_plant_row, its arguments grouped),
     # on views without a reference count (arena.uncounted: else the grouped arrays' counts are
-    # touched per robot, contended between threads; 1.0 -> 1.5 M robot-steps/s on two threads)
+    # touched per robot, contended between threads; 0.92 -> 1.36-1.56 M robot-steps/s on two)
     pose, wheel, enc_rem, seq, t, ir_delay = (_nc(pose), _nc(wheel), _nc(enc_rem),
                                               _nc(seq), _nc(t), _nc(ir_delay))
     refs, slip, lines, sel, nsel, grp = (_nc(refs), _nc(slip), _nc(lines), _nc(sel),
@@ -1053,11 +1053,11 @@ def _run_plant(
         _plant_nb, split(n, PARALLEL_MIN_ROBOTS), pose, st.wheel, st.enc_rem, st.seq, st.t,
         st.ir_delay, _DUMMY.wheel if refs is None else refs,
         slip, has_slip, np.uint64(0) if slip_key is None else np.uint64(slip_key),
-        float(params.slip_std), do_motion, params.loop_steps, vmax, dv_max, gain, dt, inv_s, params.pose_substeps,
-        params.body_radius, params.slide, lines, sel, nsel, groups, scratch,
+        float(params.slip_std), do_motion, params.loop_steps, vmax, dv_max, gain, dt, inv_s,
+        params.pose_substeps, params.body_radius, params.slide, lines, sel, nsel, groups, scratch,
         params.metres_per_count, params.period, do_cast, c, lo, hi, idx, off, mounts, irc,
-        adc_key, stride, mode, bool(ir_latency and do_motion), out.encoders, out.ir_true, out.ir_adc,
-        out.ir, out.collision,
+        adc_key, stride, mode, bool(ir_latency and do_motion), out.encoders, out.ir_true,
+        out.ir_adc, out.ir, out.collision,
     )
     return out
 
