@@ -40,6 +40,7 @@ def set_parallel(enabled: bool) -> None:
 
 
 def parallel_enabled() -> bool:
+    """Whether big batches may run in threads (``set_parallel``, OMNI_NAV_NUMBA_PARALLEL)."""
     return _PARALLEL
 
 
