@@ -577,10 +577,22 @@ def _bits_impl(key, c):  # pragma: no cover - numba twin of _bits_np
 
 
 def _normal_impl(key, stream, f):  # pragma: no cover
-    # numba twin of counter_normals: normal number f of the stream (int) under key (uint64)
+    # numba twin of counter_normals: normal number f of the stream (int) under key (uint64).
+    # Inlined at every draw is only the ziggurat's common case (98.8 %); the rare rest is a
+    # call (_normal_slow): inlined too, its loops and libm calls made the fused kernel's ADC
+    # loop ~9 % slower (measured alone, 548 vs 500 ns for a robot's 60 samples)
     base = (np.uint64(stream) << np.uint64(58)) | (np.uint64(f) << np.uint64(6))
-    s = np.uint64(0)
     h = _bits(key, base)
+    iz = np.int64(h & np.uint64(127))
+    hz = np.int64(h) >> np.int64(8)
+    if abs(hz) < _ZIG_K[iz]:
+        return hz * _ZIG_W[iz]
+    return _normal_slow(key, base, h)
+
+
+def _normal_slow_impl(key, base, h):  # pragma: no cover
+    # the ziggurat from draw s = 0 (bits h of counter base) on, when its common case failed
+    s = np.uint64(0)
     while True:
         iz = np.int64(h & np.uint64(127))
         hz = np.int64(h) >> np.int64(8)
@@ -867,8 +879,13 @@ if HAVE_NUMBA:
     _motion_row = _inline(_motion_row_impl)
     _adc_one = _inline(_adc_one_impl)
     _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-    _mix = _numba.njit(cache=True)(_mix_impl)
-    _bits = _numba.njit(cache=True)(_bits_impl)
+    # the hash inlined at each draw: left to LLVM, the fused kernel's ten draw sites stayed
+    # calls (its assembly), and a call spills the caller's live floating-point values, all of
+    # which the x86-64 calling convention clobbers (one thread, N = 4096: 7.65-7.89 vs
+    # 7.79-8.17 ms a step, alternating runs)
+    _mix = _inline(_mix_impl)
+    _bits = _inline(_bits_impl)
+    _normal_slow = _numba.njit(cache=True)(_normal_slow_impl)
     _normal = _inline(_normal_impl)
     _slip_row = _inline(_slip_row_impl)
     _readings_row = _inline(_readings_row_impl)
@@ -877,7 +894,7 @@ if HAVE_NUMBA:
     _plant_nb = _numba.njit(cache=True, nogil=True)(_plant_impl)
 else:  # pragma: no cover
     _wheel_tick = _motion_row = _adc_one = _motion_nb = _plant_nb = None
-    _wrap = _mix = _bits = _normal = _slip_row = _readings_row = _plant_row = None
+    _wrap = _mix = _bits = _normal = _normal_slow = _slip_row = _readings_row = _plant_row = None
 
 
 def plant_step_batch(
