@@ -119,7 +119,8 @@ def _i_state_impl(I, IL, IW):  # pragma: no cover - numba: the _I_STATE views, i
 
 def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, K,
                  KL, collision, done, obs, lines, sel, nsel, grp, c, lo, hi, idx, off, wl, wv,
-                 route, scratch, slip, no_f, keys, has_slip, mode):  # pragma: no cover - numba
+                 route, scratch, slip, no_f, keys, has_slip, mode, gather, o_pose, o_x, o_P,
+                 o_ir_true, o_ir, o_terms, o_index, o_collision):  # pragma: no cover - numba
     # every array the robots share, as views without a reference count: with one, each call of
     # a row function would count references on it from both threads (contended atomics)
     actions, skip, collision = _bare(actions), _bare(skip), _bare(collision)
@@ -129,6 +130,9 @@ def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, 
     hi, idx, off, wl, wv, route = (_bare(hi), _bare(idx), _bare(off), _bare(wl), _bare(wv),
                                    _bare(route))
     scratch, slip, keys, no_f = _bare(scratch), _bare(slip), _bare(keys), _bare(no_f)
+    o_pose, o_x, o_P, o_ir_true = _bare(o_pose), _bare(o_x), _bare(o_P), _bare(o_ir_true)
+    o_ir, o_terms, o_index, o_collision = (_bare(o_ir), _bare(o_terms), _bare(o_index),
+                                           _bare(o_collision))
     # the views of the arenas (orders: _F_STATE, _F_LOCAL, _I_STATE, _I_LOCAL, _F_CONST,
     # _I_CONST); LW = JW = 0 gives the local fields a zero row stride (one record for all)
     pose, wheel, enc_rem, t, ir_delay, refs, ir, ir_true, x, P, odo, reward, terms, prev = \
@@ -188,8 +192,11 @@ def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, 
                    p_out)
     # second pass: the localizer, task and observation (two loops over the chunk ran 3-4 %
     # faster than one loop with both bodies in alternating benchmark runs: smaller loop bodies)
+    outs = (o_pose, o_x, o_P, o_ir_true, o_ir, o_terms, o_index, o_collision)
     for r in range(r0, r1):
         if skip[r]:
+            if gather:
+                _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
             continue
         g = grp[r]
         px, py = prev[r, 0], prev[r, 1]
@@ -224,6 +231,8 @@ def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, 
         task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, weights,
                  near_distance, term_on_collision, terms, reward, done)
         obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
+        if gather:  # the info's fresh copies while the robot's records are in cache
+            _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
     return bad
 
 
@@ -303,24 +312,32 @@ def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, toler
         obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
 
 
+def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
+                     outs):  # pragma: no cover - numba
+    # robot r's outputs into the fresh arrays outs (SimCore.outputs); ir: NaN (invalid) as inf
+    o_pose, o_x, o_P, o_ir_true, o_ir, o_terms, o_index, o_collision = outs
+    for j in range(3):
+        o_pose[r, j] = pose[r, j]
+        o_x[r, j] = x[r, j]
+        for k in range(3):
+            o_P[r, j, k] = P[r, j, k]
+    for j in range(ir.shape[1]):
+        o_ir_true[r, j] = ir_true[r, j]
+        v = ir[r, j]
+        o_ir[r, j] = np.inf if np.isnan(v) else v
+    for j in range(terms.shape[1]):
+        o_terms[j, r] = terms[r, j]
+    o_index[r] = index[r]
+    o_collision[r] = collision[r]
+
+
 def _gather_impl(r0, r1, pose, x, P, ir_true, ir, terms, index, collision, o_pose, o_x, o_P,
                  o_ir_true, o_ir, o_terms, o_index, o_collision):  # pragma: no cover - numba
     # fresh contiguous copies of robots r0..r1-1's outputs, one pass over their records (numpy
-    # copies of the strided arena views cost ~4 x as much); ir: NaN (invalid) as inf
+    # copies of the strided arena views cost ~4 x as much)
+    outs = (o_pose, o_x, o_P, o_ir_true, o_ir, o_terms, o_index, o_collision)
     for r in range(r0, r1):
-        for j in range(3):
-            o_pose[r, j] = pose[r, j]
-            o_x[r, j] = x[r, j]
-            for k in range(3):
-                o_P[r, j, k] = P[r, j, k]
-        for j in range(ir.shape[1]):
-            o_ir_true[r, j] = ir_true[r, j]
-            v = ir[r, j]
-            o_ir[r, j] = np.inf if np.isnan(v) else v
-        for j in range(terms.shape[1]):
-            o_terms[j, r] = terms[r, j]
-        o_index[r] = index[r]
-        o_collision[r] = collision[r]
+        _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
 
 
 if HAVE_NUMBA:
@@ -328,13 +345,14 @@ if HAVE_NUMBA:
 
     _f_state = _numba.njit(cache=True, inline="always")(_f_state_impl)
     _i_state = _numba.njit(cache=True, inline="always")(_i_state_impl)
+    _gather_row = _numba.njit(cache=True, inline="always")(_gather_row_impl)
     _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
     _gather = _numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
     _reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
     _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
     _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
 else:  # pragma: no cover - the envs need numba for the fused step
-    _f_state = _i_state = None
+    _f_state = _i_state = _gather_row = None
     _period = _observe = _task_obs = _gather = _reset = None
 
 
@@ -482,6 +500,8 @@ class SimCore:
         self._scratch = z((n, 1), dtype=np.int64)
         self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
         self._no_skip = z(n, dtype=bool)  # step's default: every robot advances
+        self._no_outputs = self._new_outputs(0)  # step without gather: nothing to fill
+        self._pending: dict[str, np.ndarray] | None = None  # filled by step(gather=True)
         self._noise_mode = 2 if p.fast_adc else 1  # _adc_one: exact or one-normal ADC noise
 
     # -- setup --------------------------------------------------------------------------------
@@ -533,6 +553,7 @@ class SimCore:
         observation. Routes are set before (``set_routes``)."""
         if self._walls is None:
             raise RuntimeError("set_walls before reset_rows")
+        self._pending = None  # the step's outputs are out of date
         # writable copies: a read-only argument would compile the kernel a second time
         rows = np.array(rows, dtype=np.int64)
         poses = np.array(poses, dtype=np.float64, order="C").reshape(len(rows), 3)
@@ -556,12 +577,15 @@ class SimCore:
         slip_rng: np.random.Generator | None,
         sensor_rng: np.random.Generator | None,
         skip: np.ndarray | None = None,
+        gather: bool = False,
     ) -> None:
         """Advance every robot one period with ``actions`` (N, 3) in [-1, 1] (clipped; the
         caller checks they are finite). Noise keys: slip first, then the ADC (as
         ``plant_step_batch``). ``skip`` (N,) bool: robots left as they are (the vector env's
         envs that were just reset: their episode starts with this step's outputs); a robot's
-        noise does not depend on which others run."""
+        noise does not depend on which others run. ``gather``: the kernel also fills the fresh
+        arrays the next :meth:`outputs` returns, each robot's while its records are in cache
+        (unless ``reset_rows`` runs in between)."""
         if skip is None:
             skip = self._no_skip
         elif skip.shape != (self.n,) or skip.dtype != np.bool_:
@@ -575,20 +599,25 @@ class SimCore:
         if self.sensor_noise and sensor_rng is not None:
             keys[1] = sensor_rng.bit_generator.random_raw()
             mode = self._noise_mode
+        self._pending = None
+        out = self._new_outputs() if gather else self._no_outputs
+        tail = (has_slip, mode, gather, *out.values())
         chunks = self._chunks()
         if len(chunks) > 1:
-            futures = [pool().submit(_period, r0, r1, actions, skip, *static, has_slip, mode)
+            futures = [pool().submit(_period, r0, r1, actions, skip, *static, *tail)
                        for r0, r1, static in chunks[1:]]
             r0, r1, static = chunks[0]
-            bad = _period(r0, r1, actions, skip, *static, has_slip, mode)  # in this thread
+            bad = _period(r0, r1, actions, skip, *static, *tail)  # in this thread
             bad += sum(f.result() for f in futures)
         else:
             r0, r1, static = chunks[0]
-            bad = _period(r0, r1, actions, skip, *static, has_slip, mode)
+            bad = _period(r0, r1, actions, skip, *static, *tail)
         if bad:
             raise ValueError(
                 "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
             )
+        if gather:
+            self._pending = out
 
     def _chunks(self) -> list[tuple[int, int, tuple]]:
         """(first robot, end, the kernel's other arguments) per chunk: one chunk, or one per
@@ -649,22 +678,30 @@ class SimCore:
     def outputs(self) -> dict[str, np.ndarray]:
         """Fresh contiguous copies of every robot's outputs (the vector env's info): ``pose``,
         ``x`` (N, 3), ``P`` (N, 3, 3), ``ir_true``, ``ir`` (N, n) with invalid readings as inf,
-        ``terms`` (5, N) (one row per term), ``index``, ``collision`` (N,), ``route``."""
-        n, ns = self.n, self.ir.shape[1]
-        out = {"pose": np.empty((n, 3)), "x": np.empty((n, 3)), "P": np.empty((n, 3, 3)),
-               "ir_true": np.empty((n, ns)), "ir": np.empty((n, ns)),
-               "terms": np.empty((self.terms.shape[1], n)),
-               "index": np.empty(n, dtype=self.index.dtype),
-               "collision": np.empty(n, dtype=bool)}
-        arrays = (self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
-                  self.collision, *out.values())
-        chunks = self._chunks()  # the step's ranges of robots, one per thread
-        futures = [pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
-        _gather(chunks[0][0], chunks[0][1], *arrays)  # the first range in this thread
-        for f in futures:
-            f.result()
+        ``terms`` (5, N) (one row per term), ``index``, ``collision`` (N,), ``route``. The arrays
+        a ``step(gather=True)`` filled, once; else copied now."""
+        out, self._pending = self._pending, None
+        if out is None:  # not filled by step(gather=True): copy them now
+            out = self._new_outputs()
+            arrays = (self.pose, self.x, self.P, self.ir_true, self.ir, self.terms, self.index,
+                      self.collision, *out.values())
+            chunks = self._chunks()  # the step's ranges of robots, one per thread
+            futures = [pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
+            _gather(chunks[0][0], chunks[0][1], *arrays)  # the first range in this thread
+            for f in futures:
+                f.result()
         out["route"] = self.route.copy()
         return out
+
+    def _new_outputs(self, n: int | None = None) -> dict[str, np.ndarray]:
+        """Uninitialized output arrays for n robots (default N), in the kernels' order."""
+        n = self.n if n is None else n
+        ns = self.ir.shape[1]
+        return {"pose": np.empty((n, 3)), "x": np.empty((n, 3)), "P": np.empty((n, 3, 3)),
+                "ir_true": np.empty((n, ns)), "ir": np.empty((n, ns)),
+                "terms": np.empty((self.terms.shape[1], n)),
+                "index": np.empty(n, dtype=self.index.dtype),
+                "collision": np.empty(n, dtype=bool)}
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

@@ -309,6 +309,43 @@ def test_skipped_robots_are_left_as_they_are_and_the_others_as_without_skip():
         masked.step(np.zeros((n, 3)), None, None, skip=np.zeros(n, dtype=int))
 
 
+def test_outputs_filled_by_the_step_equal_a_copy_after_it():
+    """step(gather=True) fills the next outputs() in the kernel (skipped robots and threaded
+    chunks included): the same arrays as copying after a plain step, handed out once, and
+    fresh again after reset_rows."""
+    from omni_env import WORLDS_DIR
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    n = 300  # >= PARALLEL_MIN_ROBOTS: two chunks
+    skip = np.zeros(n, dtype=bool)
+    skip[[3, 150, 299]] = True
+    runs = []
+    for gather in (False, True):
+        core = SimCore(n, world.robot, tk.TaskParams(terminate_on_collision=False))
+        core.set_walls(world.walls)
+        core.set_routes(np.arange(n), [task_route(world)] * n)
+        sensor_rng, slip_rng = np.random.default_rng(5).spawn(2)
+        core.reset_rows(np.arange(n), np.tile(world.start, (n, 1)), sensor_rng)
+        outs = []
+        for a in np.random.default_rng(6).uniform(-1, 1, (4, n, 3)):
+            core.step(a, slip_rng, sensor_rng, skip=skip, gather=gather)
+            outs.append(core.outputs())
+        runs.append((core, outs))
+    (_, copied), (core, filled) = runs
+    for a, b in zip(copied, filled):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(b[k], a[k], err_msg=k)
+    assert np.isinf(filled[-1]["ir"]).any()  # invalid readings as inf, as the copy gives
+    again = core.outputs()  # handed out once: this one is a new copy of the same state
+    assert again["pose"] is not filled[-1]["pose"]
+    np.testing.assert_array_equal(again["pose"], filled[-1]["pose"])
+    core.step(np.zeros((n, 3)), None, None, gather=True)
+    core.reset_rows(np.array([0]), np.array([[0.3, 0.3, 0.0]]), None)  # after the step
+    np.testing.assert_array_equal(core.outputs()["pose"][0], [0.3, 0.3, 0.0])
+
+
 def test_a_forked_child_steps_a_threaded_core():
     """The parent's thread pool does not survive fork: the child must start its own, not wait
     forever on the parent's dead workers."""
