@@ -753,14 +753,14 @@ def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
             var_s = ns * var_v * scale ** 2
             x = _normal(key, STREAM_ADC, base) * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
             total = min(max(np.rint(x), 0.0), ns * amax)
-    # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]
+    # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]. Selects, not branches:
+    # whether a reading is valid is data (~80 % are), and the mispredicted branches cost a
+    # robot-step ~60 ns (measured alone, 217 vs 159 ns for six readings; the whole step 1.8 %)
     volts = irc[j, _VREF] * total / (ns * amax)  # eq. 1
-    dist = np.nan
-    if volts != 0.0:
-        dist = (1.0 / volts - k1) / k2  # eq. 2
-        if not (dist >= irc[j, _DMIN] and dist <= irc[j, _DMAX]):
-            dist = np.nan
-    return total, dist
+    nz = volts != 0.0
+    dist = (1.0 / (volts if nz else 1.0) - k1) / k2  # eq. 2
+    ok = nz & (dist >= irc[j, _DMIN]) & (dist <= irc[j, _DMAX])
+    return total, dist if ok else np.nan
 
 
 def _plant_impl(r0, r1, pose, wheel, enc_rem, seq, t, ir_delay, refs, slip, has_slip, slip_key,
