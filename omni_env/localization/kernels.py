@@ -234,20 +234,24 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
     return cn, sn
 
 
+# The pair and fusion code decides by selects where it can (``a if c else b`` on values
+# computed either way, ``&`` for ``and``): which readings are valid and which estimates pass
+# the gates is data, and a mispredicted branch costs ~15 cycles. The values are the same (the
+# error model is numpy's: an invalid reading's arithmetic gives inf or NaN, then discarded).
+
+
 def _var_d(d, sens, k, use_q):
     """Eq. 5 at the measured distance d [m] (ir_sensor.distance_variance); inf if invalid."""
-    if not math.isfinite(d):
-        return np.inf
     vv = sens[3, k] * d + sens[2, k]
     if use_q:
         vv = vv + sens[4, k]
     m = -sens[1, k] / (d * sens[1, k] + sens[0, k]) ** 2  # eq. 4
-    return vv / m**2
+    return vv / m**2 if math.isfinite(d) else np.inf
 
 
 def _exp_gated(e, sens, k):
     """An expectation outside [d_min, d_max] counts as none (inf)."""
-    return e if (e >= sens[5, k]) and (e <= sens[6, k]) else np.inf
+    return e if (e >= sens[5, k]) & (e <= sens[6, k]) else np.inf
 
 
 def _wsum(pvar, i, c):
@@ -297,17 +301,16 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
         v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
         e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
         l1, l2 = eline[i, a], eline[i, b]
-        same = (l1 == l2) and (l1 >= 0)
-        valid = (same and math.isfinite(d1) and math.isfinite(d2) and math.isfinite(v1)
-                 and math.isfinite(v2) and math.isfinite(e1) and math.isfinite(e2))
-        acc_a = False
-        acc_p = False
-        if valid:
-            err = max(abs(d1 - e1), abs(d2 - e2))
-            acc_a = err <= g_angle
-            acc_p = err <= g_pos
-            if needs_angle:
-                acc_p = acc_p and acc_a  # eq. 10 uses eq. 9's angle
+        same = (l1 == l2) & (l1 >= 0)
+        valid = (same & math.isfinite(d1) & math.isfinite(d2) & math.isfinite(v1)
+                 & math.isfinite(v2) & math.isfinite(e1) & math.isfinite(e2))
+        err1 = abs(d1 - e1)
+        err2 = abs(d2 - e2)
+        err = err1 if err1 >= err2 else err2  # max (either when invalid: not used)
+        acc_a = valid & (err <= g_angle)
+        acc_p = valid & (err <= g_pos)
+        if needs_angle:
+            acc_p = acc_p & acc_a  # eq. 10 uses eq. 9's angle
         pline[i, p] = l1 if same else -1
         pacc[i, p, 0] = acc_a
         pacc[i, p, 1] = acc_p
@@ -350,13 +353,15 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
         ms = 0.0
         for p in range(npair):
             v = pvar[i, p, c]
-            if not v > 0:
-                bad += 1
-            if math.isfinite(v):
-                wgt = 1.0 / v
-                r = pz[i, p, c] if c < 2 else _wrap(pz[i, p, 2] - ref)
-                ws += wgt
-                ms += wgt * r
+            bad += not v > 0
+            fin = math.isfinite(v)
+            wgt = 1.0 / v
+            if c < 2:
+                r = pz[i, p, c]
+            else:  # the wrap only for an estimate (a call on NaN would cost fmod)
+                r = _wrap(pz[i, p, 2] - ref) if fin else 0.0
+            ws = ws + wgt if fin else ws
+            ms = ms + wgt * r if fin else ms
         if ws > 0:
             mn = ms / ws
             fz[i, c] = mn if c < 2 else _wrap(ref + mn)
