@@ -65,17 +65,29 @@ class Args:
     """write the figures to this JSON file"""
 
 
-def _rate(fn: Callable[[], Any], seconds: float, min_calls: int = 3) -> tuple[float, int]:
-    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call)."""
+WINDOWS = 5  # a figure is the median of this many consecutive windows
+
+
+def _rate(fn: Callable[[], Any], seconds: float,
+          min_calls: int = 3) -> tuple[float, list[float]]:
+    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call): the median
+    of ``WINDOWS`` consecutive windows of ``seconds / WINDOWS`` each, and every window's rate.
+    The test machines are shared virtual machines whose speed changes from second to second
+    (the same code ran 0.79x-1.04x of a figure in three runs in a row); a window in which
+    the host stalled moves the median less than the mean."""
     fn()
-    calls = 0
-    t0 = time.perf_counter()
-    while True:
-        fn()
-        calls += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds and calls >= min_calls:
-            return calls / dt, calls
+    rates = []
+    for _ in range(WINDOWS):
+        calls = 0
+        t0 = time.perf_counter()
+        while True:
+            fn()
+            calls += 1
+            dt = time.perf_counter() - t0
+            if dt >= seconds / WINDOWS and calls >= min_calls:
+                rates.append(calls / dt)
+                break
+    return float(np.median(rates)), rates
 
 
 def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
@@ -98,7 +110,9 @@ def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
     return 64 * rate
 
 
-def _vector_rate(venv: Any, seconds: float, seed: int) -> float:
+def _vector_rate(venv: Any, seconds: float, seed: int) -> tuple[float, float, float]:
+    """Env-steps/s of the vector env under random actions: the median window, the slowest
+    and the fastest."""
     n = venv.num_envs
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (8, n, 3)).astype(np.float32)
@@ -109,8 +123,8 @@ def _vector_rate(venv: Any, seconds: float, seed: int) -> float:
         venv.step(actions[k[0] % 8])
         k[0] += 1
 
-    rate, _ = _rate(step, seconds)
-    return n * rate
+    rate, windows = _rate(step, seconds)
+    return n * rate, n * min(windows), n * max(windows)
 
 
 @contextmanager
@@ -345,15 +359,18 @@ def main(argv: list[str] | None = None) -> int:
                                                args.seed)
         bar.update()
         fig["vector"] = {}
+        fig["vector windows"] = {}  # (slowest, fastest) window of each
         for n in args.sizes:
             venv = gym.make_vec(env_id, num_envs=n, **kwargs)
-            fig["vector"][n] = _vector_rate(venv, args.seconds, args.seed)
+            rate, slowest, fastest = _vector_rate(venv, args.seconds, args.seed)
+            fig["vector"][n] = rate
+            fig["vector windows"][n] = (slowest, fastest)
             if n == n_big:
                 fig["vector ms per step"] = _vector_breakdown(venv, args.seconds, args.seed)
             venv.close()
             bar.update()
         venv = gym.make_vec(env_id, num_envs=n_big, sensor_noise=False, slip=False, **kwargs)
-        fig["vector noise off"] = _vector_rate(venv, args.seconds, args.seed)
+        fig["vector noise off"] = _vector_rate(venv, args.seconds, args.seed)[0]
         venv.close()
         bar.update()
         fig["components N"] = n_big
@@ -370,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy "
           f"{m['numpy']}, numba {m['numba']} ({m['numba_threads']} threads), load average "
           f"{m['load_average_1min']:.2f} at the start")
-    print(f"world: {world_path.name}, random actions, {args.seconds:g} s per figure")
+    print(f"world: {world_path.name}, random actions, {args.seconds:g} s per figure (the median "
+          f"of {WINDOWS} windows)")
     print(f"{'what':<34}{'steps/s':>14}")
     print(f"{'raw OmniNavEnv':<34}{fig['raw env']:>14,.0f}")
     us = fig["raw env us per step"]
@@ -378,7 +396,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{us['core']:.1f} + resets {us['reset']:.1f} + the env's own code {us['env']:.1f}")
     print(f"{'gym.make env':<34}{fig['gym.make env']:>14,.0f}")
     for n, rate in fig["vector"].items():
-        print(f"{f'vector env N={n} (env-steps/s)':<34}{rate:>14,.0f}")
+        lo, hi = fig["vector windows"][n]
+        print(f"{f'vector env N={n} (env-steps/s)':<34}{rate:>14,.0f}   (windows "
+              f"{lo:,.0f} - {hi:,.0f})")
     print(f"{f'vector env N={n_big}, noise off':<34}{fig['vector noise off']:>14,.0f}")
     print(f"components at N={n_big} (robot-steps/s):")
     for name, rate in fig["components"].items():

@@ -28,6 +28,8 @@ def test_quick_benchmark_runs(tmp_path):
     fig = json.loads(out_json.read_text())
     assert fig["raw env"] > 0 and fig["gym.make env"] > 0
     assert set(fig["vector"]) == {"1", "64"} and all(v > 0 for v in fig["vector"].values())
+    for n, (slowest, fastest) in fig["vector windows"].items():  # the median lies between
+        assert 0 < slowest <= fig["vector"][n] <= fastest
     assert all(v > 0 for v in fig["components"].values())
     assert fig["tracemalloc peak MB"] > 0
     us, ms = fig["raw env us per step"], fig["vector ms per step"]
