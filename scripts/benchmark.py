@@ -214,9 +214,9 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     robots, one period), on inputs from a plant step at poses near the start."""
     from omni_env.core import SimCore
     from omni_env.env import task_route
-    from omni_env.localization import LocalizerModel, localize_step
+    from omni_env.localization import LocalizerModel, kernels, localize_step
     from omni_env.raycast import cast_rays, sensor_rays
-    from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows
+    from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows, sense
     from omni_env.task import TaskParams
 
     rng = np.random.default_rng(seed)
@@ -245,6 +245,31 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
         o, a = sensor_rays(state.pose, params.mounts)
         cast_rays(o, a, walls)
 
+    d_true = out.ir_true.copy()
+
+    def sensor() -> None:  # the ADC chain with its noise on given distances (eq. 1-2)
+        sense(state.pose, walls, params, rng, true_dist=d_true)
+
+    # the localizer's stages on one period's inputs (as localize_step runs them)
+    k, e, ns, npair = model.kernel_consts, np.empty, params.n_sensors, model.geometry.n_pairs
+    enc = np.ascontiguousarray(out.encoders, dtype=np.float64)
+    xp, Pp, delta, Q = e((n, 3)), e((n, 3, 3)), e((n, 3)), e((n, 3, 3))
+    origins, angles, no_f = e((n, ns, 2)), e((n, ns)), e((0, 3, 3))
+    kernels.predict_rays(x, P, enc, k, xp, Pp, delta, Q, no_f, origins, angles)
+    expected, line = cast_rays(origins, angles, walls)
+    wl, wv = walls.lines[None], walls.visible_from_low[None]
+    ir = np.ascontiguousarray(out.ir)
+    pair_out = (e((n, npair, 3)), e((n, npair, 3)), e((n, npair, 2), dtype=bool),
+                e((n, npair), dtype=np.int64), e((n, npair)), e((n, 3)), e((n, 3)),
+                e((n, 3, 3)), e((n, 3)), e((n, 3, 3)))
+
+    def predict() -> None:  # eq. 13-18 and the beams at the predicted pose
+        kernels.predict_rays(x, P, enc, k, xp, Pp, delta, Q, no_f, origins, angles)
+
+    def pairs(update: bool) -> Callable[[], None]:  # eq. 5, 9-12, 11 (and 19-21)
+        return lambda: kernels.absolute_update(xp, Pp, ir, expected, line, wl, wv, k, update,
+                                               *pair_out)
+
     core = SimCore(n, robot, TaskParams(terminate_on_collision=False))
     core.set_walls(walls)
     core.set_routes(np.arange(n), [task_route(world)] * n)
@@ -258,7 +283,11 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     rows = (("SimCore.step (the fused kernel, noise on)", fused),
             ("plant_step_batch (sensor noise + slip)", plant),
             ("localize_step", localizer),
-            ("ray cast (sensor_rays + cast_rays)", raycast))
+            ("ray cast (sensor_rays + cast_rays)", raycast),
+            ("sensor model (ADC chain + noise)", sensor),
+            ("EKF predict (+ the beams)", predict),
+            ("pair estimates + fusion", pairs(False)),
+            ("pair estimates + fusion + EKF update", pairs(True)))
     return {name: n * _rate(fn, seconds)[0] for name, fn in rows}
 
 
