@@ -287,7 +287,7 @@ class OmniNavVectorEnv(VectorEnv):
             if len(rows):  # these envs ended last step: this step starts their next episode
                 self._reset_rows(rows)  # (their reward 0, not terminated, the reset's obs)
                 skip = self._autoreset  # and does not advance them (their actions are ignored)
-        core.step(a, self._slip_rng, self._sensor_rng, skip, gather=True)  # info: _info()
+        core.step(a, self._slip_rng, self._sensor_rng, skip, gather=True)  # the info arrays
         obs = core.obs.copy()
         reward = core.reward.copy()
         term = core.done.copy()
