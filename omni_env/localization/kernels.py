@@ -304,9 +304,7 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
         same = (l1 == l2) & (l1 >= 0)
         valid = (same & math.isfinite(d1) & math.isfinite(d2) & math.isfinite(v1)
                  & math.isfinite(v2) & math.isfinite(e1) & math.isfinite(e2))
-        err1 = abs(d1 - e1)
-        err2 = abs(d2 - e2)
-        err = err1 if err1 >= err2 else err2  # max (either when invalid: not used)
+        err = max(abs(d1 - e1), abs(d2 - e2))  # (NaN when invalid: not used)
         acc_a = valid & (err <= g_angle)
         acc_p = valid & (err <= g_pos)
         if needs_angle:
