@@ -11,11 +11,22 @@ therefore agents are shared), with the simulator swapped for a ``SerialPlant`` (
 - A pre-flight check runs before the first episode: it holds the wheels still for a second and
   prints the frame rate, the CRC error rate, the vision rate and age, and the sensor readings; it
   raises ``PreflightError`` when any is off (``PreflightLimits``).
-- Link loss (no frame within ``timeout``, the port failing) or a stalled robot (wheels still while
-  commanded) end the episode: ``truncated=True`` and ``info["reason"]``; the wheels are stopped.
+- Link loss (no frame within ``timeout``, the port failing), stale telemetry (a frame more than
+  ``max_age``, 2 periods by default, old by the robot's clock), the robot's watchdog (commands do
+  not reach it) or a stalled robot (wheels still while commanded) end the episode:
+  ``truncated=True`` and ``info["reason"]``; the wheels are stopped.
+- Recovery: the ``reset()`` after any of these reopens the port (the device may come back under
+  the same path), runs the pre-flight check again and goes on; only a failed pre-flight raises.
+- References are limited to the robot file's ``max_speed`` and ``max_accel`` (``SerialPlant``).
+- Stopping: ``close()``, an exception in ``step`` (also ``KeyboardInterrupt``, SIGINT) and SIGTERM
+  (when the env lives in the main thread; the previous handler runs afterwards) send stop frames
+  first.
 - ``info["link"]`` carries the link statistics (frames, CRC errors, partial frames, sequence gaps,
-  lost and estimated frames, watchdog frames) at every step.
-- ``close()`` stops the wheels and closes the port.
+  lost and estimated frames, watchdog frames, clipped commands, telemetry age, vision alignment)
+  at every step.
+- Vision (``vision_host``/``vision_port``): poses outside the world's blocks, non-finite, or with an
+  implausible capture time are rejected and counted; each frame gets the pose at its capture
+  time (``SerialPlant``).
 
 Example (with ``omni-nav robot-emulator --world worlds/paper_maze.xml --vision-port 9900``)::
 
@@ -25,12 +36,17 @@ Example (with ``omni-nav robot-emulator --world worlds/paper_maze.xml --vision-p
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+import weakref
 from pathlib import Path
 from typing import Any
 
 from .env import OmniNavEnv, resolve_robot, resolve_world
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
+from .vision import VisionLimits
 from .robot import RobotParams
 from .task import TERMS, TaskParams
 from .world import World
@@ -62,6 +78,12 @@ class HardwareEnv(OmniNavEnv):
         stall_time: [s] stalled after this long with still wheels while commanded.
         baudrate: serial speed.
         verbose: print the pre-flight table.
+        vision_host: address the vision receiver binds (e.g. "0.0.0.0" for a camera on another
+            computer; then give ``vision_clock="auto"``).
+        vision_clock: "monotonic" (the camera's clock is this host's) or "auto" (estimated).
+        vision_peer: (host, port) of the only vision sender accepted (default: the first).
+        max_age: [s] oldest usable telemetry (default 2 periods).
+        stop_on_sigterm: install a SIGTERM handler that stops the wheels (main thread only).
     """
 
     def __init__(
@@ -80,9 +102,17 @@ class HardwareEnv(OmniNavEnv):
         stall_time: float = 0.5,
         baudrate: int = 115200,
         verbose: bool = True,
+        vision_host: str = "127.0.0.1",
+        vision_clock: str = "monotonic",
+        vision_peer: tuple[str, int] | None = None,
+        max_age: float | None = None,
+        stop_on_sigterm: bool = True,
     ) -> None:
         w = resolve_world(world, resolve_robot(robot))
-        plant = SerialPlant(port, w.robot, vision_port, baudrate, timeout, stall_time)
+        limits = VisionLimits(clock=vision_clock, arena=w.bounds if w.blocks else None)
+        plant = SerialPlant(port, w.robot, vision_port, baudrate, timeout, stall_time,
+                            vision_host=vision_host, max_age=max_age, vision_limits=limits,
+                            vision_peer=vision_peer)
         try:
             super().__init__(world=w, action_mode=action_mode, obs_mode=obs_mode,
                              terminate_on_collision=False, render_mode=render_mode,
@@ -97,9 +127,29 @@ class HardwareEnv(OmniNavEnv):
             raise
         self.preflight_limits = preflight_limits or PreflightLimits()
         self.preflight_report: PreflightReport | None = None
-        self._preflight_pending = bool(preflight)
+        self._preflight_pending = self._preflight_enabled = bool(preflight)
         self.verbose = verbose
         self.reason: str | None = None
+        self._sigterm_previous = None
+        if stop_on_sigterm and threading.current_thread() is threading.main_thread():
+            self._install_sigterm()
+
+    def _install_sigterm(self) -> None:
+        """On SIGTERM: stop the wheels, then do what was done before (by default: exit)."""
+        ref = weakref.ref(self)
+        previous = signal.getsignal(signal.SIGTERM)
+
+        def on_sigterm(signum, frame):
+            env = ref()
+            if env is not None:
+                env.plant.stop()
+            if callable(previous):
+                previous(signum, frame)
+            elif previous != signal.SIG_IGN:
+                raise SystemExit(128 + signum)
+
+        signal.signal(signal.SIGTERM, on_sigterm)
+        self._sigterm_previous = previous
 
     def run_preflight(self) -> PreflightReport:
         """Measure the link; print the table; ``PreflightError`` on failure."""
@@ -112,9 +162,21 @@ class HardwareEnv(OmniNavEnv):
         self._preflight_pending = False
         return report
 
+    def _recover(self) -> None:
+        """After a link loss: reopen the port and ask for the pre-flight check again."""
+        try:
+            self.plant.reopen()
+        except LinkError as e:
+            report = PreflightReport(0.0, 0.0, None, None, (), (), (e.reason,))
+            self.preflight_report = report
+            raise PreflightError(report) from None
+        self._preflight_pending = self._preflight_pending or self._preflight_enabled
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
+        if self.plant.lost:
+            self._recover()
         if self._preflight_pending:
             self.run_preflight()
         options = dict(options or {})
@@ -134,8 +196,11 @@ class HardwareEnv(OmniNavEnv):
             raise RuntimeError("call reset() before step()")
         try:
             obs, reward, terminated, truncated, info = super().step(action)
-        except LinkError as e:  # link lost or robot stalled: end the episode, stop the wheels
-            self.plant.stop()
+        except BaseException as e:
+            self.plant.stop()  # whatever went wrong, the wheels stop first
+            if not isinstance(e, LinkError):
+                raise
+            # link lost, stale, watchdog or stalled: end the episode
             self.reason = e.reason
             info = self._info()  # the last good frame's
             info["reward_terms"] = {k: 0.0 for k in TERMS}
@@ -148,3 +213,12 @@ class HardwareEnv(OmniNavEnv):
     def stop(self) -> None:
         """Stop the wheels now (the env stays usable)."""
         self.plant.stop()
+
+    def close(self) -> None:
+        """Stop the wheels, close the port and the vision socket, restore the SIGTERM handler."""
+        self.plant.stop()
+        super().close()
+        if self._sigterm_previous is not None:
+            with contextlib.suppress(ValueError, TypeError):  # not the main thread
+                signal.signal(signal.SIGTERM, self._sigterm_previous)
+            self._sigterm_previous = None

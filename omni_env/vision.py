@@ -11,12 +11,15 @@ Datagram, 40 bytes, little-endian (``struct`` format ``<4sIdddd``)::
     24     8    float64  y [m]
     32     8    float64  theta [rad], wrapped to (-pi, pi]
 
+Receivers trust nothing: see :class:`VisionReceiver` and :class:`VisionLimits`.
+
 The sender adds Gaussian noise (std ``noise_xy`` [m], ``noise_theta`` [rad]) from the
 ``numpy.random.Generator`` it is given, and delays each datagram by ``latency`` [s] after capture.
 """
 
 from __future__ import annotations
 
+import math
 import socket
 import struct
 import time
@@ -30,8 +33,10 @@ from .kinematics import wrap_angle
 __all__ = [
     "VISION_MAGIC",
     "VISION_SIZE",
+    "VisionLimits",
     "VisionPose",
     "VisionReceiver",
+    "VisionStats",
     "VisionSender",
     "pack_vision",
     "unpack_vision",
@@ -125,43 +130,175 @@ class VisionSender:
         self.sock.close()
 
 
+@dataclass(frozen=True)
+class VisionLimits:
+    """What a vision datagram must satisfy to be used (else it is rejected and counted).
+
+    ``clock="monotonic"``: the sender's ``t`` is this host's ``time.monotonic()`` (the same
+    machine); a pose captured more than ``max_future`` in the future or more than ``max_age`` ago
+    is implausible. ``clock="auto"`` (a camera on another computer): the offset between the
+    clocks is estimated as the smallest ``arrival - t`` seen (so capture times are known up to the
+    smallest network delay), and a datagram whose ``arrival - t`` differs from it by more than
+    ``max_age`` (or is below it by more than ``max_future``) is implausible; if the first datagram
+    was the implausible one, ``resync`` consistent rejections in a row re-estimate the offset.
+    """
+
+    clock: str = "monotonic"
+    max_age: float = 0.5  # [s] capture at most this long before arrival
+    max_future: float = 0.005  # [s] capture at most this long after arrival (clock granularity)
+    arena: tuple[float, float, float, float] | None = None  # (xmin, ymin, xmax, ymax) [m]
+    margin: float = 0.05  # [m] a pose may lie this far outside the arena (noise)
+    resync: int = 25
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("monotonic", "auto"):
+            raise ValueError(f"clock must be 'monotonic' or 'auto', got {self.clock!r}")
+
+
+@dataclass
+class VisionStats:
+    received: int = 0  # poses accepted
+    bad: int = 0  # wrong size or magic
+    nonfinite: int = 0  # a NaN or inf field
+    outside: int = 0  # pose outside the arena (plus the margin)
+    implausible_time: int = 0  # captured in the future, too long ago, or a clock jump
+    foreign: int = 0  # from another sender than the pinned one
+
+
 class VisionReceiver:
     """Listens for vision datagrams on ``(host, port)`` (port 0 = ephemeral, see ``.port``) and
-    keeps the newest. Bad datagrams are counted (``bad``) and ignored."""
+    keeps the recent poses (``history`` of them, for time alignment; ``latest`` is the newest).
 
-    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+    Every datagram is untrusted: bad ones (wrong size or magic, a non-finite field, a pose outside
+    ``limits.arena``, an implausible capture time, see ``VisionLimits``) and those from another
+    sender than the pinned one (``peer``, else the first valid sender) are counted in ``stats`` and
+    ignored. ``pose_at(t)`` gives the pose at a local time, interpolated between the two poses
+    around it. Capture times are kept in this host's clock (``local_t``)."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", limits: VisionLimits | None = None,
+                 peer: tuple[str, int] | None = None, history: int = 64) -> None:
+        from .protocol.peer import PeerPin
+
+        self.limits = limits or VisionLimits()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
-        self.latest: VisionPose | None = None
-        self.received = 0
-        self.bad = 0
+        self.pin = PeerPin(peer)
+        self.stats = VisionStats()
+        self.latest: VisionPose | None = None  # in the sender's clock, as received
+        self.history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)  # (local t, pose)
+        self._offset: float | None = 0.0 if self.limits.clock == "monotonic" else None
+        self._rejects: list[float] = []  # arrival - t of consecutive time rejections (auto)
+
+    @property
+    def received(self) -> int:
+        return self.stats.received
+
+    @property
+    def bad(self) -> int:
+        """Every datagram not used, whatever the reason."""
+        s = self.stats
+        return s.bad + s.nonfinite + s.outside + s.implausible_time + s.foreign
+
+    def _plausible_time(self, v: VisionPose, now: float) -> bool:
+        lim, d = self.limits, now - v.t
+        if self._offset is None:
+            self._offset = d
+        if lim.clock == "auto" and self._offset - lim.max_future <= d <= self._offset + lim.max_age:
+            self._offset = min(self._offset, d)
+            self._rejects.clear()
+            return True
+        if lim.clock == "monotonic" and -lim.max_future <= d <= lim.max_age:
+            return True
+        if lim.clock == "auto":  # a forged first datagram must not lock the clock for good
+            self._rejects = [r for r in self._rejects if abs(r - d) < lim.max_age] + [d]
+            if len(self._rejects) >= lim.resync:
+                self._offset = min(self._rejects)
+                self._rejects.clear()
+                self.history.clear()
+                self.latest = None
+        return False
+
+    def _usable(self, v: VisionPose, now: float) -> bool:
+        lim = self.limits
+        if not all(math.isfinite(f) for f in (v.t, v.x, v.y, v.theta)):
+            self.stats.nonfinite += 1
+            return False
+        if lim.arena is not None:
+            x0, y0, x1, y1 = lim.arena
+            m = lim.margin
+            if not (x0 - m <= v.x <= x1 + m and y0 - m <= v.y <= y1 + m):
+                self.stats.outside += 1
+                return False
+        if not self._plausible_time(v, now):
+            self.stats.implausible_time += 1
+            return False
+        return True
 
     def poll(self) -> VisionPose | None:
         """Drain the socket; returns the newest pose received so far (or None)."""
         while True:
             try:
-                data = self.sock.recv(256)
+                data, addr = self.sock.recvfrom(256)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
+            if not self.pin.allowed(addr):
+                self.stats.foreign += 1
+                continue
             try:
                 v = unpack_vision(data)
             except ValueError:
-                self.bad += 1
+                self.stats.bad += 1
                 continue
-            self.received += 1
+            if not self._usable(v, time.monotonic()):
+                continue
+            self.pin.accept(addr)
+            self.stats.received += 1
+            local_t = v.t + self._offset
             if self.latest is None or v.t >= self.latest.t:
                 self.latest = v
+            if not self.history or local_t > self.history[-1][0]:
+                self.history.append((local_t, v.pose))
+            else:  # out of order: keep the history sorted by time
+                items = sorted([*self.history, (local_t, v.pose)], key=lambda e: e[0])
+                self.history.clear()
+                self.history.extend(items[-self.history.maxlen:])
         return self.latest
+
+    def local_time(self, v: VisionPose) -> float:
+        """Capture time of ``v`` in this host's ``time.monotonic()`` [s]."""
+        return v.t + (self._offset or 0.0)
 
     def age(self, now: float | None = None) -> float:
         """Seconds since the newest pose was captured (inf when none yet)."""
         if self.latest is None:
             return float("inf")
-        return (time.monotonic() if now is None else now) - self.latest.t
+        return (time.monotonic() if now is None else now) - self.local_time(self.latest)
+
+    def pose_at(self, t: float, max_gap: float = 0.1) -> np.ndarray | None:
+        """The pose (x, y, theta) at local time ``t`` [s]: interpolated between the poses around
+        ``t`` (heading along the shorter arc); outside them the nearest pose if at most
+        ``max_gap`` [s] away; else None."""
+        h = self.history
+        if not h:
+            return None
+        times = np.fromiter((e[0] for e in h), dtype=np.float64, count=len(h))
+        i = int(np.searchsorted(times, t))
+        if 0 < i < len(h):
+            (t0, p0), (t1, p1) = h[i - 1], h[i]
+            if t1 - t0 <= 2 * max_gap:
+                a = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+                xy = p0[:2] + a * (p1[:2] - p0[:2])
+                th = wrap_angle(p0[2] + a * wrap_angle(p1[2] - p0[2]))
+                return np.array([xy[0], xy[1], th])
+        candidates = [k for k in (i - 1, i) if 0 <= k < len(h)]
+        k = min(candidates, key=lambda k: abs(times[k] - t))
+        if abs(times[k] - t) <= max_gap:
+            return h[k][1].copy()
+        return None
 
     def close(self) -> None:
         self.sock.close()

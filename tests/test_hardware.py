@@ -184,7 +184,7 @@ def test_hardware_env_reaches_the_waypoints(world):
         finally:
             env.close()
     assert report.ok and report.rate > LENIENT.min_rate and report.vision_rate > 15
-    assert terminated and not truncated and info["waypoint_index"] == 2
+    assert terminated and not truncated and info["waypoint_index"] == 2, info.get("reason")
     assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.11  # tolerance 0.1
     assert np.hypot(*(info["pose_estimate"][:2] - info["true_pose"][:2])) < 0.03
     assert info["link"]["crc_errors"] == 0 and info["link"]["frames"] > 50
@@ -390,12 +390,13 @@ def test_vision_datagram_noise_and_latency():
         assert len(p) == 400
         np.testing.assert_allclose(p.std(axis=0), [0.01, 0.01, 0.02], rtol=0.15)
         np.testing.assert_allclose(p.mean(axis=0), [1.0, 2.0, 0.5], atol=0.004)
-        tx.capture(np.array([0.0, 0.0, 0.0]), t=1e6)
+        t_now = time.monotonic()  # the receiver checks capture times against its clock
+        tx.capture(np.array([0.0, 0.0, 0.0]), t=t_now)
         tx.sock.sendto(b"junk", ("127.0.0.1", rx.port))
         end = time.monotonic() + 2.0
-        while (rx.latest is None or rx.latest.t != 1e6) and time.monotonic() < end:
+        while (rx.latest is None or rx.latest.t != t_now) and time.monotonic() < end:
             rx.poll()
-        assert rx.latest.t == 1e6 and rx.bad >= 1  # newest kept, junk counted
+        assert rx.latest.t == t_now and rx.stats.bad >= 1  # newest kept, junk counted
     finally:
         tx.close()
         rx.close()

@@ -4,12 +4,14 @@
 - ``UdpPlant``: a SimTwo-protocol server (our ``omni-nav sim-server``, SimTwo itself, or the gate).
 - ``SerialPlant``: the robot (or its emulator) on a serial port, plus the global-vision pose.
 
-Link failures raise ``LinkError`` subclasses (``LinkLost``, ``RobotStalled``).
+Link failures raise ``LinkError`` subclasses (``LinkLost``, ``RobotStalled``, ``TelemetryStale``,
+``RobotWatchdog``).
 """
 
-from .errors import LinkError, LinkLost, RobotStalled
+from .errors import LinkError, LinkLost, RobotStalled, RobotWatchdog, TelemetryStale
 
-__all__ = ["LinkError", "LinkLost", "RobotStalled", "SerialPlant", "UdpPlant"]
+__all__ = ["LinkError", "LinkLost", "RobotStalled", "RobotWatchdog", "SerialPlant",
+           "TelemetryStale", "UdpPlant"]
 
 
 def __getattr__(name: str):  # lazy: pyserial only when the serial plant is used

@@ -13,8 +13,19 @@ one command frame and returns when the next telemetry frame has arrived.
   so odometry does not silently drop distance. Longer gaps are not filled.
 - Link loss: no valid telemetry for ``timeout`` seconds, or the port failing (unplugged, emulator
   gone), raises ``LinkLost``; the wheels not turning for ``stall_time`` while the references ask
-  for at least ``stall_speed`` raises ``RobotStalled``. Both are ``LinkError``; the plant stays
-  lost afterwards (``lost`` holds the reason).
+  for at least ``stall_speed`` raises ``RobotStalled``. All are ``LinkError``; the plant stays
+  lost afterwards (``lost`` holds the reason) until ``reopen()``.
+- Telemetry age: the robot's ``t_ms`` against the local clock. The offset between the clocks is
+  the smallest ``arrival - t_ms`` seen (allowing 100 ppm of drift); a frame whose arrival is more
+  than ``max_age`` (2 periods by default) after its time raises ``TelemetryStale`` in ``step``.
+  A robot clock that goes backwards (a robot reset) restarts the estimate.
+- The robot's watchdog bit on the newest frame of two steps in a row, while commands are being
+  sent, raises ``RobotWatchdog`` (the commands do not reach the robot).
+- References are limited before they are sent: to ``max_speed`` and to ``max_accel`` times the
+  period from the previous command (``stats.clipped``); stop frames reset the ramp to zero.
+- Vision poses are aligned to each frame by capture time: the frame's local time is its ``t_ms``
+  plus the clock offset, and the pose is interpolated between the vision poses around it
+  (``VisionReceiver.pose_at``), or extrapolated from the last two over at most ``vision_gap``.
 - ``preflight()`` measures frame rate, CRC error rate, vision presence and the sensor readings.
 """
 
@@ -30,8 +41,9 @@ import numpy as np
 from ..frames import RobotFrame
 from ..ir_sensor import IRModel, adc_to_distance
 from ..protocol import serial_link as sl
+from ..kinematics import wrap_angle
 from ..robot import RobotParams, default_robot
-from .errors import LinkError, LinkLost, RobotStalled
+from .errors import LinkError, LinkLost, RobotStalled, RobotWatchdog, TelemetryStale
 
 __all__ = ["LinkStats", "PreflightLimits", "PreflightReport", "SerialPlant"]
 
@@ -45,11 +57,19 @@ class LinkStats:
     merged: int = 0  # frames merged into another (arrived together)
     filled: int = 0  # lost frames whose increments were estimated
     watchdog_frames: int = 0  # telemetry frames with the watchdog flag set
+    clipped: int = 0  # commands whose references were limited (speed or acceleration)
+    clock_resets: int = 0  # the robot's clock went backwards (robot restart)
+    reopened: int = 0  # times the port was reopened after a link loss
+    vision_interpolated: int = 0  # frames whose vision pose is interpolated
+    vision_extrapolated: int = 0  # frames whose vision pose is extrapolated or the nearest
+    vision_missing: int = 0  # frames without a vision pose (none close enough in time)
+    max_age_ms: float = 0.0  # the oldest telemetry frame used [ms]
     decoder: sl.DecoderStats = field(default_factory=sl.DecoderStats)
 
     def as_dict(self) -> dict[str, int | float]:
         d = {k: v for k, v in self.__dict__.items() if k != "decoder"}
         d.update(self.decoder.as_dict())
+        d.pop("bytes", None)
         d["crc_error_rate"] = self.decoder.crc_error_rate
         return d
 
@@ -106,7 +126,12 @@ class SerialPlant:
         stall_time: [s] wheels still for this long while commanded -> ``RobotStalled``.
         stall_speed: [m/s] references at least this large count as "commanded".
         fill_limit: longest sequence gap whose increments are estimated.
-        vision_host: address the vision receiver binds.
+        vision_host: address the vision receiver binds (another interface for a camera on
+            another computer).
+        max_age: [s] oldest usable telemetry (default 2 periods).
+        vision_limits: plausibility checks of vision datagrams (arena, times, clock).
+        vision_peer: (host, port) the only vision sender accepted (default: the first valid).
+        vision_gap: [s] longest time a vision pose may be extrapolated or taken as the nearest.
     """
 
     def __init__(
@@ -120,6 +145,10 @@ class SerialPlant:
         stall_speed: float = 0.05,
         fill_limit: int = 3,
         vision_host: str = "127.0.0.1",
+        max_age: float | None = None,
+        vision_limits=None,
+        vision_peer: tuple[str, int] | None = None,
+        vision_gap: float | None = None,
     ) -> None:
         import serial
 
@@ -127,20 +156,23 @@ class SerialPlant:
         self.period = self.robot.period
         self.timeout, self.stall_time, self.stall_speed = timeout, stall_time, stall_speed
         self.fill_limit = fill_limit
+        self.max_age = 2 * self.period if max_age is None else float(max_age)
+        self.vision_gap = 2.5 * self.period if vision_gap is None else float(vision_gap)
         self.model = IRModel.from_params(self.robot.sensors)
         self.port = port
-        try:
-            self.ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0)
-        except (serial.SerialException, OSError) as e:
-            raise LinkLost(f"cannot open serial port {port}: {e}") from None
+        self.baudrate = baudrate
         self._serial_error = (serial.SerialException, OSError)
+        self.ser = self._open()
         self.decoder = sl.StreamDecoder()
         self.stats = LinkStats(decoder=self.decoder.stats)
         self.vision = None
         if vision_port is not None:
             from ..vision import VisionReceiver
 
-            self.vision = VisionReceiver(vision_port, vision_host)
+            self.vision = VisionReceiver(vision_port, vision_host, vision_limits, vision_peer)
+        self._prev_refs = np.zeros(3)  # the last references sent [m/s] (acceleration limit)
+        self._offset: float | None = None  # local clock - robot clock [s]
+        self._watchdog_steps = 0
         self._cmd_seq = 0
         self._last_seq: int | None = None
         self._refs = np.zeros(3)
@@ -153,6 +185,48 @@ class SerialPlant:
         self.frame: RobotFrame | None = None
 
     # -- low level -----------------------------------------------------------------------------
+    def _open(self):
+        import serial
+
+        try:
+            return serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise LinkLost(f"cannot open serial port {self.port}: {e}") from None
+
+    def reopen(self, wait: float = 2.0) -> None:
+        """After a link loss: close the port, open it again (the device may come back under the
+        same path within ``wait`` [s]), and start afresh (decoder state, clock, references).
+        ``LinkLost`` if it cannot be opened."""
+        with contextlib.suppress(Exception):
+            self.ser.close()
+        end = time.monotonic() + wait
+        while True:
+            try:
+                self.ser = self._open()
+                break
+            except LinkLost:
+                if time.monotonic() >= end:
+                    raise
+                time.sleep(0.05)
+        self.decoder = sl.StreamDecoder(stats=self.decoder.stats)
+        self.stats.reopened += 1
+        self.lost = None
+        self._last_seq = None
+        self._offset = None
+        self._still = 0.0
+        self._watchdog_steps = 0
+        self._prev_refs = np.zeros(3)
+
+    def _limit(self, refs: np.ndarray) -> np.ndarray:
+        """References limited to the robot's speed and, from the previous command, acceleration."""
+        w = self.robot.wheels
+        dv = w.max_accel * self.period
+        out = np.clip(np.clip(refs, self._prev_refs - dv, self._prev_refs + dv), -w.max_speed,
+                      w.max_speed)
+        if np.any(np.abs(out - refs) > 1e-12):
+            self.stats.clipped += 1
+        return out
+
     def _fail(self, reason: str) -> None:
         self.lost = reason
         raise LinkLost(reason)
@@ -161,6 +235,8 @@ class SerialPlant:
         """Send one command frame: rim speed references (3,) [m/s] and flags."""
         if self.lost:
             raise LinkLost(self.lost)
+        moving = flags & sl.CMD_ENABLE and not flags & sl.CMD_STOP
+        refs = self._limit(np.asarray(refs, dtype=np.float64)) if moving else np.zeros(3)
         cmd = sl.CommandFrame.from_rim(self._cmd_seq, refs, flags)
         self._cmd_seq = (self._cmd_seq + 1) & 0xFFFF
         try:
@@ -169,8 +245,8 @@ class SerialPlant:
             self._fail(f"serial port {self.port} failed on write: {e}")
         self.stats.commands += 1
         self.last_command_time = time.monotonic()
-        self._refs = np.zeros(3) if (flags & sl.CMD_STOP or not flags & sl.CMD_ENABLE) else (
-            cmd.refs)
+        self._prev_refs = refs
+        self._refs = cmd.refs if moving else np.zeros(3)
 
     def _read(self) -> list[sl.TelemetryFrame]:
         try:
@@ -180,11 +256,35 @@ class SerialPlant:
         out = [f for f in self.decoder.feed(data) if isinstance(f, sl.TelemetryFrame)]
         if out:
             now = time.monotonic()
+            for f in out:
+                self._track_clock(f, now)
             self.arrivals.extend([now] * len(out))
             if len(self.arrivals) > 10_000:
                 del self.arrivals[:5000]
             self.last_arrival = now
         return out
+
+    def _track_clock(self, f: sl.TelemetryFrame, now: float) -> None:
+        """Update the clock offset (local - robot) with a frame that arrived at ``now``."""
+        t = f.t_ms / 1000.0
+        d = now - t
+        if self.last is not None and f.t_ms < self.last.t_ms and self._offset is not None:
+            self.stats.clock_resets += 1  # the robot restarted: its clock began again
+            self._offset = None
+        if self._offset is None or self.last_arrival is None:
+            self._offset = d
+        else:  # allow the robot's crystal 100 ppm of drift
+            self._offset = min(self._offset + 1e-4 * max(now - self.last_arrival, 0.0), d)
+        self.last = f
+
+    def frame_age(self, f: sl.TelemetryFrame, now: float | None = None) -> float:
+        """[s] how long ago (local clock) the robot stamped ``f``, as far as the clocks tell."""
+        now = time.monotonic() if now is None else now
+        return now - (f.t_ms / 1000.0 + (self._offset or 0.0))
+
+    def local_time(self, f: sl.TelemetryFrame) -> float:
+        """The local ``time.monotonic()`` [s] at which the robot stamped ``f``."""
+        return f.t_ms / 1000.0 + (self._offset or 0.0)
 
     def poll(self) -> list[sl.TelemetryFrame]:
         """Telemetry frames available now (non-blocking)."""
@@ -224,6 +324,31 @@ class SerialPlant:
             v = self.vision.poll()
         return None if v is None else v.pose
 
+    def vision_pose_at(self, t: float) -> np.ndarray | None:
+        """The vision pose at local time ``t`` [s] (module docstring); None when there is none
+        close enough in time."""
+        self.vision.poll()
+        h = self.vision.history
+        if h and t > h[-1][0]:  # newer than the newest pose (vision latency): extrapolate
+            gap = t - h[-1][0]
+            if gap > self.vision_gap:
+                self.stats.vision_missing += 1
+                return None
+            self.stats.vision_extrapolated += 1
+            p1 = h[-1][1]
+            if len(h) < 2 or h[-1][0] - h[-2][0] > self.vision_gap:
+                return p1.copy()
+            (t0, p0), t1 = h[-2], h[-1][0]
+            a = gap / (t1 - t0)
+            return np.array([p1[0] + a * (p1[0] - p0[0]), p1[1] + a * (p1[1] - p0[1]),
+                             wrap_angle(p1[2] + a * wrap_angle(p1[2] - p0[2]))])
+        pose = self.vision.pose_at(t, self.vision_gap)
+        if pose is None:
+            self.stats.vision_missing += 1
+        else:
+            self.stats.vision_interpolated += 1
+        return pose
+
     def to_robot_frame(self, frames: list[sl.TelemetryFrame]) -> RobotFrame:
         """One RobotFrame from consecutive telemetry frames (merged, lost increments filled)."""
         enc = np.zeros(3, dtype=np.int64)
@@ -240,9 +365,8 @@ class SerialPlant:
                 self.stats.watchdog_frames += 1
         self.stats.merged += len(frames) - 1
         last = frames[-1]
-        self.last = last
         adc = np.asarray(last.adc, dtype=np.int64)
-        pose = self.vision_pose() if self.vision is not None else None
+        pose = self.vision_pose_at(self.local_time(last)) if self.vision is not None else None
         return RobotFrame(
             t=last.t_ms / 1000.0,
             seq=int(last.seq),
@@ -275,6 +399,7 @@ class SerialPlant:
         self.send(np.zeros(3))
         self._read()  # drop queued frames: the episode starts from a fresh one
         self._still = 0.0
+        self._watchdog_steps = 0
         frames = self.wait_frames()
         self._last_seq = None
         self.frame = self.to_robot_frame(frames[-1:])
@@ -288,8 +413,28 @@ class SerialPlant:
         self.send(refs)
         frames = self.wait_frames()
         self.frame = self.to_robot_frame(frames)
+        self._check_age(frames[-1])
+        self._check_watchdog(frames[-1])
         self._check_stall(self.frame)
         return self.frame
+
+    def _check_age(self, f: sl.TelemetryFrame) -> None:
+        age = self.frame_age(f, self.last_arrival)
+        self.stats.max_age_ms = max(self.stats.max_age_ms, age * 1000.0)
+        if age > self.max_age + 1e-9:
+            reason = (f"telemetry stale: frame {f.seq} arrived {age * 1000:.0f} ms after the robot "
+                      f"stamped it (bound {self.max_age * 1000:.0f} ms)")
+            self.lost = reason
+            raise TelemetryStale(reason)
+
+    def _check_watchdog(self, f: sl.TelemetryFrame) -> None:
+        # the first frame after a command may predate its arrival: two steps in a row
+        self._watchdog_steps = self._watchdog_steps + 1 if f.watchdog_tripped else 0
+        if self._watchdog_steps >= 2:
+            reason = ("robot watchdog tripped: the robot has had no valid command for 100 ms "
+                      "although commands are being sent (command line cut?)")
+            self.lost = reason
+            raise RobotWatchdog(reason)
 
     def stop(self) -> None:
         """Stop the wheels (best effort, also on a failing link)."""
@@ -302,6 +447,7 @@ class SerialPlant:
                 self.ser.write(sl.encode_frame(cmd))
             self.ser.flush()
         self._refs = np.zeros(3)
+        self._prev_refs = np.zeros(3)
 
     def close(self) -> None:
         """Stop the wheels and close the port and the vision socket."""

@@ -19,6 +19,17 @@ What crosses the wire, and what the frames hold:
 The wheel references reach the simulator as ``float64(float32(v / r)) * r``
 (``protocol.simtwo.wire_rim_speeds``); an in-process plant fed the same rounded references gives
 bit-identical frames (tests/test_sim_server.py).
+
+Every state packet is untrusted: only packets from the server's address count (others are
+``foreign``); a wrong size or id (``bad_packets``), or a non-finite or implausible pose, IR
+distance or encoder increment (``rejected``, ``protocol.simtwo.check_state``) is dropped and
+counted, never raised.
+
+``simtwo_compat=True`` talks to SimTwo's own (Delphi-era) binary link: its ``Number`` is always 0,
+so ``seq`` and ``t`` count the state packets since the reset; ``reset()`` without a pose sends
+nothing (SimTwo ignores ``flags``) and returns the next state; a teleport is ``num = 1`` (the first
+robot); and the frame a ``step`` returns was computed before that step's references were applied
+(SimTwo sends the state first), one period of extra latency that the navigator tolerates.
 """
 
 from __future__ import annotations
@@ -32,6 +43,7 @@ import numpy as np
 from ..frames import RobotFrame
 from ..ir_sensor import IRModel, adc_to_distance, voltage
 from ..protocol import simtwo
+from ..protocol.peer import resolve_address
 from ..robot import RobotParams, default_robot
 from .errors import LinkLost
 
@@ -70,6 +82,8 @@ class UdpStats:
     sent: int = 0  # control packets sent
     received: int = 0  # valid state packets
     bad_packets: int = 0  # wrong size or id (ignored)
+    rejected: int = 0  # non-finite or implausible content (ignored)
+    foreign: int = 0  # from another address than the server's (ignored)
     stale: int = 0  # state packets drained before a request (older than the answer)
     exact_ir: int = 0  # IR readings recovered exactly from their float32
     inexact_ir: int = 0  # IR readings taken as float32
@@ -86,6 +100,7 @@ class UdpPlant:
         timeout: seconds to wait for a state packet before ``LinkLost``.
         listen_host: local address to bind.
         exact_ir: recover the simulator's quantized IR readings exactly (see above).
+        simtwo_compat: SimTwo's own semantics (see above).
     """
 
     def __init__(
@@ -96,8 +111,10 @@ class UdpPlant:
         timeout: float = 1.0,
         listen_host: str = "127.0.0.1",
         exact_ir: bool = True,
+        simtwo_compat: bool = False,
     ) -> None:
-        self.server = (server[0], int(server[1]))
+        self.server = resolve_address((server[0], int(server[1])))
+        self.simtwo_compat = bool(simtwo_compat)
         self.robot = robot or default_robot()
         self.period = self.robot.period
         self.timeout = float(timeout)
@@ -108,12 +125,19 @@ class UdpPlant:
         self.sock.bind((listen_host, listen_port))
         self.address = self.sock.getsockname()
         self.last_state: simtwo.StatePacket | None = None
+        w = self.robot.wheels
+        # a period at 10x the top speed: anything larger is not an encoder increment
+        self.max_counts = int(10 * w.max_speed * self.period / w.metres_per_count) + 10
+        self._count = 0  # state packets since the reset (compat: SimTwo sends Number = 0)
 
     # -- plant interface -----------------------------------------------------------------------
     def reset(self, pose: np.ndarray | None = None) -> RobotFrame:
         """Teleport to ``pose`` (x, y, theta) or restart at the world's start; the first frame."""
+        self._count = -1  # the answer to the reset is frame 0
         if pose is None:
             pkt = simtwo.ControlPacket(flags=simtwo.FLAG_RESET)
+            if self.simtwo_compat:  # SimTwo ignores flags: no restart, just the next state
+                pkt = simtwo.ControlPacket()
         else:
             p = np.asarray(pose, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(p)):
@@ -164,20 +188,33 @@ class UdpPlant:
                 raise LinkLost(f"no state packet from {self.server} within {self.timeout:.3f} s")
             self.sock.settimeout(left)
             try:
-                data, _ = self.sock.recvfrom(2048)
+                data, addr = self.sock.recvfrom(2048)
             except TimeoutError:
                 continue
-            except ConnectionResetError:  # ICMP port unreachable: no server (yet)
+            except (ConnectionResetError, OSError):  # ICMP port unreachable: no server (yet)
                 time.sleep(min(0.01, max(left, 0.0)))
                 continue
-            try:
-                state = simtwo.unpack_state(data)
-            except ValueError:
-                self.stats.bad_packets += 1
+            state = self._check(data, addr)
+            if state is None:
                 continue
             self.stats.received += 1
             self.last_state = state
             return self.frame_from_state(state)
+
+    def _check(self, data: bytes, addr: tuple[str, int]) -> simtwo.StatePacket | None:
+        """The state packet in ``data`` if it is from the server and usable, else None (counted)."""
+        if (addr[0], addr[1]) != self.server:
+            self.stats.foreign += 1
+            return None
+        try:
+            state = simtwo.unpack_state(data)
+        except ValueError:
+            self.stats.bad_packets += 1
+            return None
+        if simtwo.check_state(state, self.max_counts) is not None:
+            self.stats.rejected += 1
+            return None
+        return state
 
     def frame_from_state(self, s: simtwo.StatePacket) -> RobotFrame:
         """The RobotFrame of a state packet (see the module docstring)."""
@@ -188,9 +225,11 @@ class UdpPlant:
         self.stats.inexact_ir += int(np.count_nonzero(np.isfinite(ir32) & ~exact))
         if not self.exact_ir:
             ir = ir32
+        self._count += 1
+        number = self._count if self.simtwo_compat else int(s.number)
         return RobotFrame(
-            t=s.number * self.period,
-            seq=int(s.number),
+            t=number * self.period,
+            seq=number,
             encoders=np.array(s.odos[:3], dtype=np.int64),
             ir_adc=np.asarray(sums, dtype=np.int64),
             ir=np.asarray(ir, dtype=np.float64),

@@ -35,17 +35,24 @@ import numpy as np
 
 __all__ = [
     "CONTROL_SIZE",
+    "ESTOP_CLEAR",
+    "ESTOP_ENGAGE",
+    "ESTOP_SIZE",
     "FLAG_RESET",
     "STATE_ID",
     "STATE_SIZE",
     "ControlPacket",
     "StatePacket",
+    "check_control",
+    "check_state",
     "ir_from_wire",
+    "pack_estop",
     "ir_to_wire",
     "pack_control",
     "pack_state",
     "rim_to_wref",
     "unpack_control",
+    "unpack_estop",
     "unpack_state",
     "wire_rim_speeds",
     "wref_to_rim",
@@ -58,6 +65,17 @@ STATE_SIZE = struct.calcsize(STATE_FORMAT)  # 96
 CONTROL_SIZE = struct.calcsize(CONTROL_FORMAT)  # 52
 FLAG_RESET = 0x01  # control flags bit 0: reset to the start pose
 assert STATE_SIZE == 96 and CONTROL_SIZE == 52
+
+# The gate's e-stop datagram (ours, not SimTwo's): 8 bytes ``<4sB3x``, magic b"OSTP", command
+ESTOP_MAGIC = b"OSTP"
+ESTOP_FORMAT = "<4sB3x"
+ESTOP_SIZE = struct.calcsize(ESTOP_FORMAT)  # 8
+ESTOP_ENGAGE = 1  # stop the wheels and latch
+ESTOP_CLEAR = 0  # release the latch (only from the sender that engaged it, or the terminal)
+
+# Plausibility bounds of received packets (beyond them a packet is dropped and counted)
+MAX_POSE = 1e4  # [m] |x|, |y| of a state or teleport pose
+MAX_IR = 100.0  # [m] an IR distance (0 = no reading)
 
 
 def _tuple(values, n: int, name: str, kind=float) -> tuple:
@@ -179,3 +197,51 @@ def wref_to_rim(wref: tuple[float, ...], radius: float, n: int = 3) -> np.ndarra
 def wire_rim_speeds(rim: np.ndarray, radius: float) -> np.ndarray:
     """The rim speeds [m/s] a receiver recovers after ``rim`` crossed the wire as float32 rad/s."""
     return wref_to_rim(rim_to_wref(rim, radius), radius, len(np.atleast_1d(rim)))
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def check_control(p: ControlPacket) -> str | None:
+    """Why a received control packet must be dropped (None when it is usable): a non-finite
+    voltage, wheel reference or (for a teleport) pose, or a teleport pose beyond ``MAX_POSE``.
+    Wheel references beyond the robot's limits are not an error here: receivers clip them."""
+    if not _finite(p.u) or not _finite(p.wref):
+        return "non-finite wheel reference or voltage"
+    if p.teleport:
+        if not _finite((p.x, p.y, p.teta)):
+            return "non-finite teleport pose"
+        if max(abs(p.x), abs(p.y)) > MAX_POSE:
+            return f"teleport pose ({p.x:g}, {p.y:g}) beyond {MAX_POSE:g} m"
+    return None
+
+
+def check_state(p: StatePacket, max_counts: int | None = None) -> str | None:
+    """Why a received state packet must be dropped (None when usable): a non-finite pose,
+    velocity or IR distance, a pose beyond ``MAX_POSE``, an IR distance that is negative or beyond
+    ``MAX_IR``, or an encoder increment beyond ``max_counts`` (when given)."""
+    if not _finite((p.x, p.y, p.teta, p.vt, p.vn, p.w)) or not _finite(p.ir):
+        return "non-finite pose, velocity or IR distance"
+    if max(abs(p.x), abs(p.y)) > MAX_POSE:
+        return f"pose ({p.x:g}, {p.y:g}) beyond {MAX_POSE:g} m"
+    if any(not 0.0 <= d <= MAX_IR for d in p.ir):
+        return f"IR distance outside [0, {MAX_IR:g}] m"
+    if max_counts is not None and max(abs(c) for c in p.odos) > max_counts:
+        return f"encoder increment beyond {max_counts} counts per period"
+    return None
+
+
+def pack_estop(engage: bool = True) -> bytes:
+    """The gate's 8-byte e-stop datagram: engage (latch the stop) or clear."""
+    return struct.pack(ESTOP_FORMAT, ESTOP_MAGIC, ESTOP_ENGAGE if engage else ESTOP_CLEAR)
+
+
+def unpack_estop(data: bytes) -> bool | None:
+    """True (engage) or False (clear) for an e-stop datagram; None for anything else."""
+    if len(data) != ESTOP_SIZE:
+        return None
+    magic, cmd = struct.unpack(ESTOP_FORMAT, data)
+    if magic != ESTOP_MAGIC or cmd not in (ESTOP_ENGAGE, ESTOP_CLEAR):
+        return None
+    return cmd == ESTOP_ENGAGE
