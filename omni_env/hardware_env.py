@@ -46,9 +46,9 @@ from typing import Any
 from .env import OmniNavEnv, resolve_robot, resolve_world
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
-from .vision import VisionLimits
 from .robot import RobotParams
 from .task import TERMS, TaskParams
+from .vision import VisionLimits
 from .world import World
 
 __all__ = ["HardwareEnv", "PreflightError"]

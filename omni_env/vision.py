@@ -36,8 +36,8 @@ __all__ = [
     "VisionLimits",
     "VisionPose",
     "VisionReceiver",
-    "VisionStats",
     "VisionSender",
+    "VisionStats",
     "pack_vision",
     "unpack_vision",
 ]

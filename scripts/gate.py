@@ -307,11 +307,10 @@ def send_estop(gate: tuple[str, int], engage: bool = True) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav gate")
-    from omni_env.plants.serial_plant import SerialPlant
-    from omni_env.robot import default_robot
-
     from omni_env.errors import WorldFormatError
     from omni_env.plants.errors import LinkLost
+    from omni_env.plants.serial_plant import SerialPlant
+    from omni_env.robot import default_robot
     from omni_env.vision import VisionLimits
 
     robot = default_robot()

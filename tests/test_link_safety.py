@@ -19,12 +19,11 @@ import numpy as np
 import pytest
 
 from baselines.waypoint import WaypointNavigator
-from omni_env.protocol import serial_link as sl
 from omni_env.protocol import simtwo
 from omni_env.sim_plant import SimPlant
 from omni_env.world_xml import load_world
 from scripts.pty_relay import PtyRelay
-from tests.test_hardware import LENIENT, ROOM, SLACK, Running, drive, free_udp_port
+from tests.test_hardware import LENIENT, ROOM, SLACK, Running, drive
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTROL = struct.Struct("<4f4f4B4f")  # written out independently of omni_env.protocol
@@ -298,12 +297,12 @@ def test_stale_telemetry_truncates_with_a_reason(world):
         relay = PtyRelay(emu.device)
         env = make_env(relay.device, world)
         try:
-            obs, _ = env.reset(options={"pose": world.start})
+            env.reset(options={"pose": world.start})
             for _ in range(10):
-                obs, *_ = env.step(np.zeros(3))
+                env.step(np.zeros(3))
             relay.set_throttle(500.0)
             for _ in range(100):
-                obs, _, terminated, truncated, info = env.step(np.zeros(3))
+                _obs, _, _terminated, truncated, info = env.step(np.zeros(3))
                 if truncated:
                     break
             t_detect = time.monotonic()
@@ -319,13 +318,13 @@ def test_cut_command_line_is_reported_as_the_robots_watchdog(world):
         relay = PtyRelay(emu.device)
         env = make_env(relay.device, world)
         try:
-            obs, _ = env.reset(options={"pose": world.start})
+            env.reset(options={"pose": world.start})
             for _ in range(5):
-                obs, *_ = env.step(np.array([0.3, -0.3, 0.0]))
+                env.step(np.array([0.3, -0.3, 0.0]))
             relay.cut_commands = True
             t_cut = time.monotonic()
             for _ in range(50):
-                obs, _, terminated, truncated, info = env.step(np.array([0.3, -0.3, 0.0]))
+                _obs, _, _terminated, truncated, info = env.step(np.array([0.3, -0.3, 0.0]))
                 if truncated:
                     break
             t_detect = time.monotonic()
@@ -357,8 +356,8 @@ def test_reset_after_link_loss_reopens_and_goes_on(world, tmp_path):
             link.symlink_to(emu_b.device)
             env._preflight_enabled = True  # the re-run pre-flight must pass
             env.preflight_limits = LENIENT
-            obs, info = env.reset(options={"pose": world.start})
-            obs, _, _, truncated, info = env.step(np.zeros(3))
+            env.reset(options={"pose": world.start})
+            *_, truncated, info = env.step(np.zeros(3))
             assert not truncated and env.plant.stats.reopened == 1
             assert env.preflight_report is not None and env.preflight_report.ok
     finally:

@@ -40,8 +40,8 @@ import numpy as np
 
 from ..frames import RobotFrame
 from ..ir_sensor import IRModel, adc_to_distance
-from ..protocol import serial_link as sl
 from ..kinematics import wrap_angle
+from ..protocol import serial_link as sl
 from ..robot import RobotParams, default_robot
 from .errors import LinkError, LinkLost, RobotStalled, RobotWatchdog, TelemetryStale
 
