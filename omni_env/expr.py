@@ -48,7 +48,10 @@ def evaluate(text: str, names: Mapping[str, float] | None = None) -> float:
     if len(src) > MAX_LENGTH:
         raise ExprError(f"expression longer than {MAX_LENGTH} characters")
     if _NUMBER.fullmatch(src):
-        value = float(src)
+        try:
+            value = float(src)
+        except OverflowError:
+            raise ExprError(f"number too large: {text[:40]!r}") from None
     else:
         try:
             tree = ast.parse(src, mode="eval")
@@ -71,7 +74,10 @@ def _walk(node: ast.AST, names: Mapping[str, float], src: str) -> float:
         v = node.value
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ExprError(f"unsupported literal {v!r} in {src!r}: only numbers")
-        return float(v)
+        try:
+            return float(v)
+        except OverflowError:  # a 400-digit integer literal
+            raise ExprError(f"number too large in {src!r}") from None
     if isinstance(node, ast.Name):
         if node.id not in names:
             known = ", ".join(sorted(names)) or "none"

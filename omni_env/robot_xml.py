@@ -7,6 +7,12 @@ centerdist>``, ``<encoder ppr>``, ``<motor tau max_speed max_accel loop_dt>``, `
 var_d offset gain>``, our ``<adc vref bits samples>`` and ``<range min max>``) and our ``<pair left
 right>`` tags. SimTwo's own tags that omni-nav does not model (``<solids>``, ``<shells>``,
 ``<gear>``, ...) are accepted and ignored; anything else is a ``WorldFormatError``.
+
+Every value is checked against the documented range of ``RANGES`` (docs/worlds.md, "Limits"),
+so a robot file cannot make a step take seconds (``period / loop_dt`` at most ``MAX_SUBSTEPS``),
+a reset allocate gigabytes (``samples``), the observation NaN (``slip std``, ``centerdist``) or
+the kinematics singular (three wheel axes at least ``MIN_WHEEL_SPACING`` apart, a well-conditioned
+wheel matrix).
 """
 
 from __future__ import annotations
@@ -14,6 +20,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
+from .kinematics import wheel_matrix_robot
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
 from .world_xml import Node, Reader, fmt, fmt_deg, read_xml_file
 
@@ -47,7 +56,35 @@ _WHEEL_ATTRS = {
     "slip": ({"std": "slip_std"}, set()),
 }
 _OPTIONAL_ATTRS = {"motor"}  # SimTwo's <motor> carries none of ours: each attribute optional
-_POSITIVE = {"radius", "center_dist", "ppr", "max_speed", "max_accel", "motor_tau", "loop_dt"}
+
+# field -> (lo, hi, unit): the accepted range of every number of a robot file
+RANGES = {
+    "radius": (0.005, 0.5, "m"),  # wheel radius
+    "center_dist": (0.01, 2.0, "m"),
+    "ppr": (1, 1_000_000, "counts/rev"),
+    "max_speed": (1e-3, 20.0, "m/s"),
+    "max_accel": (1e-3, 1000.0, "m/s^2"),
+    "motor_tau": (1e-4, 10.0, "s"),
+    "loop_dt": (1e-4, 0.1, "s"),
+    "slip_std": (0.0, 1.0, ""),
+    "body_radius": (0.01, 2.0, "m"),
+    "period": (1e-3, 1.0, "s"),
+    "sensor_xy": (-2.0, 2.0, "m"),
+    "var_k": (0.0, 1.0, "V^2"),
+    "var_d": (0.0, 1.0, "V^2/m"),
+    "offset": (-100.0, 100.0, "1/V"),
+    "gain": (1e-3, 1000.0, "1/(V m)"),
+    "vref": (0.1, 10.0, "V"),
+    "bits": (1, 16, "bits"),
+    "samples": (1, 1000, "samples"),
+    "d_min": (1e-3, 10.0, "m"),
+    "d_max": (1e-3, 10.0, "m"),
+}
+MAX_SUBSTEPS = 1000  # speed-loop steps per control period (period / loop_dt)
+MAX_SENSORS = 64
+MAX_ADC_SUM = 0xFFFF  # samples * (2**bits - 1): the ADC sum travels as uint16 on the serial link
+MIN_WHEEL_SPACING = math.radians(10.0)  # [rad] between any two wheel axes
+MAX_WHEEL_COND = 100.0  # condition number of the wheel matrix (eq. 13)
 
 
 def load_robot(path: str | Path, ref: tuple[Path | None, int | None] | None = None) -> RobotParams:
@@ -107,12 +144,18 @@ def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> Robot
     if groups["body"]:
         b = groups["body"][0]
         r.check_attrs(b, ["radius"])
-        body_radius = _positive(r, b, "radius")
+        body_radius = _ranged(r, b, "radius", "body_radius")
     period = RobotParams.__dataclass_fields__["period"].default
-    if groups["control"]:
-        c = groups["control"][0]
-        r.check_attrs(c, ["period"])
-        period = _positive(r, c, "period")
+    control = groups["control"][0] if groups["control"] else None
+    if control is not None:
+        r.check_attrs(control, ["period"])
+        period = _ranged(r, control, "period")
+    substeps = period / wheels.loop_dt
+    if not 1.0 - 1e-9 <= substeps <= MAX_SUBSTEPS:
+        where = control if control is not None else (groups["wheels"] or [None])[0]
+        raise r.error(where, f"control period {period:g} s / speed loop loop_dt "
+                             f"{wheels.loop_dt:g} s = {substeps:.3g} speed-loop steps per period: "
+                             f"expected 1 to {MAX_SUBSTEPS}")
     if groups["sensors"]:
         sensors, pairs = _sensors(groups["sensors"][0], r)
     else:
@@ -121,11 +164,10 @@ def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> Robot
                        pairs=pairs, period=period)
 
 
-def _positive(r: Reader, node: Node, key: str) -> float:
-    v = r.num(node, key)
-    if v <= 0.0:
-        raise r.error(node, f"{key}= of <{node.tag}> must be positive, got {v:g}")
-    return v
+def _ranged(r: Reader, node: Node, key: str, field: str | None = None) -> float:
+    """Attribute ``key`` within ``RANGES[field or key]`` (a clear error naming the range)."""
+    lo, hi, unit = RANGES[field or key]
+    return r.bounded(node, key, lo, hi, unit=f" {unit}" if unit else "")
 
 
 def _wheel_parts(node: Node, r: Reader, extra: list[str]) -> tuple[dict, dict[str, list[Node]]]:
@@ -139,14 +181,9 @@ def _wheel_parts(node: Node, r: Reader, extra: list[str]) -> tuple[dict, dict[st
             for key, fld in attrs.items():
                 if tag in _OPTIONAL_ATTRS and key not in part.attrs:
                     continue
-                if fld == "ppr":
-                    v = r.integer(part, key, lo=1)
-                elif fld in _POSITIVE:
-                    v = _positive(r, part, key)
-                else:
-                    v = r.num(part, key)
-                    if v < 0:
-                        raise r.error(part, f"{key}= of <{tag}> must be >= 0, got {v:g}")
+                lo, hi, _ = RANGES[fld]
+                v = r.integer(part, key, lo=lo, hi=hi) if fld == "ppr" else _ranged(
+                    r, part, key, fld)
                 values[fld] = v
     return values, kids
 
@@ -195,12 +232,34 @@ def _wheels(node: Node, r: Reader) -> WheelParams:
                                  "three identical wheels (only <axis> may differ)")
         base = first
         base["angles"] = tuple(angles)
+        _check_wheel_axes(r, node, kids["wheel"], base)
     return WheelParams(**base)
+
+
+def _check_wheel_axes(r: Reader, node: Node, wheels: list[Node], values: dict) -> None:
+    """Three distinct, well-spread wheel axes: otherwise eq. 13 cannot be inverted."""
+    a = values["angles"]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            gap = abs(math.remainder(a[i] - a[j], 2 * math.pi))
+            if gap < MIN_WHEEL_SPACING:
+                raise r.error(wheels[j], f"wheel axes {i} and {j} are {math.degrees(gap):.3g} deg "
+                                         f"apart: expected at least "
+                                         f"{math.degrees(MIN_WHEEL_SPACING):g} deg (the "
+                                         f"kinematics would be singular)")
+    L = values.get("center_dist", WheelParams().center_dist)
+    cond = float(np.linalg.cond(wheel_matrix_robot(np.asarray(a), L)))
+    if not cond <= MAX_WHEEL_COND:
+        raise r.error(node, f"the wheel axes {[round(math.degrees(x), 3) for x in a]} deg give a "
+                            f"wheel matrix of condition number {cond:.3g}: expected at most "
+                            f"{MAX_WHEEL_COND:g} (axes spread around the body)")
 
 
 def _sensors(node: Node, r: Reader) -> tuple[tuple[IRParams, ...], tuple[tuple[int, int], ...]]:
     r.check_attrs(node)
     kids = r.children(node, ["IRSharp", "pair"])
+    if len(kids["IRSharp"]) > MAX_SENSORS:
+        raise r.error(kids["IRSharp"][MAX_SENSORS], f"more than {MAX_SENSORS} <IRSharp> sensors")
     sensors = [_ir(s, r) for s in kids["IRSharp"]]
     pairs: list[tuple[int, int]] = []
     used: dict[int, int] = {}
@@ -227,31 +286,34 @@ def _ir(node: Node, r: Reader) -> IRParams:
         raise r.error(node, "<IRSharp> needs <pos x= y=/> (robot frame, m)")
     pos = k["pos"][0]
     r.check_attrs(pos, ["x", "y", "z"])
-    vals: dict = {"x": r.num(pos, "x"), "y": r.num(pos, "y"), "angle": 0.0}
+    vals: dict = {"x": _ranged(r, pos, "x", "sensor_xy"), "y": _ranged(r, pos, "y", "sensor_xy"),
+                  "angle": 0.0}
     if k["rot_deg"]:
         rot = k["rot_deg"][0]
         r.check_attrs(rot, ["x", "y", "z"])
         for axis in ("x", "y"):
             if abs(r.num(rot, axis, 0.0)) > 1e-9:
                 raise r.error(rot, f"rot_deg {axis}= must be 0: sensor beams are horizontal")
-        vals["angle"] = math.radians(r.num(rot, "z"))
+        vals["angle"] = math.radians(r.bounded(rot, "z", -3600.0, 3600.0, unit=" deg"))
     if k["noise"]:
         n = k["noise"][0]
         r.check_attrs(n, ["var_k", "var_d", "offset", "gain"])
-        vals.update(var_k=r.num(n, "var_k"), var_d=r.num(n, "var_d"),
-                    k1=r.num(n, "offset"), k2=_positive(r, n, "gain"))
-        for key in ("var_k", "var_d"):
-            if vals[key] < 0:
-                raise r.error(n, f"{key}= of <noise> must be >= 0, got {vals[key]:g}")
+        vals.update(var_k=_ranged(r, n, "var_k"), var_d=_ranged(r, n, "var_d"),
+                    k1=_ranged(r, n, "offset"), k2=_ranged(r, n, "gain"))
     if k["adc"]:
         a = k["adc"][0]
         r.check_attrs(a, ["vref", "bits", "samples"])
-        vals.update(vref=_positive(r, a, "vref"), adc_bits=r.integer(a, "bits", lo=1),
-                    samples=r.integer(a, "samples", lo=1))
+        bits = r.integer(a, "bits", lo=RANGES["bits"][0], hi=RANGES["bits"][1])
+        samples = r.integer(a, "samples", lo=RANGES["samples"][0], hi=RANGES["samples"][1])
+        if samples * ((1 << bits) - 1) > MAX_ADC_SUM:
+            raise r.error(a, f"samples={samples} x {bits}-bit ADC: the sum reaches "
+                             f"{samples * ((1 << bits) - 1)}, more than the {MAX_ADC_SUM} a "
+                             f"telemetry frame carries (uint16)")
+        vals.update(vref=_ranged(r, a, "vref"), adc_bits=bits, samples=samples)
     if k["range"]:
         g = k["range"][0]
         r.check_attrs(g, ["min", "max"])
-        lo, hi = _positive(r, g, "min"), _positive(r, g, "max")
+        lo, hi = _ranged(r, g, "min", "d_min"), _ranged(r, g, "max", "d_max")
         if hi <= lo:
             raise r.error(g, f"<range> needs min < max, got min={lo:g} max={hi:g}")
         vals.update(d_min=lo, d_max=hi)

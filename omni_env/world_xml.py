@@ -8,6 +8,12 @@ Parsing goes through expat (the parser behind ``xml.etree``), which reports the 
 element. SimTwo writes attributes with no space between them (``<size x='2.88'y='0.012'/>``),
 which XML forbids; ``repair_attribute_spacing`` inserts the missing spaces first, changing no line.
 Attribute values are arithmetic expressions over ``<defines><const>`` names (``omni_env.expr``).
+
+Files are untrusted input (docs/worlds.md, "Limits"): at most ``MAX_FILE_BYTES`` per file,
+``MAX_ELEMENTS`` elements, ``MAX_BLOCKS`` blocks (the wall map costs time quadratic in them), no
+entity declarations (no entity expansion), coordinates within ``MAX_COORD`` and block sizes in
+[``MIN_SIZE``, ``MAX_SIZE``]; a ``file=`` reference must resolve (symlinks too) inside the folder of
+the world file unless the caller allows more folders (``allow_dirs``).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 from .errors import WorldFormatError
 from .expr import ExprError, evaluate, is_name
 from .robot import RobotParams, default_robot
+from .safe_paths import inside
 from .wallmap import walls_from_blocks
 from .world import Block, World
 
@@ -40,6 +47,12 @@ __all__ = [
 ]
 
 DEFAULT_BLOCK_HEIGHT = 0.15  # [m] z size of a block that gives none
+MAX_FILE_BYTES = 8 * 1024 * 1024  # largest world, obstacles, robot or maze file
+MAX_ELEMENTS = 200_000  # XML elements per file
+MAX_BLOCKS = 5000  # blocks per world (the wall map takes ~0.5 s at 4000)
+MAX_COORD = 1000.0  # [m] |x|, |y|, |z| of any position
+MIN_SIZE = 1e-4  # [m] smallest block size (0.1 mm)
+MAX_SIZE = 1000.0  # [m] largest block size
 MAZE_SUFFIXES = (".txt", ".maze")
 _REQUIRED = object()
 
@@ -114,8 +127,13 @@ def parse_xml(text: str, path: str | Path | None = None) -> Node:
     parser = expat.ParserCreate(encoding="utf-8")
     stack: list[Node] = []
     root: list[Node] = []
+    count = [0]
 
     def start(tag: str, attrs: dict[str, str]) -> None:
+        count[0] += 1
+        if count[0] > MAX_ELEMENTS:
+            raise WorldFormatError(path, parser.CurrentLineNumber,
+                                   f"more than {MAX_ELEMENTS} XML elements: not a world file")
         node = Node(tag, dict(attrs), parser.CurrentLineNumber)
         if stack:
             stack[-1].children.append(node)
@@ -126,8 +144,14 @@ def parse_xml(text: str, path: str | Path | None = None) -> Node:
     def end(tag: str) -> None:
         stack.pop()
 
+    def entity(name, *_args) -> None:
+        raise WorldFormatError(path, parser.CurrentLineNumber,
+                               f"entity declaration {name!r}: entities are not allowed")
+
     parser.StartElementHandler = start
     parser.EndElementHandler = end
+    parser.EntityDeclHandler = entity
+    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
     try:
         parser.Parse(repair_attribute_spacing(text).encode("utf-8"), True)
     except expat.ExpatError as exc:
@@ -143,12 +167,16 @@ def read_text(path: str | Path, ref: tuple[Path | None, int | None] | None = Non
     """Text of ``path`` (UTF-8, falling back to Latin-1 as SimTwo's Windows files may be).
     A missing file is reported at ``ref`` (file, line) when given, else against the file itself."""
     path = Path(path)
+    where = ref if ref is not None else (path, None)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        where = ref if ref is not None else (path, None)
         raise WorldFormatError(where[0], where[1], f"cannot read file {str(path)!r}: "
                                f"{exc.strerror or exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise WorldFormatError(where[0], where[1], f"file {str(path)!r} is larger than "
+                               f"{MAX_FILE_BYTES // (1024 * 1024)} MB: not a world file")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:
@@ -163,9 +191,12 @@ def read_xml_file(path: str | Path, ref: tuple[Path | None, int | None] | None =
 class Reader:
     """Reads attributes and children of the nodes of one file, with its ``<defines>`` names."""
 
-    def __init__(self, path: str | Path | None, names: dict[str, float] | None = None) -> None:
+    def __init__(self, path: str | Path | None, names: dict[str, float] | None = None,
+                 roots: tuple[Path, ...] | None = None) -> None:
         self.path = None if path is None else Path(path)
         self.names: dict[str, float] = dict(names or {})
+        # folders that file= references may resolve into (default: this file's folder)
+        self.roots = (self.base,) if roots is None else roots
 
     @property
     def base(self) -> Path:
@@ -229,7 +260,8 @@ class Reader:
         except ExprError as exc:
             raise self.error(node, f"{key}= of <{node.tag}>: {exc}") from None
 
-    def integer(self, node: Node, key: str, default=_REQUIRED, lo: int | None = None) -> int:
+    def integer(self, node: Node, key: str, default=_REQUIRED, lo: int | None = None,
+                hi: int | None = None) -> int:
         if key not in node.attrs and default is not _REQUIRED:
             return default
         v = self.num(node, key)
@@ -237,7 +269,22 @@ class Reader:
             raise self.error(node, f"{key}= of <{node.tag}> must be an integer, got {v:g}")
         if lo is not None and v < lo:
             raise self.error(node, f"{key}= of <{node.tag}> must be >= {lo}, got {v:g}")
+        if hi is not None and v > hi:
+            raise self.error(node, f"{key}= of <{node.tag}> must be <= {hi}, got {v:g}")
         return round(v)
+
+    def bounded(self, node: Node, key: str, lo: float, hi: float, default=_REQUIRED,
+                unit: str = "") -> float:
+        """Attribute ``key`` as a number in [lo, hi] (a clear error otherwise)."""
+        v = self.num(node, key, default)
+        if not lo <= v <= hi:
+            raise self.error(node, f"{key}= of <{node.tag}> must be in [{lo:g}, {hi:g}]{unit}, "
+                                   f"got {v:g}")
+        return v
+
+    def coord(self, node: Node, key: str, default=_REQUIRED) -> float:
+        """A position coordinate [m], within +-MAX_COORD."""
+        return self.bounded(node, key, -MAX_COORD, MAX_COORD, default, " m")
 
     def read_defines(self, node: Node) -> None:
         """Add the ``<const name value>`` entries of a ``<defines>`` node, in document order (a
@@ -259,6 +306,11 @@ class Reader:
         path = Path(rel)
         if not path.is_absolute():
             path = self.base / path
+        if self.roots and not inside(path, self.roots):
+            folders = ", ".join(str(r) for r in self.roots)
+            raise self.error(node, f"file {rel!r} referenced by <{node.tag}> resolves outside "
+                                   f"the world's folder ({folders}); the caller may allow more "
+                                   f"folders (load_world(..., allow_dirs=[...]))")
         if not path.is_file():
             raise self.error(node, f"file {rel!r} referenced by <{node.tag}> not found "
                                    f"(looked for {path})")
@@ -274,16 +326,19 @@ _CUBOID_IGNORED = {"texture", "mass", "surface"}
 _ROBOT_POSE_TAGS = ["pos", "rot_deg", "ID"]
 
 
-def load_world(path: str | Path, robot: RobotParams | None = None) -> World:
+def load_world(path: str | Path, robot: RobotParams | None = None,
+               allow_dirs: Iterable[str | Path] = ()) -> World:
     """Load a world file: a ``<scene>`` XML file, or a micromouse maze text (``.txt``/``.maze``).
 
     Args:
         path: the file.
         robot: robot parameters that replace the file's robot (which is then not read); they also
             set the body radius of the wall checks.
+        allow_dirs: folders besides the world's own that ``file=`` references may point into.
 
     Raises:
-        WorldFormatError: anything wrong with the file, naming its line.
+        WorldFormatError: anything wrong with the file, naming its line (limits: module
+            docstring and docs/worlds.md).
     """
     path = Path(path)
     text = read_text(path)
@@ -291,17 +346,20 @@ def load_world(path: str | Path, robot: RobotParams | None = None) -> World:
         from .maze import parse_maze_text
 
         return parse_maze_text(text, path=path, robot=robot)
-    return parse_world(text, path, robot=robot)
+    return parse_world(text, path, robot=robot, allow_dirs=allow_dirs)
 
 
 def parse_world(
-    text: str, path: str | Path | None = None, robot: RobotParams | None = None
+    text: str, path: str | Path | None = None, robot: RobotParams | None = None,
+    allow_dirs: Iterable[str | Path] = (),
 ) -> World:
     """A World from the text of a ``<scene>`` file; ``path`` names it in errors and anchors the
-    relative ``file=`` references (the current directory when None)."""
+    relative ``file=`` references (the current directory when None), which must resolve inside
+    that folder or one of ``allow_dirs``."""
     from .robot_xml import ROBOT_DEF_IGNORED, ROBOT_DEF_TAGS, robot_from_nodes
 
-    r = Reader(path)
+    base = Path(path).parent if path is not None else Path.cwd()
+    r = Reader(path, roots=(base, *(Path(d) for d in allow_dirs)))
     root = parse_xml(text, path)
     if root.tag != "scene":
         raise r.error(root, f"expected the root element <scene>, got <{root.tag}>")
@@ -313,6 +371,9 @@ def parse_world(
     blocks: list[Block] = []
     for obs in kids["obstacles"]:
         blocks.extend(_obstacles(obs, r))
+        if len(blocks) > MAX_BLOCKS:
+            raise r.error(obs, f"more than {MAX_BLOCKS} blocks: the limit of a world "
+                               f"(docs/worlds.md, Limits)")
     if not blocks:
         raise r.error(root, "expected at least one <cuboid> block in <obstacles>")
 
@@ -326,7 +387,7 @@ def parse_world(
         raise r.error(rnode, "<robot> needs a start position <pos x= y=/>")
     pos = rk["pos"][0]
     r.check_attrs(pos, ["x", "y", "z"])
-    sx, sy = r.num(pos, "x"), r.num(pos, "y")
+    sx, sy = r.coord(pos, "x"), r.coord(pos, "y")
     heading = 0.0
     if rk["rot_deg"]:
         rot = rk["rot_deg"][0]
@@ -343,13 +404,13 @@ def parse_world(
         r.check_attrs(rt)
         for wp in r.children(rt, ["waypoint"])["waypoint"]:
             r.check_attrs(wp, ["x", "y"])
-            route_pts.append((r.num(wp, "x"), r.num(wp, "y")))
+            route_pts.append((r.coord(wp, "x"), r.coord(wp, "y")))
             route_lines.append(wp.line)
     goal = None
     if kids["goal"]:
         g = kids["goal"][0]
         r.check_attrs(g, ["x", "y"])
-        goal = (r.num(g, "x"), r.num(g, "y"))
+        goal = (r.coord(g, "x"), r.coord(g, "y"))
 
     boxes = np.array([(b.xmin, b.ymin, b.xmax, b.ymax) for b in blocks])
     check_point(r.path, pos.line, (sx, sy), "start pose", robot.body_radius, boxes)
@@ -405,8 +466,8 @@ def _obstacles(node: Node, r: Reader, nested: bool = False) -> list[Block]:
             raise r.error(node, "<obstacles file=...> must be empty: give the blocks either "
                                 "inline or in the file")
         sub_path = r.resolve(node)
-        sub_root = read_xml_file(sub_path)
-        sub = Reader(sub_path, r.names)
+        sub_root = read_xml_file(sub_path, (r.path, node.line))
+        sub = Reader(sub_path, r.names, r.roots)
         if sub_root.tag != "obstacles":
             raise sub.error(sub_root, f"expected the root element <obstacles>, got "
                                       f"<{sub_root.tag}>")
@@ -415,6 +476,9 @@ def _obstacles(node: Node, r: Reader, nested: bool = False) -> list[Block]:
         raise r.error(node, "<obstacles> needs file= or <cuboid> blocks")
     for d in kids["defines"]:
         r.read_defines(d)
+    if len(kids["cuboid"]) > MAX_BLOCKS:
+        raise r.error(kids["cuboid"][MAX_BLOCKS], f"more than {MAX_BLOCKS} blocks: the limit of "
+                                                  f"a world (docs/worlds.md, Limits)")
     return [_cuboid(c, r) for c in kids["cuboid"]]
 
 
@@ -439,8 +503,11 @@ def _cuboid(node: Node, r: Reader) -> Block:
     for axis, v in (("x", sx), ("y", sy), ("z", sz)):
         if v <= 0.0:
             raise r.error(size, f"block size {axis}= must be positive, got {v:g}")
-    cx, cy = r.num(pos, "x"), r.num(pos, "y")
-    cz = r.num(pos, "z", sz / 2)
+        if not MIN_SIZE <= v <= MAX_SIZE:
+            raise r.error(size, f"block size {axis}= must be in [{MIN_SIZE:g}, {MAX_SIZE:g}] m, "
+                                f"got {v:g}")
+    cx, cy = r.coord(pos, "x"), r.coord(pos, "y")
+    cz = r.coord(pos, "z", sz / 2)
     if k["rot_deg"]:
         rot = k["rot_deg"][0]
         r.check_attrs(rot, ["x", "y", "z"])

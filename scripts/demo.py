@@ -10,6 +10,9 @@
 3. Reproduces the paper's Fig. 3 and 4 in simulation (``omni-nav paper``).
 4. Writes ``out/report.md``: the tables and the figures.
 
+Every file goes under ``--out``: names taken from files (a scene's ``name``) are sanitized
+(``omni_env.safe_paths``), so a scene named ``../../x`` gives ``out/x.png``.
+
 About a minute on 2 cores (``--episodes`` seeds per test maze; under 5 minutes).
 """
 
@@ -52,6 +55,7 @@ def _section(title: str, summary: dict, sub: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav demo")
+    from omni_env.safe_paths import output_path
     from omni_env.world_xml import load_world
     from scripts.evaluate import evaluate, suite_worlds, world_label, write_outputs
     from scripts.paper import plot_fig3, plot_fig4, rmse, run_paper
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     world = load_world(args.world)
     print(summary(world))
-    png = draw(world, out / f"{world.name}.png")
+    png = draw(world, output_path(out, world.name, ".png"))  # the name comes from the file
     print(f"wrote {png}")
 
     agents = ["waypoint"]

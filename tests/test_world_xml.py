@@ -150,7 +150,7 @@ def test_error_inside_robot_file_names_that_file(tmp_path):
     with pytest.raises(WorldFormatError) as info:
         load_world(tmp_path / "scene.xml")
     assert (info.value.path, info.value.line) == (tmp_path / "bot.xml", 2)
-    assert "radius= of <body> must be positive" in str(info.value)
+    assert "radius= of <body> must be in [0.01, 2] m" in str(info.value)
 
 
 def test_start_check_uses_the_robot_given(tmp_path):
@@ -359,3 +359,94 @@ def test_write_and_reload_is_identical(tmp_path):
     assert b"<!-- a - - comment -->" in path.read_bytes()
     again = write_world_xml(w2, tmp_path / "w2.xml", comment="a -- comment")
     assert again.read_bytes() == path.read_bytes()
+
+
+# -- untrusted files (issue 17): confinement, limits, hostile values -------------------------------
+
+ROOM_BLOCKS = ('<cuboid><size x="2" y="0.02"/><pos x="1" y="0"/></cuboid>'
+               '<cuboid><size x="2" y="0.02"/><pos x="1" y="1.2"/></cuboid>'
+               '<cuboid><size x="0.02" y="1.2"/><pos x="0" y="0.6"/></cuboid>'
+               '<cuboid><size x="0.02" y="1.2"/><pos x="2" y="0.6"/></cuboid>')
+
+
+def _room(obstacles: str = f"<obstacles>{ROOM_BLOCKS}</obstacles>", robot: str = "<robot>") -> str:
+    return (f'<scene>\n  {obstacles}\n  {robot}<pos x="0.5" y="0.5"/></robot>\n</scene>\n')
+
+
+def test_file_references_stay_inside_the_worlds_folder(tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "walls.xml").write_text(f"<obstacles>{ROOM_BLOCKS}</obstacles>")
+    world_dir = tmp_path / "worlds"
+    world_dir.mkdir()
+    scene = world_dir / "s.xml"
+    for ref in ("../outside/walls.xml", str(outside / "walls.xml")):
+        scene.write_text(_room(f'<obstacles file="{ref}"/>'))
+        with pytest.raises(WorldFormatError, match="resolves outside the world's folder") as e:
+            load_world(scene)
+        assert e.value.line == 2
+        assert len(load_world(scene, allow_dirs=[outside]).blocks) == 4  # the caller allows it
+    (world_dir / "link.xml").symlink_to(outside / "walls.xml")  # a symlink out is outside too
+    scene.write_text(_room('<obstacles file="link.xml"/>'))
+    with pytest.raises(WorldFormatError, match="resolves outside"):
+        load_world(scene)
+
+
+@pytest.mark.parametrize(("value", "fragment"), [
+    ("1" * 400, "not finite"),
+    ("1" * 400 + "+0", "too large"),
+    ("1e-300", "block size x= must be in [0.0001, 1000] m"),
+    ("1e308", "block size x= must be in"),
+])
+def test_hostile_sizes_are_clear_errors(tmp_path, value, fragment):
+    p = tmp_path / "s.xml"
+    p.write_text(_room(f'<obstacles>{ROOM_BLOCKS}\n<cuboid><size x="{value}" y="1"/>'
+                       f'<pos x="5" y="5"/></cuboid></obstacles>'))
+    with pytest.raises(WorldFormatError) as e:
+        load_world(p)
+    assert fragment in str(e.value) and e.value.line == 3
+
+
+def test_hostile_positions_and_entities_are_clear_errors(tmp_path):
+    p = tmp_path / "s.xml"
+    p.write_text(_room(f'<obstacles>{ROOM_BLOCKS}\n<cuboid><size x="1" y="1"/>'
+                       f'<pos x="1e308" y="5"/></cuboid></obstacles>'))
+    with pytest.raises(WorldFormatError, match=r"x= of <pos> must be in \[-1000, 1000\] m"):
+        load_world(p)
+    p.write_text('<?xml version="1.0"?>\n<!DOCTYPE scene [\n<!ENTITY a "aaaaaaaaaa">\n'
+                 '<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">\n]>\n' + _room())
+    with pytest.raises(WorldFormatError, match="entities are not allowed") as e:
+        load_world(p)
+    assert e.value.line == 3
+
+
+def test_a_40k_block_world_is_refused_at_once(tmp_path):
+    import time
+
+    blocks = "".join(f'<cuboid><size x="0.1" y="0.1"/><pos x="{i % 200}" y="{i // 200}"/>'
+                     f"</cuboid>\n" for i in range(40_000))
+    p = tmp_path / "big.xml"
+    p.write_text(_room(f"<obstacles>\n{blocks}</obstacles>"))
+    t0 = time.perf_counter()
+    with pytest.raises(WorldFormatError, match="more than 5000 blocks") as e:
+        load_world(p)
+    assert time.perf_counter() - t0 < 10.0 and e.value.line == 5003  # the 5001st block
+
+
+def test_oversized_files_are_refused(tmp_path):
+    from omni_env.world_xml import MAX_FILE_BYTES
+
+    p = tmp_path / "huge.xml"
+    p.write_bytes(b"<scene>" + b" " * MAX_FILE_BYTES + b"</scene>")
+    with pytest.raises(WorldFormatError, match="larger than 8 MB"):
+        load_world(p)
+
+
+def test_output_names_are_sanitized(tmp_path):
+    from omni_env.safe_paths import inside, output_path, safe_filename
+
+    for name in ("../../x", "/etc/passwd", "..", "a/../../b", "\x00", "C:\\win"):
+        p = output_path(tmp_path / "out", name, ".png")
+        assert inside(p, [tmp_path / "out"]) and p.parent == tmp_path / "out", name
+        assert ".." not in p.name and "/" not in safe_filename(name)
+    assert safe_filename("paper_maze") == "paper_maze" and safe_filename("../../x") == "x"
