@@ -134,9 +134,9 @@ ERRORS = [
      + "<wheel><axis angle_deg='60'/></wheel>\n" * 2
      + "<wheel><axis angle_deg='60'/></wheel></wheels></robot>", 3,
      "wheel axes 0 and 1 are 0 deg apart"),
-    ("<robot><wheels><tyre radius='0.04' centerdist='0.09'/>\n"
-     "<wheel><axis angle_deg='0'/></wheel>\n<wheel><axis angle_deg='20'/></wheel>\n"
-     "<wheel><axis angle_deg='40'/></wheel></wheels></robot>", 1, "condition number"),
+    (("<robot><wheels><tyre radius='0.04' centerdist='0.09'/>\n"
+      "<wheel><axis angle_deg='0'/></wheel>\n<wheel><axis angle_deg='20'/></wheel>\n"
+      "<wheel><axis angle_deg='40'/></wheel></wheels></robot>"), 1, "condition number"),
     (sensors('<IRSharp><pos x="0" y="0"/>', '<rot_deg x="10" z="0"/></IRSharp>'), 4,
      "rot_deg x= must be 0"),
     (sensors('<IRSharp><lens/></IRSharp>'), 3, "unknown tag <lens> in <IRSharp>"),
