@@ -39,7 +39,6 @@ Randomness: everything is drawn from ``self.np_random``; each reset spawns two c
 from __future__ import annotations
 
 import dataclasses
-import math
 import weakref
 from pathlib import Path
 from typing import Any, ClassVar
@@ -50,6 +49,7 @@ from gymnasium import spaces
 
 from . import observation as obs_lib
 from .core import PlantCore, SimCore
+from .env_checks import check_action, check_pose
 from .frames import RobotFrame
 from .kinematics import clip_wheels, wheel_speeds_robot
 from .localization import Estimate
@@ -253,8 +253,9 @@ class OmniNavEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: pose, route")
         world_rng, plant_rng = self.np_random.spawn(2)
-        self.world = self._next_world(world_rng)
-        pose = np.asarray(options.get("pose", self.world.start), dtype=np.float64).reshape(3)
+        world = self._next_world(world_rng)  # env.world changes only if the reset is valid
+        pose = check_pose(world, options["pose"]) if "pose" in options else world.start
+        self.world = world
         if "route" in options:
             route = np.asarray(options["route"], dtype=np.float64).reshape(-1, 2)
         else:
@@ -281,12 +282,7 @@ class OmniNavEnv(gym.Env):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,), got action={action!r}")
-        a0, a1, a2 = a.tolist()
-        if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)):
-            raise ValueError(f"action must be finite (no NaN or inf), got action={action!r}")
+        a = check_action(action, (3,))
         self._action[0] = a
         core = self._core
         core.step(self._action, self._slip_rng, self._sensor_rng)

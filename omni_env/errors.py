@@ -1,10 +1,10 @@
-"""Errors raised while reading world, robot and maze files."""
+"""Errors raised while reading world, robot, maze and log files."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["WorldFormatError"]
+__all__ = ["LogFormatError", "WorldFormatError"]
 
 
 class WorldFormatError(ValueError):
@@ -24,3 +24,12 @@ class WorldFormatError(ValueError):
         self.what = what
         where = "<string>" if path is None else str(path)
         super().__init__(f"{where}:{'?' if line is None else line}: {what}")
+
+
+class LogFormatError(ValueError):
+    """A run log (``.omnilog``) that cannot be read: ``FILE: what is wrong``."""
+
+    def __init__(self, path: str | Path | None, what: str) -> None:
+        self.path = None if path is None else Path(path)
+        self.what = what
+        super().__init__(f"{'<log>' if path is None else path}: {what}")

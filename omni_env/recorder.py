@@ -34,6 +34,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .errors import LogFormatError
 from .frames import RobotFrame
 from .robot import IRParams, RobotParams, WheelParams
 from .wallmap import WallMap
@@ -327,18 +328,65 @@ class RunLog:
         return [self.frame(int(i)) for i in idx]
 
 
+MAX_HEADER = 1 << 20  # [bytes] longest header line
+MAX_FIELDS = 256  # record fields
+MAX_RECORD = 1 << 16  # [bytes] largest record
+
+
 def _read_header(f, path: Path) -> dict:
     magic = f.read(len(MAGIC))
     if magic != MAGIC:
-        raise ValueError(f"{path}: not an omnilog file (magic {magic!r})")
-    line = f.readline()
+        raise LogFormatError(path, f"not an omnilog file (magic {magic!r})")
+    line = f.readline(MAX_HEADER + 1)
+    if len(line) > MAX_HEADER:
+        raise LogFormatError(path, f"header longer than {MAX_HEADER} bytes")
     if not line.endswith(b"\n"):
-        raise ValueError(f"{path}: header incomplete (the run stopped before it was written)")
-    header = json.loads(line)
-    if header.get("format_version", 0) > FORMAT_VERSION:
-        raise ValueError(f"{path}: format version {header['format_version']} is newer than "
-                         f"this reader ({FORMAT_VERSION})")
+        raise LogFormatError(path, "header incomplete (the run stopped before it was written)")
+    try:
+        header = json.loads(line)
+    except (ValueError, RecursionError) as e:
+        raise LogFormatError(path, f"header is not JSON: {str(e)[:80]}") from None
+    if not isinstance(header, dict):
+        raise LogFormatError(path, f"header must be a JSON object, got {type(header).__name__}")
+    version = header.get("format_version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise LogFormatError(path, f"format_version must be an integer, got {version!r:.40}")
+    if version > FORMAT_VERSION:
+        raise LogFormatError(path, f"format version {version} is newer than this reader "
+                                   f"({FORMAT_VERSION})")
     return header
+
+
+def _header_dtype(header: dict, path: Path) -> np.dtype:
+    """The record layout the header declares, checked (``LogFormatError`` says what is wrong)."""
+    fields = header.get("fields")
+    if not isinstance(fields, list) or not fields:
+        raise LogFormatError(path, "header 'fields' must be a non-empty list of "
+                                   "[name, dtype, shape] (the record layout)")
+    if len(fields) > MAX_FIELDS:
+        raise LogFormatError(path, f"header 'fields' lists {len(fields)} fields, at most "
+                                   f"{MAX_FIELDS}")
+    for k, fld in enumerate(fields):
+        ok = (isinstance(fld, list) and len(fld) == 3 and isinstance(fld[0], str)
+              and isinstance(fld[1], str) and isinstance(fld[2], list)
+              and all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= 1024
+                      for d in fld[2]) and len(fld[2]) <= 3)
+        if not ok:
+            raise LogFormatError(path, f"header 'fields' entry {k} must be [name, dtype, shape] "
+                                       f"with a shape of at most 3 sizes in 0..1024, got "
+                                       f"{fld!r:.60}")
+    try:
+        dt = _dtype_from_json(fields)
+    except (TypeError, ValueError, KeyError) as e:
+        raise LogFormatError(path, f"header 'fields' is not a record layout: {str(e)[:80]}") from None
+    if dt.hasobject or not 0 < dt.itemsize <= MAX_RECORD:
+        raise LogFormatError(path, f"record layout of {dt.itemsize} bytes: expected plain "
+                                   f"numbers, 1 to {MAX_RECORD} bytes")
+    size = header.get("record_size")
+    if size != dt.itemsize:
+        raise LogFormatError(path, f"record layout of {dt.itemsize} bytes, header says "
+                                   f"record_size {size!r:.40}")
+    return dt
 
 
 def list_logs(directory: str | Path) -> list[Path]:
@@ -356,26 +404,60 @@ def load_log(path: str | Path) -> RunLog:
     if p.is_dir():
         logs = list_logs(p)
         if len(logs) != 1:
-            raise ValueError(f"{p}: {len(logs)} logs in the directory; name one of them")
+            raise LogFormatError(p, f"{len(logs)} logs in the directory; name one of them")
         p = logs[0]
-    with open(p, "rb") as f:
-        header = _read_header(f, p)
-        body = f.read()
-    dt = _dtype_from_json(header["fields"])
-    if dt.itemsize != header["record_size"]:
-        raise ValueError(f"{p}: record layout of {dt.itemsize} bytes, header says "
-                         f"{header['record_size']}")
+    try:
+        with open(p, "rb") as f:
+            header = _read_header(f, p)
+            dt = _header_dtype(header, p)
+            body = f.read()
+    except OSError as e:
+        raise LogFormatError(p, f"cannot read: {e.strerror or e}") from None
+    names = {f.name for f in dataclasses.fields(RunLog)}
+    missing = names - set(dt.names) - {"path", "header", "truncated_bytes"}
+    if missing:
+        raise LogFormatError(p, f"fields missing from the log: {sorted(missing)}")
+    _check_layout(dt, p)
     n = len(body) // dt.itemsize
     rec = np.frombuffer(body, dtype=dt, count=n)
-    cols = {name: np.ascontiguousarray(rec[name]) for name in dt.names}
+    cols = {name: np.ascontiguousarray(rec[name]) for name in dt.names if name in names}
     for b in ("collision", "terminated", "truncated"):
         cols[b] = cols[b].astype(bool)
-    names = {f.name for f in dataclasses.fields(RunLog)}
-    missing = names - set(cols) - {"path", "header", "truncated_bytes"}
-    if missing:
-        raise ValueError(f"{p}: fields missing from the log: {sorted(missing)}")
-    cols = {k: v for k, v in cols.items() if k in names}
-    return RunLog(path=p, header=header, truncated_bytes=len(body) - n * dt.itemsize, **cols)
+    log = RunLog(path=p, header=header, truncated_bytes=len(body) - n * dt.itemsize, **cols)
+    _check_header_robot_and_walls(log, p)
+    return log
+
+
+def _check_layout(dt: np.dtype, path: Path) -> None:
+    """The fields of ``record_dtype`` with their types and shapes (any sensor count)."""
+    ir = dt.fields["ir"][0]
+    if len(ir.shape) != 1:
+        raise LogFormatError(path, f"field 'ir' must be one-dimensional, got shape {ir.shape}")
+    want = record_dtype(ir.shape[0])
+    for name in want.names:
+        got, exp = dt.fields[name][0], want.fields[name][0]
+        if got != exp:
+            raise LogFormatError(path, f"field {name!r} is {got.base.str}{got.shape}, expected "
+                                       f"{exp.base.str}{exp.shape}")
+
+
+def _check_header_robot_and_walls(log: RunLog, path: Path) -> None:
+    """The header's robot within the robot files' ranges, its wall map finite (or absent)."""
+    from .errors import WorldFormatError
+    from .robot_xml import parse_robot, robot_to_xml
+
+    if "robot" in log.header:
+        try:
+            parse_robot(robot_to_xml(log.robot))  # the robot files' range checks
+        except (TypeError, ValueError, AttributeError, KeyError) as e:
+            what = e.what if isinstance(e, WorldFormatError) else str(e)
+            raise LogFormatError(path, f"header 'robot' is not a usable robot: {what[:120]}") from None
+    try:
+        walls = log.walls
+    except (TypeError, ValueError, AttributeError, KeyError) as e:
+        raise LogFormatError(path, f"header 'world.walls' is not a wall map: {str(e)[:80]}") from None
+    if walls is not None and not np.all(np.isfinite(walls.lines)):
+        raise LogFormatError(path, "header 'world.walls' has non-finite lines")
 
 
 # ------------------------------------------------------------------------ the wrapper

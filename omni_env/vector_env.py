@@ -52,6 +52,7 @@ from .env import (
     resolve_world,
     task_route,
 )
+from .env_checks import check_pose, check_reset_mask
 from .raycast import WallBatch
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
@@ -204,7 +205,7 @@ class OmniNavVectorEnv(VectorEnv):
             self._seed(seed)
         mask = options.pop("reset_mask", None)
         rows = (np.arange(self.num_envs) if mask is None
-                else np.flatnonzero(np.asarray(mask, dtype=bool)))
+                else check_reset_mask(mask, self.num_envs))
         if not self._started and len(rows) != self.num_envs:
             raise ValueError("the first reset must reset every env")
         self._reset_rows(rows, options)
@@ -237,9 +238,10 @@ class OmniNavVectorEnv(VectorEnv):
                 world = self._next_world(int(i), self._env_rngs[i].spawn(2)[0])
             else:
                 world = self._shared_world
+            poses[k] = world.start if opt_pose is None else check_pose(
+                world, _row(opt_pose, i, n, 3))
             changed |= world is not self.worlds[i]
             self.worlds[i] = world
-            poses[k] = world.start if opt_pose is None else _row(opt_pose, i, n, 3)
             route = task_route(world) if opt_route is None else _route_row(opt_route, i, n)
             if len(route) == 0:
                 raise ValueError("the route must have at least one waypoint")
@@ -270,7 +272,11 @@ class OmniNavVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64)
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf":
+            raise TypeError(f"actions must hold real numbers (not bool, complex or strings), "
+                            f"got dtype {a.dtype}")
+        a = a.astype(np.float64, copy=False)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         if not np.isfinite(a).all():
