@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .ir_sensor import FOLD_PEAK
 from .kinematics import wheel_matrix_robot
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
 from .world_xml import Node, Reader, fmt, fmt_deg, read_xml_file
@@ -83,6 +84,7 @@ RANGES = {
 MAX_SUBSTEPS = 1000  # speed-loop steps per control period (period / loop_dt)
 MAX_SENSORS = 64
 MAX_ADC_SUM = 0xFFFF  # samples * (2**bits - 1): the ADC sum travels as uint16 on the serial link
+MIN_PAIR_SPACING = 1e-3  # [m] across the beams, between the two sensors of a pair
 MIN_WHEEL_SPACING = math.radians(10.0)  # [rad] between any two wheel axes
 MAX_WHEEL_COND = 100.0  # condition number of the wheel matrix (eq. 13)
 
@@ -151,11 +153,11 @@ def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> Robot
         r.check_attrs(control, ["period"])
         period = _ranged(r, control, "period")
     substeps = period / wheels.loop_dt
-    if not 1.0 - 1e-9 <= substeps <= MAX_SUBSTEPS:
+    if not 1.0 - 1e-9 <= substeps <= MAX_SUBSTEPS or abs(substeps - round(substeps)) > 1e-9:
         where = control if control is not None else (groups["wheels"] or [None])[0]
         raise r.error(where, f"control period {period:g} s / speed loop loop_dt "
-                             f"{wheels.loop_dt:g} s = {substeps:.3g} speed-loop steps per period: "
-                             f"expected 1 to {MAX_SUBSTEPS}")
+                             f"{wheels.loop_dt:g} s = {substeps:.6g} speed-loop steps per period: "
+                             f"expected a whole number from 1 to {MAX_SUBSTEPS}")
     if groups["sensors"]:
         sensors, pairs = _sensors(groups["sensors"][0], r)
     else:
@@ -274,6 +276,16 @@ def _sensors(node: Node, r: Reader) -> tuple[tuple[IRParams, ...], tuple[tuple[i
                 raise r.error(p, f"sensor {idx} already belongs to the pair at line {used[idx]}")
         if left == right:
             raise r.error(p, "a <pair> needs two different sensors")
+        a, b = sensors[left], sensors[right]
+        if abs(math.remainder(a.angle - b.angle, 2 * math.pi)) > 1e-9:
+            raise r.error(p, f"the beams of sensors {left} and {right} are not parallel "
+                             f"({math.degrees(a.angle):g} and {math.degrees(b.angle):g} deg): "
+                             f"a <pair> needs the same rot_deg z=")
+        lateral = -math.sin(a.angle) * (a.x - b.x) + math.cos(a.angle) * (a.y - b.y)
+        if abs(lateral) < MIN_PAIR_SPACING:
+            raise r.error(p, f"sensors {left} and {right} are {abs(lateral) * 1000:.3g} mm apart "
+                             f"across their beams: a <pair> needs at least "
+                             f"{MIN_PAIR_SPACING * 1000:g} mm")
         used[left] = used[right] = p.line
         pairs.append((left, right))
     return tuple(sensors), tuple(pairs)
@@ -317,7 +329,16 @@ def _ir(node: Node, r: Reader) -> IRParams:
         if hi <= lo:
             raise r.error(g, f"<range> needs min < max, got min={lo:g} max={hi:g}")
         vals.update(d_min=lo, d_max=hi)
-    return IRParams(**vals)
+    ir = IRParams(**vals)
+    if ir.d_min <= FOLD_PEAK:
+        raise r.error(k["range"][0] if k["range"] else node,
+                      f"<range> min= {ir.d_min:g} m must exceed the sensor's fold-back peak "
+                      f"{FOLD_PEAK:g} m (eq. 4)")
+    if not ir.k2 * ir.d_min + ir.k1 > 0:
+        raise r.error(k["noise"][0] if k["noise"] else node,
+                      f"gain * min + offset = {ir.k2 * ir.d_min + ir.k1:g}: eq. 2 needs it "
+                      f"positive over the range (a positive voltage)")
+    return ir
 
 
 # --- writing -------------------------------------------------------------------------------------

@@ -256,13 +256,18 @@ class Gate:
         """Forward both ways until ``duration`` [s] or a link failure (``reason``)."""
         end = None if duration is None else time.monotonic() + duration
         fd = self.plant.ser.fileno()
+        vision = getattr(self.plant, "vision", None)
         last_frame = time.monotonic()
         try:
             while (end is None or time.monotonic() < end) and not self._stop.is_set():
                 inputs = [fd, self.sock] + ([self.keys_fd] if self.keys_fd is not None else [])
+                if vision is not None:
+                    inputs.append(vision.sock)
                 r, _, _ = select.select(inputs, [], [], 0.05)
                 if self.keys_fd is not None and self.keys_fd in r:
                     self._on_key()
+                if vision is not None and vision.sock in r:
+                    vision.poll()  # drained as datagrams come: none lost to a full buffer
                 if self.sock in r:
                     self._on_udp()
                 if fd in r and self._on_serial():
@@ -362,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{s.rejected} rejected, {s.foreign} foreign, {s.estop_datagrams} e-stop datagrams, "
           f"{link['frames']} frames, {link['crc_errors']} CRC errors, {link['lost']} lost, "
           f"{link['clipped']} commands limited"
+          + (f", {plant.vision.received} vision poses, {plant.vision.bad} vision datagrams "
+             f"refused" if plant.vision is not None else "")
           + (f"; stopped: {gate.reason}" if gate.reason else ""), flush=True)
     return 1 if gate.reason else 0
 
