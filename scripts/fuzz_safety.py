@@ -41,7 +41,8 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 WORLDS = ROOT / "worlds"
 
-__all__ = ["FuzzResult", "fuzz_datagrams", "fuzz_logs", "fuzz_robots", "fuzz_worlds", "mutate"]
+__all__ = ["FuzzResult", "adversarial_datagrams", "fuzz_gate", "fuzz_logs", "fuzz_robots",
+           "fuzz_sim_server", "fuzz_worlds", "mutate"]
 
 HOSTILE_NUMBERS = ["1e308", "-1e308", "1e-300", "nan", "inf", "-inf", "1" * 400, "0", "-1",
                    "1e9", "-0", "abc", "", "1/0", "2**1000", "0x10", "1e-6", "100000"]
