@@ -197,21 +197,24 @@ def _mutate_header(header: dict, rng: np.random.Generator) -> dict:
     h = json.loads(json.dumps(header))
     hostile = [None, [], {}, "", 0, -1, 1e308, float("nan"), True, "x", [[]], [["a", "b", []]],
                [["kind", "<u1", [10**9]]], [["kind", "O", []]], 10**30]
+    def pick():  # a fresh copy: no object may end up inside itself
+        return json.loads(json.dumps(hostile[int(rng.integers(0, len(hostile)))]))
+
     for _ in range(int(rng.integers(1, 4))):
         op = int(rng.integers(0, 5))
         if op == 0:
-            h["fields"] = hostile[int(rng.integers(0, len(hostile)))]
+            h["fields"] = pick()
         elif op == 1 and isinstance(h.get("fields"), list) and h["fields"]:
             i = int(rng.integers(0, len(h["fields"])))
-            h["fields"][i] = hostile[int(rng.integers(0, len(hostile)))]
+            h["fields"][i] = pick()
         elif op == 2:
-            h["record_size"] = hostile[int(rng.integers(0, len(hostile)))]
+            h["record_size"] = pick()
         elif op == 3 and isinstance(h.get("robot"), dict):
             keys = list(h["robot"])
             key = keys[int(rng.integers(0, len(keys)))]
-            h["robot"][key] = hostile[int(rng.integers(0, len(hostile)))]
+            h["robot"][key] = pick()
         else:
-            h["format_version"] = hostile[int(rng.integers(0, len(hostile)))]
+            h["format_version"] = pick()
     return h
 
 

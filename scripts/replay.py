@@ -34,6 +34,7 @@ from omni_env.frames import RobotFrame
 from omni_env.kinematics import wrap_angle
 from omni_env.recorder import RunLog, list_logs, load_log, to_json_data
 from omni_env.robot import RobotParams
+from omni_env.safe_paths import output_path
 
 __all__ = ["Args", "ReplayResult", "errors", "main", "plot_errors", "replay", "rmse"]
 
@@ -220,8 +221,7 @@ def _report(log: RunLog, args: Args, robot: RobotParams | None, walls: Any,
             series = [("replayed", e_rep, res.cov)]
             if robot is not None:
                 series.append(("recorded", e_rec, log.cov[rows]))
-            name = log.path.stem + "_errors.png"
-            p = plot_errors(res.t, series, out / name, f"{log.path.name}: estimate error "
+            p = plot_errors(res.t, series, output_path(out, log.path.stem, "_errors.png"), f"{log.path.name}: estimate error "
                             "and 2σ (Fig. 4)")
             print(f"  wrote {p}")
     else:
@@ -258,12 +258,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replay: no .omnilog files in {args.log}", file=sys.stderr)
         return 2
     robot = None
-    if args.robot is not None:
-        from omni_env.robot_xml import load_robot
-
-        robot = load_robot(args.robot)
     summaries = []
     try:
+        if args.robot is not None:
+            from omni_env.robot_xml import load_robot
+
+            robot = load_robot(args.robot)
         for p in paths:
             log = load_log(p)
             walls = _walls(log, args.world)
