@@ -38,7 +38,7 @@ ROOM = """<scene name="room">
 T = 0.04
 # the product's pre-flight wants 20 Hz; a shared, loaded test machine may pause a thread briefly
 LENIENT = PreflightLimits(min_rate=15.0)
-SLACK = 0.5  # [s] link timeout where link loss is not what a test is about
+SLACK = 0.5  # [s] link timeout (and telemetry age bound) where they are not what a test is about
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +177,8 @@ def test_hardware_env_reaches_the_waypoints(world):
 
     vp = free_udp_port()
     with Running(world, vision_port=vp, seed=1) as emu:
-        env = HardwareEnv(emu.device, vp, world, preflight_limits=LENIENT, timeout=SLACK)
+        env = HardwareEnv(emu.device, vp, world, preflight_limits=LENIENT, timeout=SLACK,
+                          max_age=SLACK)
         try:
             terminated, truncated, info = drive(env, WaypointNavigator(world.robot))
             report = env.preflight_report
@@ -217,7 +218,7 @@ def gym_make_hardware(port, vision_port, world):
     import omni_env  # noqa: F401 - registers the ids
 
     return gym.make("OmniEnv/Hardware-v0", port=port, vision_port=vision_port, world=world,
-                    verbose=False, preflight_limits=LENIENT, timeout=SLACK)
+                    verbose=False, preflight_limits=LENIENT, timeout=SLACK, max_age=SLACK)
 
 
 def test_disconnect_truncates_within_200ms_with_a_reason(world):
@@ -256,7 +257,8 @@ def test_stalled_robot_truncates(world):
     from omni_env.hardware_env import HardwareEnv
 
     with Running(world, seed=4, faults=Faults(stall_after=1.0)) as emu:
-        env = HardwareEnv(emu.device, None, world, preflight=False, timeout=SLACK)
+        env = HardwareEnv(emu.device, None, world, preflight=False, timeout=SLACK,
+                          max_age=SLACK)
         try:
             terminated, truncated, info = drive(env, WaypointNavigator(world.robot),
                                                 options={"pose": world.start})

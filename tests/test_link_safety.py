@@ -287,6 +287,7 @@ def make_env(device, world, **kw):
     from omni_env.hardware_env import HardwareEnv
 
     kw.setdefault("timeout", SLACK)
+    kw.setdefault("max_age", SLACK)  # a loaded test host may pause a process for 80 ms
     return HardwareEnv(device, None, world, preflight=False, verbose=False, **kw)
 
 
@@ -295,7 +296,7 @@ def test_stale_telemetry_truncates_with_a_reason(world):
     robot's clock) ends the episode, within one frame's transfer of the bound."""
     with Running(world, seed=15) as emu:
         relay = PtyRelay(emu.device)
-        env = make_env(relay.device, world)
+        env = make_env(relay.device, world, max_age=None)  # the default bound, 2 periods
         try:
             env.reset(options={"pose": world.start})
             for _ in range(10):
