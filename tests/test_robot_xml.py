@@ -27,7 +27,7 @@ def test_write_and_reload(tmp_path):
         wheels=dataclasses.replace(base.wheels, radius=0.05, angles=(0.0, 2.0, 4.0), ppr=512,
                                    slip_std=0.01),
         sensors=(IRParams(0.1, 0.0, 0.3, d_max=0.8, adc_bits=10, samples=4),
-                 IRParams(-0.1, 0.02, math.pi, var_k=1e-4)),
+                 IRParams(-0.1, 0.02, 0.3, var_k=1e-4)),  # a pair: parallel beams
         pairs=((1, 0),),
     )
     path = write_robot_xml(odd, tmp_path / "r.xml", comment="two\nlines")
