@@ -91,6 +91,7 @@ def sensors(*inner: str) -> str:
 
 
 IR = '<IRSharp><pos x="0" y="0"/></IRSharp>'
+IRS = [f'<IRSharp><pos x="0" y="{0.02 * k:g}"/></IRSharp>' for k in range(3)]  # pairable
 
 ERRORS = [
     ("<robot>\n<wheels>\n<wheel><axis angle_deg='0'/></wheel>\n</wheels>\n</robot>", 2,
@@ -107,10 +108,13 @@ ERRORS = [
      "needs the numeric attribute centerdist="),
     ("<robot><wheels>\n<motor tau='0.01' speed='1'/>\n</wheels></robot>", 2,
      "unknown attribute speed="),
-    (sensors(IR, IR, '<pair left="0" right="2"/>'), 5, "index 2 out of range"),
-    (sensors(IR, IR, IR, '<pair left="0" right="1"/>', '<pair left="2" right="1"/>'), 7,
+    (sensors(*IRS[:2], '<pair left="0" right="2"/>'), 5, "index 2 out of range"),
+    (sensors(*IRS, '<pair left="0" right="1"/>', '<pair left="2" right="1"/>'), 7,
      "sensor 1 already belongs to the pair at line 6"),
     (sensors(IR, '<pair left="0" right="0"/>'), 4, "two different sensors"),
+    (sensors(IR, IR, '<pair left="0" right="1"/>'), 5, "0 mm apart across their beams"),
+    (sensors(IRS[0], '<IRSharp><pos x="0" y="0.02"/><rot_deg z="90"/></IRSharp>',
+             '<pair left="0" right="1"/>'), 5, "are not parallel"),
     (sensors('<IRSharp><pos x="0" y="0"/>', '<range min="0.5" max="0.1"/></IRSharp>'), 4,
      "min < max"),
     (sensors('<IRSharp><pos x="0" y="0"/>', '<noise var_k="1" var_d="1" offset="0" gain="-4"/>',
@@ -120,7 +124,7 @@ ERRORS = [
      "loop_dt= of <motor> must be in [0.0001, 0.1] s"),
     ("<robot>\n<control period='100'/>\n</robot>", 2, "period= of <control> must be in"),
     ("<robot><wheels><motor loop_dt='0.0001'/></wheels>\n<control period='1'/>\n</robot>", 2,
-     "= 1e+04 speed-loop steps per period: expected 1 to 1000"),
+     "= 10000 speed-loop steps per period: expected a whole number from 1 to 1000"),
     ("<robot><wheels>\n<slip std='1e300'/>\n</wheels></robot>", 2, "std= of <slip> must be in"),
     ("<robot><wheels>\n<tyre radius='0.04' centerdist='1e-300'/>\n</wheels></robot>", 2,
      "centerdist= of <tyre> must be in [0.01, 2] m"),
