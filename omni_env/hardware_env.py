@@ -18,9 +18,9 @@ therefore agents are shared), with the simulator swapped for a ``SerialPlant`` (
 - Recovery: the ``reset()`` after any of these reopens the port (the device may come back under
   the same path), runs the pre-flight check again and goes on; only a failed pre-flight raises.
 - References are limited to the robot file's ``max_speed`` and ``max_accel`` (``SerialPlant``).
-- Stopping: ``close()``, an exception in ``step`` (also ``KeyboardInterrupt``, SIGINT) and SIGTERM
-  (when the env lives in the main thread; the previous handler runs afterwards) send stop frames
-  first.
+- Stopping: ``close()``, an exception in ``step`` (also ``KeyboardInterrupt``, SIGINT), SIGTERM
+  (when the env lives in the main thread; the previous handler runs afterwards) and the
+  interpreter's exit without ``close()`` send stop frames first.
 - ``info["link"]`` carries the link statistics (frames, CRC errors, partial frames, sequence gaps,
   lost and estimated frames, watchdog frames, clipped commands, telemetry age, vision alignment)
   at every step.
@@ -36,6 +36,7 @@ Example (with ``omni-nav robot-emulator --world worlds/paper_maze.xml --vision-p
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import signal
 import threading
@@ -133,6 +134,15 @@ class HardwareEnv(OmniNavEnv):
         self._sigterm_previous = None
         if stop_on_sigterm and threading.current_thread() is threading.main_thread():
             self._install_sigterm()
+        ref = weakref.ref(self)
+
+        def stop_at_exit() -> None:  # an interpreter that exits without close() stops too
+            env = ref()
+            if env is not None:
+                env.plant.stop()
+
+        self._atexit = stop_at_exit
+        atexit.register(stop_at_exit)
 
     def _install_sigterm(self) -> None:
         """On SIGTERM: stop the wheels, then do what was done before (by default: exit)."""
@@ -218,6 +228,7 @@ class HardwareEnv(OmniNavEnv):
         """Stop the wheels, close the port and the vision socket, restore the SIGTERM handler."""
         self.plant.stop()
         super().close()
+        atexit.unregister(self._atexit)
         if self._sigterm_previous is not None:
             with contextlib.suppress(ValueError, TypeError):  # not the main thread
                 signal.signal(signal.SIGTERM, self._sigterm_previous)

@@ -532,3 +532,39 @@ def test_udp_plant_and_navigator_complete_the_route_against_simtwo_semantics(roo
     assert terminated and not truncated and info["waypoint_index"] == len(world.route)
     assert np.hypot(*(info["pose_estimate"][:2] - info["true_pose"][:2])) < 0.05
     assert udp.stats.rejected == 0 and udp.stats.received > 50
+
+
+_HW_CHILD = """
+import sys, numpy as np
+from omni_env.hardware_env import HardwareEnv
+env = HardwareEnv(sys.argv[1], None, sys.argv[2], preflight=False, verbose=False, timeout=0.5,
+                  max_age=0.5)
+env.reset(options={"pose": env.world.start})
+print("driving", flush=True)
+for _ in range(int(sys.argv[3])):
+    env.step(np.array([0.3, -0.3, 0.0]))
+"""
+
+
+@pytest.mark.parametrize("ending", ["sigterm", "exit without close"])
+def test_a_hardware_env_process_stops_the_wheels_when_it_ends(world, room_path, ending):
+    with Running(world, seed=22) as emu:
+        steps = "100000" if ending == "sigterm" else "15"
+        proc = subprocess.Popen([sys.executable, "-c", _HW_CHILD, emu.device, str(room_path),
+                                 steps], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        try:
+            assert proc.stdout.readline().strip() == "driving"
+            assert wait_for(lambda: emu.fw.enabled)
+            times = stop_arrivals(emu)
+            t0 = time.monotonic()
+            if ending == "sigterm":
+                proc.send_signal(signal.SIGTERM)
+            proc.wait(20)
+            assert wait_for(lambda: bool(times))
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    if ending == "sigterm":
+        assert times[0] - t0 < 0.04 and proc.returncode == 128 + signal.SIGTERM
+    else:
+        assert proc.returncode == 0
