@@ -23,7 +23,7 @@ from omni_env.protocol import simtwo
 from omni_env.sim_plant import SimPlant
 from omni_env.world_xml import load_world
 from scripts.pty_relay import PtyRelay
-from tests.test_hardware import LENIENT, ROOM, SLACK, Running, drive
+from tests.test_hardware import LENIENT, ROOM, SLACK, Running, drive, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTROL = struct.Struct("<4f4f4B4f")  # written out independently of omni_env.protocol
@@ -568,3 +568,39 @@ def test_a_hardware_env_process_stops_the_wheels_when_it_ends(world, room_path, 
         assert times[0] - t0 < 0.04 and proc.returncode == 128 + signal.SIGTERM
     else:
         assert proc.returncode == 0
+
+
+def test_vision_poses_are_aligned_to_the_frames_capture_times(world):
+    """Vision 40 ms late (one period): each frame still gets the pose of its own capture time
+    (extrapolated), not the newest pose, which is a period old."""
+    from omni_env.plants import SerialPlant
+
+    vp = free_udp_port()
+    with Running(world, vision_port=vp, vision_latency=0.04, seed=23) as emu:
+        truth = {}
+        tick = emu.fw.tick
+
+        def spy(now):
+            out = tick(now)
+            truth[round(now * 1000)] = emu.fw.pose.copy()
+            return out
+
+        emu.fw.tick = spy
+        plant = SerialPlant(emu.device, world.robot, vp, timeout=SLACK, max_age=SLACK)
+        try:
+            plant.reset()
+            err_aligned, err_newest = [], []
+            for _ in range(40):
+                frame = plant.step(np.array([0.5, -0.5, 0.0]))
+                newest = plant.vision.latest
+                want = truth.get(round(frame.t * 1000))
+                if frame.true_pose is not None and want is not None and newest is not None:
+                    err_aligned.append(np.hypot(*(frame.true_pose[:2] - want[:2])))
+                    err_newest.append(np.hypot(*(newest.pose[:2] - want[:2])))
+        finally:
+            plant.close()
+    assert len(err_aligned) > 20
+    # at ~0.58 m/s the newest pose is ~23 mm behind; the aligned one within a few mm
+    assert np.median(err_newest) > 0.015 and np.median(err_aligned) < 0.005, (
+        np.median(err_aligned), np.median(err_newest))
+    assert plant.stats.vision_extrapolated > 20
