@@ -42,6 +42,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -64,7 +65,7 @@ class Args:
     """UDP port the global-vision datagrams arrive on"""
     vision_host: str = "127.0.0.1"
     """address the vision receiver binds (0.0.0.0: a camera on another computer)"""
-    vision_clock: str = "monotonic"
+    vision_clock: Literal["monotonic", "auto"] = "monotonic"
     """vision capture times: "monotonic" (this host's clock) or "auto" (another computer's)"""
     world: Path | None = None
     """world file: vision poses outside its blocks are rejected"""
