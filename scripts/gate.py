@@ -67,6 +67,8 @@ class Args:
     """address the vision receiver binds (0.0.0.0: a camera on another computer)"""
     vision_clock: Literal["monotonic", "auto"] = "monotonic"
     """vision capture times: "monotonic" (this host's clock) or "auto" (another computer's)"""
+    vision_peer: str | None = None
+    """HOST:PORT: accept vision datagrams only from there (default: the first valid sender)"""
     world: Path | None = None
     """world file: vision poses outside its blocks are rejected"""
     peer: str | None = None
@@ -332,9 +334,11 @@ def main(argv: list[str] | None = None) -> int:
             world = load_world(args.world, robot if args.robot is not None else None)
             robot, arena = world.robot, world.bounds
         peer = None if args.peer is None else parse_address(args.peer)
+        vision_peer = None if args.vision_peer is None else parse_address(args.vision_peer)
         limits = VisionLimits(clock=args.vision_clock, arena=arena)
         plant = SerialPlant(args.port, robot, args.vision_port, args.baudrate,
-                            vision_host=args.vision_host, vision_limits=limits)
+                            vision_host=args.vision_host, vision_limits=limits,
+                            vision_peer=vision_peer)
     except (WorldFormatError, ValueError, LinkLost) as e:
         print(f"gate: {e}", file=sys.stderr)
         return 2
