@@ -604,3 +604,29 @@ def test_vision_poses_are_aligned_to_the_frames_capture_times(world):
     assert np.median(err_newest) > 0.015 and np.median(err_aligned) < 0.005, (
         np.median(err_aligned), np.median(err_newest))
     assert plant.stats.vision_extrapolated > 20
+
+
+def test_a_peer_given_on_the_command_line_is_the_only_one_heard(world):
+    from omni_env.protocol.peer import parse_address
+    from scripts.sim_server import SimServer
+
+    client, other = udp_socket(), udp_socket(0.2)
+    srv = SimServer(SimPlant(world, np.random.default_rng(0)), port=0, client_port=0,
+                    peer=parse_address(f"localhost:{client.getsockname()[1]}"))
+    th = threading.Thread(target=srv.serve_lockstep, kwargs={"max_steps": 1, "duration": 5.0})
+    th.start()
+    try:
+        other.sendto(control(wref=(1.0, 1.0, 1.0)), srv.address)  # valid, but not the peer
+        with pytest.raises(TimeoutError):
+            other.recvfrom(2048)
+        client.sendto(control(wref=(1.0, 1.0, 1.0)), srv.address)
+        assert len(client.recvfrom(2048)[0]) == 96
+    finally:
+        th.join(5.0)
+        client.close()
+        other.close()
+        srv.close()
+    assert srv.stats.foreign == 1 and srv.stats.steps == 1
+    for bad in ("9800", "host:", "host:0", "host:70000", "a:b"):
+        with pytest.raises(ValueError, match="HOST:PORT"):
+            parse_address(bad)
