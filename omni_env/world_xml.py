@@ -50,6 +50,7 @@ DEFAULT_BLOCK_HEIGHT = 0.15  # [m] z size of a block that gives none
 MAX_FILE_BYTES = 8 * 1024 * 1024  # largest world, obstacles, robot or maze file
 MAX_ELEMENTS = 200_000  # XML elements per file
 MAX_BLOCKS = 5000  # blocks per world (the wall map takes ~0.5 s at 4000)
+MAX_MAZE_CELLS = 10_000  # cells of a maze text (100 x 100: ~4500 blocks)
 MAX_COORD = 1000.0  # [m] |x|, |y|, |z| of any position
 MIN_SIZE = 1e-4  # [m] smallest block size (0.1 mm)
 MAX_SIZE = 1000.0  # [m] largest block size
@@ -345,8 +346,20 @@ def load_world(path: str | Path, robot: RobotParams | None = None,
     if path.suffix.lower() in MAZE_SUFFIXES:
         from .maze import parse_maze_text
 
+        _check_maze_size(text, path)
         return parse_maze_text(text, path=path, robot=robot)
     return parse_world(text, path, robot=robot, allow_dirs=allow_dirs)
+
+
+def _check_maze_size(text: str, path: Path) -> None:
+    """Refuse a maze text of more than ``MAX_MAZE_CELLS`` cells before building its blocks (the
+    size as the text's lines tell it: two lines per row of cells, four characters per cell)."""
+    lines = [s for s in text.splitlines() if s.strip()]
+    rows = max(len(lines) - 1, 0) // 2
+    cols = max((len(s.rstrip()) for s in lines), default=0) // 4
+    if rows * cols > MAX_MAZE_CELLS:
+        raise WorldFormatError(path, 1, f"a maze of about {rows} x {cols} cells: at most "
+                                        f"{MAX_MAZE_CELLS} cells (docs/worlds.md, Limits)")
 
 
 def parse_world(

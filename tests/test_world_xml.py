@@ -450,3 +450,12 @@ def test_output_names_are_sanitized(tmp_path):
         assert inside(p, [tmp_path / "out"]) and p.parent == tmp_path / "out", name
         assert ".." not in p.name and "/" not in safe_filename(name)
     assert safe_filename("paper_maze") == "paper_maze" and safe_filename("../../x") == "x"
+
+
+def test_an_oversized_maze_text_is_refused_before_building(tmp_path):
+    p = tmp_path / "huge.txt"
+    row = "o" + "---o" * 300
+    cells = "|" + "   |" * 300
+    p.write_text("\n".join([row, cells] * 300 + [row]) + "\n")
+    with pytest.raises(WorldFormatError, match="a maze of about 300 x 300 cells: at most 10000"):
+        load_world(p)
