@@ -178,7 +178,7 @@ class SimServer:
         """The control packet in ``data`` if it is usable and from the client, else None (and
         counted). Never raises."""
         if not self.pin.allowed(addr):
-            self.stats.foreign = self.pin.foreign
+            self.stats.foreign += 1
             return None
         if self.simtwo_compat and len(data) > simtwo.CONTROL_SIZE:
             data = data[:simtwo.CONTROL_SIZE]  # SimTwo reads sizeof(TRemControl) bytes

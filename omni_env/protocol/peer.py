@@ -37,23 +37,19 @@ class PeerPin:
     """The one address a receiver accepts packets from.
 
     ``peer`` given: only that address (host resolved). ``peer`` None: the first sender whose packet
-    was valid (``accept`` after ``allowed``) is pinned for good. ``foreign`` counts the packets from
-    other addresses.
+    was valid (``accept`` after ``allowed``) is pinned for good. The receiver counts what is not
+    allowed (its ``foreign`` counter).
     """
 
     peer: tuple[str, int] | None = None
-    foreign: int = 0
 
     def __post_init__(self) -> None:
         if self.peer is not None:
             self.peer = resolve_address(self.peer)
 
     def allowed(self, addr: tuple[str, int]) -> bool:
-        """Whether a packet from ``addr`` may be looked at; counts it as foreign if not."""
-        if self.peer is None or (addr[0], addr[1]) == self.peer:
-            return True
-        self.foreign += 1
-        return False
+        """Whether a packet from ``addr`` may be looked at."""
+        return self.peer is None or (addr[0], addr[1]) == self.peer
 
     def accept(self, addr: tuple[str, int]) -> None:
         """A valid packet came from ``addr``: pin it if nobody is pinned yet."""
