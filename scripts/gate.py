@@ -140,11 +140,11 @@ class Gate:
     # -- e-stop --------------------------------------------------------------------------------
     def engage_estop(self, by: str) -> None:
         """Latch the e-stop: stop frames now and every period until ``clear_estop``."""
-        if self.estop is None:
+        self._pending = None
+        if self.estop is None:  # (once latched, every telemetry frame gets its stop frame)
             self.estop = by
             print(f"gate: E-STOP engaged by {by}; controls ignored until cleared", flush=True)
-        self._pending = None
-        self._send_stop()
+            self._send_stop()
 
     def clear_estop(self, by: str) -> bool:
         """Release the latch if ``by`` engaged it or is the terminal; whether it was released."""
