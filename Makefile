@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test install clean firmware
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -20,4 +20,35 @@ test: $(STAMP)
 	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(PY) -m pytest
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out firmware/build
+
+
+# --- firmware/: the ATmega8 firmware and its simavr harness (firmware/README.md) ---------------
+FW_DEBS := gcc-avr avr-libc simavr libsimavr-dev
+FW_BUILD := firmware/build
+FW_CFLAGS := -mmcu=atmega8 -DF_CPU=7372800UL -Os -std=gnu11 -Wall -Wextra -Werror \
+	-ffunction-sections -fdata-sections -Wl,--gc-sections
+FW_SRC := firmware/main.c firmware/link.c
+FW_HDR := firmware/config.h firmware/link.h
+HARNESS_SRC := firmware/harness/harness.c
+
+# the toolchain, installed only where a package is missing (apt lists updated first)
+$(FW_BUILD)/.toolchain:
+	@missing=""; for p in $(FW_DEBS); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" \
+	    || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "firmware: installing$$missing"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	fi
+	@mkdir -p $(FW_BUILD) && touch $@
+
+$(FW_BUILD)/omni.elf: $(FW_SRC) $(FW_HDR) | $(FW_BUILD)/.toolchain
+	avr-gcc $(FW_CFLAGS) -o $@ $(FW_SRC)
+
+$(FW_BUILD)/omni-harness: $(HARNESS_SRC) | $(FW_BUILD)/.toolchain
+	cc -O2 -std=gnu11 -Wall -Wextra -Werror -I/usr/include/simavr -o $@ $(HARNESS_SRC) \
+	  -lsimavr -lm
+
+firmware: $(FW_BUILD)/omni.elf $(FW_BUILD)/omni-harness
+	@avr-size -C --mcu=atmega8 $(FW_BUILD)/omni.elf | grep -E "Device|Program|Data"

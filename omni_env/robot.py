@@ -32,11 +32,28 @@ class WheelParams:
     motor_tau: float = 0.03  # [s] first-order motor lag time constant
     loop_dt: float = 0.01  # [s] wheel speed loop period
     slip_std: float = 0.0  # [-] relative std of per-wheel slip noise on each loop step
+    # The DC motor behind each wheel (firmware in the loop, omni_env.firmware_loop; the
+    # simulator's lag above is the closed speed loop these give with the firmware's PI):
+    supply_v: float = 12.0  # [V] H-bridge supply (SimTwo <motor vmax>)
+    motor_ri: float = 2.0  # [ohm] armature resistance (SimTwo <motor ri>)
+    motor_ki: float = 0.01  # [N m/A] = [V s/rad] torque / back-emf constant (SimTwo <motor ki>)
+    gear_ratio: float = 30.0  # [-] motor turns per wheel turn (SimTwo <gear ratio>)
+    wheel_inertia: float = 2.25e-3  # [kg m^2] inertia at the wheel axle (rotor, gears, body share)
 
     @property
     def angles_array(self) -> np.ndarray:
         """Wheel angles b_i as a (3,) float64 array [rad]."""
         return np.asarray(self.angles, dtype=np.float64)
+
+    @property
+    def motor_time_constant(self) -> float:
+        """Mechanical time constant of the DC motor, J ri / (ki gear)^2 [s]."""
+        return self.wheel_inertia * self.motor_ri / (self.motor_ki * self.gear_ratio) ** 2
+
+    @property
+    def free_rim_speed(self) -> float:
+        """Rim speed at the full supply voltage without load, Vs r / (ki gear) [m/s]."""
+        return self.supply_v * self.radius / (self.motor_ki * self.gear_ratio)
 
     @property
     def metres_per_count(self) -> float:

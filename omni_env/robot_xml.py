@@ -30,8 +30,8 @@ __all__ = [
 
 ROBOT_DEF_TAGS = ["kind", "wheels", "body", "sensors", "control"]
 ROBOT_DEF_IGNORED = {"solids", "shells", "articulations"}  # SimTwo parts not modelled
-_WHEEL_PART_TAGS = ["tyre", "encoder", "motor", "slip"]
-_WHEEL_IGNORED = {"omni", "gear", "friction", "controller", "color_rgb", "surface"}
+_WHEEL_PART_TAGS = ["tyre", "encoder", "motor", "gear", "slip"]
+_WHEEL_IGNORED = {"omni", "friction", "controller", "color_rgb", "surface"}
 _IR_TAGS = ["pos", "rot_deg", "noise", "adc", "range"]
 _IR_IGNORED = {"beam", "color_rgb", "ID"}
 
@@ -41,13 +41,16 @@ _WHEEL_ATTRS = {
     "encoder": ({"ppr": "ppr"}, {"mean", "stdev"}),
     "motor": (
         {"tau": "motor_tau", "max_speed": "max_speed", "max_accel": "max_accel",
-         "loop_dt": "loop_dt"},
-        {"ri", "ki", "vmax", "imax", "active", "li"},
+         "loop_dt": "loop_dt", "vmax": "supply_v", "ri": "motor_ri", "ki": "motor_ki",
+         "inertia": "wheel_inertia"},
+        {"imax", "active", "li"},
     ),
+    "gear": ({"ratio": "gear_ratio"}, set()),
     "slip": ({"std": "slip_std"}, set()),
 }
-_OPTIONAL_ATTRS = {"motor"}  # SimTwo's <motor> carries none of ours: each attribute optional
-_POSITIVE = {"radius", "center_dist", "ppr", "max_speed", "max_accel", "motor_tau", "loop_dt"}
+_OPTIONAL_ATTRS = {"motor"}  # SimTwo's <motor> carries some of ours: each attribute optional
+_POSITIVE = {"radius", "center_dist", "ppr", "max_speed", "max_accel", "motor_tau", "loop_dt",
+             "supply_v", "motor_ri", "motor_ki", "wheel_inertia", "gear_ratio"}
 
 
 def load_robot(path: str | Path, ref: tuple[Path | None, int | None] | None = None) -> RobotParams:
@@ -270,7 +273,10 @@ def robot_xml_lines(robot: RobotParams, indent: str = "  ") -> list[str]:
            f'{i2}<tyre radius="{fmt(w.radius)}" centerdist="{fmt(w.center_dist)}"/>',
            f'{i2}<encoder ppr="{int(w.ppr)}"/>',
            (f'{i2}<motor tau="{fmt(w.motor_tau)}" max_speed="{fmt(w.max_speed)}" '
-            f'max_accel="{fmt(w.max_accel)}" loop_dt="{fmt(w.loop_dt)}"/>'),
+            f'max_accel="{fmt(w.max_accel)}" loop_dt="{fmt(w.loop_dt)}" '
+            f'vmax="{fmt(w.supply_v)}" ri="{fmt(w.motor_ri)}" ki="{fmt(w.motor_ki)}" '
+            f'inertia="{fmt(w.wheel_inertia)}"/>'),
+           f'{i2}<gear ratio="{fmt(w.gear_ratio)}"/>',
            f'{i2}<slip std="{fmt(w.slip_std)}"/>']
     out += [f'{i2}<wheel><axis angle_deg="{fmt_deg(a)}"/></wheel>' for a in w.angles]
     out += [f"{i1}</wheels>",
