@@ -45,7 +45,14 @@
  * (Q8: 343): the closed loop is the first-order lag of tau_cl = 30 ms the simulator assumes. */
 #define KP_Q8 1716L
 #define KI_Q8 343L
+/* Reference shaping, the simulator's motor model: each tick the reference moves by
+ * (1 - exp(-10 ms / 30 ms)) = 0.28347 of its distance to the target (Q10: 290), at most
+ * ACCEL_STEP_MM_S. Feedforward, the motor's inverse over a tick: duty = (v1 + (v1 - v0)
+ * d / (1 - d)) / K with d = exp(-10 ms / tau_m) = 0.81873: d / (1 - d) = 4.5167 (Q8: 1156),
+ * 1 / K = 4.02124 (Q8: 1029). */
+#define LAG_Q10 290L
+#define FF_ACC_Q8 1156L
+#define FF_Q8 1029L
 #define PWM_MAX 255
-#define IDLE_TICKS 3 /* still and at zero reference this many ticks: bridge off, loop reset */
 
 #endif

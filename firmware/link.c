@@ -1,13 +1,28 @@
 /* The robot side of the serial protocol: see link.h and docs/protocol.md section 2. */
 #include "link.h"
 
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#define ROM_WORD(table, i) pgm_read_word(&(table)[i])
+#else
+#define PROGMEM
+#define ROM_WORD(table, i) ((table)[i])
+#endif
+
+/* CRC-16/CCITT-FALSE four bits at a time: crc_nibble[n] is the CRC register's update for the
+ * nibble n shifted out of its top (32 bytes in flash, a quarter of the bitwise loop's time). */
+static const uint16_t crc_nibble[16] PROGMEM = {
+    0x0000, 0x1021, 0x2042, 0x3063, 0x4084, 0x50A5, 0x60C6, 0x70E7,
+    0x8108, 0x9129, 0xA14A, 0xB16B, 0xC18C, 0xD1AD, 0xE1CE, 0xF1EF,
+};
+
 uint16_t crc16(const uint8_t *data, uint8_t len)
 {
     uint16_t crc = 0xFFFF;
     while (len--) {
-        crc ^= (uint16_t)(*data++) << 8;
-        for (uint8_t b = 0; b < 8; b++)
-            crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
+        uint8_t b = *data++;
+        crc = (uint16_t)(crc << 4) ^ ROM_WORD(crc_nibble, (crc >> 12) ^ (b >> 4));
+        crc = (uint16_t)(crc << 4) ^ ROM_WORD(crc_nibble, (crc >> 12) ^ (b & 0x0F));
     }
     return crc;
 }

@@ -10,6 +10,7 @@
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/pgmspace.h>
 #include <avr/sleep.h>
 #include <stdint.h>
 
@@ -43,7 +44,7 @@ static volatile uint8_t tx_buf[TX_SIZE], tx_head, tx_tail;
 /* Quadrature decoding: index (previous AB << 2 | new AB), B the high bit of a pair as wired
  * (A on the even pin); +1 when A leads B (AB 00 -> 10 -> 11 -> 01 -> 00, i.e. pair values
  * 0 -> 1 -> 3 -> 2 -> 0), 0 for no change or a skipped state (both lines changed). */
-static const int8_t quad_step[16] = {0, 1, -1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 0, -1, 1, 0};
+static const int8_t quad_step[16] PROGMEM = {0, 1, -1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 0, -1, 1, 0};
 static uint8_t enc_prev;
 
 ISR(TIMER1_OVF_vect)
@@ -54,9 +55,9 @@ ISR(TIMER1_OVF_vect)
     uint8_t prev = enc_prev;
     if (pins != prev) { /* the pairs PD2/3, PD4/5, PD6/7, unrolled (constant shifts) */
         enc_prev = pins;
-        enc_count[0] += quad_step[((prev >> 0) & 0x0C) | ((pins >> 2) & 0x03)];
-        enc_count[1] += quad_step[((prev >> 2) & 0x0C) | ((pins >> 4) & 0x03)];
-        enc_count[2] += quad_step[((prev >> 4) & 0x0C) | ((pins >> 6) & 0x03)];
+        enc_count[0] += (int8_t)pgm_read_byte(&quad_step[((prev >> 0) & 0x0C) | ((pins >> 2) & 0x03)]);
+        enc_count[1] += (int8_t)pgm_read_byte(&quad_step[((prev >> 2) & 0x0C) | ((pins >> 4) & 0x03)]);
+        enc_count[2] += (int8_t)pgm_read_byte(&quad_step[((prev >> 4) & 0x0C) | ((pins >> 6) & 0x03)]);
     }
     ms_acc += MS_ACC_STEP;
     if (ms_acc < MS_ACC_WRAP)
@@ -161,11 +162,11 @@ static void pwm_set(uint8_t wheel, int16_t u)
 }
 
 typedef struct {
-    int16_t target_mm_s; /* what the command asks (0 when not enabled or tripped) */
-    int16_t ref_mm_s;    /* the reference after the acceleration limit */
+    int16_t target_mm_s; /* what the command asks [mm/s] */
+    int32_t ref_q8;      /* the shaped reference [mm/s, Q8] */
+    int32_t tracked_q8;  /* the mean reference of the running tick [counts per tick, Q8] */
     int16_t last_count;
-    int32_t integ; /* PI integral, Q16 PWM counts */
-    uint8_t still; /* ticks at zero reference and zero speed */
+    int32_t integ; /* PI integral [PWM counts, Q16] */
 } wheel_t;
 
 static wheel_t wheels[3];
@@ -178,39 +179,52 @@ static int16_t clamp16(int32_t v, int16_t lim)
     return v > lim ? lim : (v < -lim ? -lim : (int16_t)v);
 }
 
+/* mm/s (Q8) to counts per tick (Q8), in range of int32 (README "speed loop") */
+static int32_t counts_q8(int32_t mm_s_q8)
+{
+    return ((mm_s_q8 >> 4) * MM_S_TO_Q8_MUL) >> (MM_S_TO_Q8_SHIFT + 4);
+}
+
 static void speed_loop(uint32_t ms)
 {
     if (!have_cmd || ms - last_cmd_ms > WATCHDOG_MS)
         tripped = 1;
+    uint8_t on = enabled && !tripped;
     for (uint8_t i = 0; i < 3; i++) {
         wheel_t *w = &wheels[i];
-        int16_t target = (enabled && !tripped) ? w->target_mm_s : 0;
-        w->ref_mm_s += clamp16((int32_t)target - w->ref_mm_s, ACCEL_STEP_MM_S);
         cli();
         int16_t count = enc_count[i];
         sei();
         int16_t meas = count - w->last_count; /* counts in the last 10 ms */
         w->last_count = count;
-        if (w->ref_mm_s == 0 && meas == 0) {
-            if (w->still < IDLE_TICKS)
-                w->still++;
-        } else {
-            w->still = 0;
-        }
-        if (w->still >= IDLE_TICKS) { /* stopped: bridge off, loop reset */
+        /* the reference: the simulator's motor model (omni_env.motors.motor_step), a
+         * first-order lag of tau toward the target with the change limited to max_accel;
+         * stopping (disabled, stop flag, watchdog) ramps straight down at max_accel */
+        int32_t err = ((int32_t)(on ? w->target_mm_s : 0) << 8) - w->ref_q8;
+        int32_t step = on ? (err * LAG_Q10) >> 10 : err;
+        if (step == 0)
+            step = err; /* under 1/256 mm/s a tick: arrived */
+        const int32_t dv_max = (int32_t)ACCEL_STEP_MM_S << 8;
+        step = step > dv_max ? dv_max : (step < -dv_max ? -dv_max : step);
+        int32_t ref_prev = w->ref_q8;
+        w->ref_q8 += step;
+        if (!on && w->ref_q8 == 0) { /* off and at rest: brake (PWM low), loop reset */
             w->integ = 0;
+            w->tracked_q8 = 0;
             pwm_set(i, 0);
             continue;
         }
-        int32_t e = (((int32_t)w->ref_mm_s * MM_S_TO_Q8_MUL) >> MM_S_TO_Q8_SHIFT)
-                    - ((int32_t)meas << 8);
+        /* PI on what the last tick tracked (its mean reference) against what it measured */
+        int32_t e = w->tracked_q8 - ((int32_t)meas << 8);
         const int32_t lim = (int32_t)PWM_MAX << 16;
         w->integ += KI_Q8 * e;
-        if (w->integ > lim)
-            w->integ = lim;
-        else if (w->integ < -lim)
-            w->integ = -lim;
-        pwm_set(i, clamp16((KP_Q8 * e + w->integ) >> 16, PWM_MAX));
+        w->integ = w->integ > lim ? lim : (w->integ < -lim ? -lim : w->integ);
+        /* feedforward: the DC motor's inverse, the duty that moves the wheel from this tick's
+         * reference to the next one's in one tick */
+        int32_t v0 = counts_q8(ref_prev), v1 = counts_q8(w->ref_q8);
+        int32_t ff = (v1 + (((v1 - v0) * FF_ACC_Q8) >> 8)) * FF_Q8;
+        w->tracked_q8 = (v0 + v1) >> 1;
+        pwm_set(i, clamp16((ff + KP_Q8 * e + w->integ) >> 16, PWM_MAX));
     }
 }
 
@@ -314,10 +328,10 @@ int main(void)
         uint8_t do_loop = loop_due, do_period = period_due;
         loop_due = period_due = 0;
         sei();
-        receive(ms);
-        if (do_period)
+        if (do_period) /* first: the frame's start is the period's timing on the wire */
             send_telemetry();
         if (do_loop)
             speed_loop(ms);
+        receive(ms);
     }
 }

@@ -63,6 +63,7 @@ DEFAULT_HARNESS = ROOT / "firmware" / "build" / "omni-harness"
 N_SAMPLES = 4  # voltages per ADC channel and step (harness.c N_SAMPLES)
 _MAGIC = 0x484E4D4F  # "OMNH"
 _VERSION = 1
+RAMEND = 0x45F  # the ATmega8's last SRAM address (the stack starts there)
 
 
 def firmware_available(elf: Path = DEFAULT_ELF, harness: Path = DEFAULT_HARNESS) -> str | None:
@@ -106,6 +107,7 @@ class HarnessStep:
     duty: np.ndarray  # (3,) signed PWM duty averaged over the step
     tx: bytes  # UART output
     frame_starts: list[int]  # cycles at which telemetry frames started
+    min_sp: int  # the lowest stack pointer since reset (SRAM address)
 
 
 class Harness:
@@ -152,7 +154,8 @@ class Harness:
         tx = self._read(n_tx)
         (m,) = struct.unpack("<H", self._read(2))
         starts = list(struct.unpack(f"<{m}Q", self._read(8 * m))) if m else []
-        return HarnessStep(cycle, busy, np.array([d0, d1, d2]), tx, starts)
+        (sp,) = struct.unpack("<H", self._read(2))
+        return HarnessStep(cycle, busy, np.array([d0, d1, d2]), tx, starts, sp)
 
     def close(self) -> None:
         if self._proc.poll() is None:
@@ -180,6 +183,7 @@ class FirmwareLog:
     frame_starts: list[float] = field(default_factory=list)  # telemetry frame start times
     telemetry: list[sl.TelemetryFrame] = field(default_factory=list)  # decoded, if kept
     busy_share: float = 0.0  # share of the MCU cycles the CPU was awake
+    stack_bytes: int = 0  # peak stack depth since reset [bytes] (RAMEND 0x45F - lowest SP)
 
 
 class FirmwareRobot:
@@ -218,6 +222,7 @@ class FirmwareRobot:
         self.log = FirmwareLog()
         self.keep_telemetry = keep_telemetry
         self._decoder = sl.StreamDecoder()
+        self.last_telemetry: sl.TelemetryFrame | None = None  # the newest frame it sent
         self._harness = Harness(elf, harness)
         self.clock_hz = self._harness.clock_hz
         self._cycle = 0
@@ -286,10 +291,13 @@ class FirmwareRobot:
         self._duty = r.duty
         self.log.frame_starts += [c / self.clock_hz for c in r.frame_starts]
         self.log.busy_share = r.busy / max(r.cycle, 1)
+        self.log.stack_bytes = RAMEND - r.min_sp
         if r.tx:
-            frames = self._decoder.feed(r.tx)
+            frames = [f for f in self._decoder.feed(r.tx) if isinstance(f, sl.TelemetryFrame)]
+            if frames:
+                self.last_telemetry = frames[-1]
             if self.keep_telemetry:
-                self.log.telemetry += [f for f in frames if isinstance(f, sl.TelemetryFrame)]
+                self.log.telemetry += frames
         return r.tx
 
     def close(self) -> None:

@@ -12,6 +12,11 @@ protocol of ``omni_env.protocol.serial_link``:
 - optionally it sends the true pose as the global-vision datagram over UDP (``omni_env.vision``)
   to ``--vision-port`` with ``--vision-noise`` and ``--vision-latency``.
 
+``--firmware firmware/build/omni.elf`` runs the robot's real ATmega8 firmware in simavr instead
+of the Python logic below (``omni_env.firmware_loop``: the same world, sensors and ground
+motion, with DC motors under the firmware's PWM); the pty, the vision sender and the fault
+injection stay the same.
+
 Fault injection (all random draws from one seeded Generator): ``--corrupt p`` flips a random bit
 of a share p of the telemetry frames on the wire; ``--drop p`` drops a share p; ``--garbage-bursts
 r`` inserts bursts of random bytes, r per second on average; ``--stall-after s`` blocks the wheels
@@ -28,6 +33,7 @@ from __future__ import annotations
 import errno
 import os
 import select
+import signal
 import sys
 import termios
 import threading
@@ -42,7 +48,7 @@ import tyro
 from omni_env.protocol import serial_link as sl
 from omni_env.world import World
 
-__all__ = ["Args", "Faults", "RobotEmulator", "RobotFirmware", "main"]
+__all__ = ["Args", "Faults", "RobotEmulator", "RobotFirmware", "SimavrFirmware", "main"]
 
 WATCHDOG = 0.1  # [s] no valid reference for this long trips the watchdog
 
@@ -85,6 +91,8 @@ class Args:
     """also create a symlink to the device at this path"""
     rt_priority: int = 0
     """run the 25 Hz loop under SCHED_FIFO at this priority (needs the right; 0 = normal)"""
+    firmware: Path | None = None
+    """run this firmware .elf in simavr (``make firmware``) instead of the Python logic"""
 
 
 @dataclass(frozen=True)
@@ -218,22 +226,93 @@ class RobotFirmware:
         return self._inject(sl.encode_frame(tf))
 
     def _inject(self, wire: bytes) -> bytes:
-        f, rng = self.faults, self._fault_rng
+        return inject_faults(wire, self.faults, self._fault_rng, self.stats, self.period)
+
+
+def inject_faults(wire: bytes, f: Faults, rng: np.random.Generator, stats: FirmwareStats,
+                  period: float) -> bytes:
+    """One telemetry frame's bytes (``wire``, ending in its 0x00) after fault injection: maybe
+    a garbage burst before it, maybe dropped, maybe one bit flipped; counted in ``stats``."""
+    out = b""
+    if f.garbage_bursts > 0 and rng.random() < f.garbage_bursts * period:
+        out += rng.integers(0, 256, int(rng.integers(1, 65)), dtype=np.uint8).tobytes()
+        stats.garbage_bursts += 1
+    if f.drop > 0 and rng.random() < f.drop:
+        stats.dropped += 1
+        return out
+    if f.corrupt > 0 and rng.random() < f.corrupt:
+        b = bytearray(wire)
+        i = int(rng.integers(0, len(b) - 1))  # never the delimiter
+        b[i] ^= 1 << int(rng.integers(0, 8))
+        wire = bytes(b)
+        stats.corrupted += 1
+    stats.sent += 1
+    return out + wire
+
+
+class SimavrFirmware:
+    """The real firmware in simavr (``omni_env.firmware_loop.FirmwareRobot``) behind the
+    emulator, with the same fault injection and statistics as ``RobotFirmware``.
+
+    Unlike ``RobotFirmware`` it keeps its own time: ``run_until(now)`` runs the MCU up to robot
+    time ``now`` [s] and returns the telemetry bytes it sent (whole frames, after fault
+    injection). The firmware decides when frames go out (every 40 ms of its clock).
+    """
+
+    def __init__(self, world: World, rng: np.random.Generator, elf: Path,
+                 faults: Faults | None = None, pose: np.ndarray | None = None,
+                 sensor_noise: bool = True) -> None:
+        from omni_env.firmware_loop import DEFAULT_HARNESS, FirmwareRobot
+
+        robot_rng, self._fault_rng = rng.spawn(2)
+        harness = Path(elf).resolve().parent / DEFAULT_HARNESS.name
+        self.robot = FirmwareRobot(world, robot_rng, pose, sensor_noise, elf=Path(elf),
+                                   harness=harness if harness.is_file() else DEFAULT_HARNESS)
+        self.world = world
+        self.period = world.robot.period
+        self.faults = faults or Faults()
+        self.stats = FirmwareStats()
+        self._commands = sl.StreamDecoder()
+        self._tx = bytearray()
+        self._tripped = False
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.robot.pose
+
+    @property
+    def time(self) -> float:
+        """Robot (MCU) time [s]."""
+        return self.robot.time
+
+    @property
+    def step(self) -> float:
+        """Lockstep granularity [s]."""
+        return self.robot.step_us * 1e-6
+
+    def receive(self, data: bytes, now: float | None = None) -> None:
+        """Bytes from the gate (they reach the UART in the next step; ``now`` is unused)."""
+        self.stats.commands += sum(isinstance(f, sl.CommandFrame)
+                                   for f in self._commands.feed(data))
+        self.robot.receive(data)
+
+    def run_until(self, now: float) -> bytes:
+        stall = self.faults.stall_after
+        self.robot.stalled = stall is not None and now >= stall
+        self._tx += self.robot.advance_to(now)
         out = b""
-        if f.garbage_bursts > 0 and rng.random() < f.garbage_bursts * self.period:
-            out += rng.integers(0, 256, int(rng.integers(1, 65)), dtype=np.uint8).tobytes()
-            self.stats.garbage_bursts += 1
-        if f.drop > 0 and rng.random() < f.drop:
-            self.stats.dropped += 1
-            return out
-        if f.corrupt > 0 and rng.random() < f.corrupt:
-            b = bytearray(wire)
-            i = int(rng.integers(0, len(b) - 1))  # never the delimiter
-            b[i] ^= 1 << int(rng.integers(0, 8))
-            wire = bytes(b)
-            self.stats.corrupted += 1
-        self.stats.sent += 1
-        return out + wire
+        while (i := self._tx.find(0)) >= 0:
+            wire, self._tx = bytes(self._tx[:i + 1]), self._tx[i + 1:]
+            self.stats.ticks += 1
+            out += inject_faults(wire, self.faults, self._fault_rng, self.stats, self.period)
+        t = self.robot.last_telemetry
+        if t is not None and t.watchdog_tripped != self._tripped:
+            self._tripped = t.watchdog_tripped
+            self.stats.watchdog_trips += self._tripped
+        return out
+
+    def close(self) -> None:
+        self.robot.close()
 
 
 @dataclass
@@ -278,12 +357,10 @@ class RobotEmulator:
 
     def run(self, duration: float | None = None) -> None:
         """The 25 Hz loop until ``duration`` [s], ``stop()``, or the scheduled disconnect."""
+        if isinstance(self.fw, SimavrFirmware):
+            return self._run_simavr(duration)
         fw, T = self.fw, self.fw.period
-        if self.rt_priority > 0:  # like the robot's MCU: nothing else preempts the loop
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-            except (OSError, AttributeError) as e:
-                print(f"robot-emulator: no real-time priority ({e})", file=sys.stderr)
+        self._realtime()
         self.t0 = t0 = time.monotonic()
         fw.last_valid = -np.inf
         k = 0
@@ -304,26 +381,71 @@ class RobotEmulator:
                 if fw.faults.disconnect_after is not None:
                     wake = min(wake, t0 + fw.faults.disconnect_after)
                 r, _, _ = select.select([self.master], [], [], max(wake - now, 0.0))
-                if r:
-                    try:
-                        data = os.read(self.master, 4096)
-                    except BlockingIOError:
-                        data = b""
-                    except OSError as e:  # EIO: no process has the slave open (yet)
-                        if e.errno != errno.EIO:
-                            raise
-                        data = b""
-                        time.sleep(0.001)
-                    if data:
-                        now = time.monotonic()
-                        self.log.commands.append(now)
-                        fw.receive(data, now - t0)
+                if r and (data := self._read()):
+                    now = time.monotonic()
+                    self.log.commands.append(now)
+                    fw.receive(data, now - t0)
                 now = time.monotonic()
                 if now >= next_tick:
                     k = max(k + 1, int((now - t0) / T))  # late: skip missed periods
                     wire = fw.tick(k * T)
                     self._write(wire)
                     self.log.ticks.append(time.monotonic())
+                    if self.vision is not None:
+                        self.vision.capture(fw.pose, now)
+                if self.vision is not None:
+                    self.vision.service()
+        finally:
+            if self.vision is not None:
+                self.vision.close()
+
+    def _realtime(self) -> None:
+        if self.rt_priority > 0:  # like the robot's MCU: nothing else preempts the loop
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            except (OSError, AttributeError) as e:
+                print(f"robot-emulator: no real-time priority ({e})", file=sys.stderr)
+
+    def _read(self) -> bytes:
+        try:
+            return os.read(self.master, 4096)
+        except BlockingIOError:
+            return b""
+        except OSError as e:  # EIO: no process has the slave open (yet)
+            if e.errno != errno.EIO:
+                raise
+            time.sleep(0.001)
+            return b""
+
+    def _run_simavr(self, duration: float | None) -> None:
+        """The firmware in simavr, kept at wall-clock time: robot time = MCU time = wall time
+        since the start; the MCU runs in lockstep steps (1 ms) as time passes."""
+        fw = self.fw
+        self._realtime()
+        self.t0 = t0 = time.monotonic()
+        cut = fw.faults.disconnect_after
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                rt = now - t0
+                if duration is not None and rt >= duration:
+                    break
+                if cut is not None and rt >= cut:
+                    self.log.disconnect_time = now
+                    self._close_fds()
+                    break
+                wake = t0 + fw.time + fw.step
+                if self.vision is not None and self.vision.next_due() is not None:
+                    wake = min(wake, self.vision.next_due())
+                r, _, _ = select.select([self.master], [], [], max(wake - now, 0.0))
+                if r and (data := self._read()):
+                    self.log.commands.append(time.monotonic())
+                    fw.receive(data)
+                wire = fw.run_until(time.monotonic() - t0)
+                if wire:
+                    self._write(wire)
+                    now = time.monotonic()
+                    self.log.ticks.append(now)
                     if self.vision is not None:
                         self.vision.capture(fw.pose, now)
                 if self.vision is not None:
@@ -355,6 +477,8 @@ class RobotEmulator:
     def close(self) -> None:
         self.stop()
         self._close_fds()
+        if isinstance(self.fw, SimavrFirmware):
+            self.fw.close()
 
 
 def make_emulator(world: World, seed: int = 0, faults: Faults | None = None,
@@ -362,10 +486,15 @@ def make_emulator(world: World, seed: int = 0, faults: Faults | None = None,
                   vision_host: str = "127.0.0.1", vision_noise: float = 0.0,
                   vision_noise_theta: float = 0.0, vision_latency: float = 0.0,
                   sensor_noise: bool = True,
-                  link: Path | None = None, rt_priority: int = 0) -> RobotEmulator:
-    """Firmware, pty and (optionally) vision sender, from one seed."""
+                  link: Path | None = None, rt_priority: int = 0,
+                  firmware: Path | None = None) -> RobotEmulator:
+    """Firmware (the Python logic, or the ``firmware`` .elf in simavr), pty and (optionally)
+    vision sender, from one seed."""
     fw_rng, vision_rng = np.random.default_rng(seed).spawn(2)
-    fw = RobotFirmware(world, fw_rng, faults, pose, sensor_noise)
+    if firmware is not None:
+        fw = SimavrFirmware(world, fw_rng, Path(firmware), faults, pose, sensor_noise)
+    else:
+        fw = RobotFirmware(world, fw_rng, faults, pose, sensor_noise)
     vision = None
     if vision_port is not None:
         from omni_env.vision import VisionSender
@@ -382,12 +511,19 @@ def main(argv: list[str] | None = None) -> int:
     world = load_world(args.world)
     faults = Faults(args.corrupt, args.drop, args.garbage_bursts, args.stall_after,
                     args.disconnect_after)
-    emu = make_emulator(world, args.seed, faults, None if args.pose is None else
-                        np.array(args.pose), args.vision_port, args.vision_host,
-                        args.vision_noise, args.vision_noise_theta, args.vision_latency,
-                        args.sensor_noise, args.link, args.rt_priority)
+    try:
+        emu = make_emulator(world, args.seed, faults, None if args.pose is None else
+                            np.array(args.pose), args.vision_port, args.vision_host,
+                            args.vision_noise, args.vision_noise_theta, args.vision_latency,
+                            args.sensor_noise, args.link, args.rt_priority, args.firmware)
+    except FileNotFoundError as e:  # the firmware or its harness is not built
+        print(f"robot-emulator: {e}", file=sys.stderr)
+        return 2
+    # SIGTERM ends the loop like Ctrl-C: the port closes and the --link symlink goes
+    signal.signal(signal.SIGTERM, lambda *_: emu.stop())
     print(emu.device, flush=True)
-    print(f"robot-emulator: world {world.name}, 25 Hz on {emu.device}"
+    what = f"firmware {args.firmware} in simavr" if args.firmware else "25 Hz"
+    print(f"robot-emulator: world {world.name}, {what} on {emu.device}"
           + (f", vision to {args.vision_host}:{args.vision_port}" if args.vision_port else ""),
           file=sys.stderr, flush=True)
     try:

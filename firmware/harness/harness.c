@@ -17,6 +17,7 @@
  *                                                   over the step (-1..1; voltage = duty * Vs)
  *                                u16 n, u8 tx[n]    bytes the UART sent (to the gate)
  *                                u16 m, u64 at[m]   cycles at which telemetry frames started
+ *                                u16 sp             the lowest stack pointer seen since reset
  *   'Q'       python -> harness  quit
  *
  * Over the step the harness moves each encoder linearly from its last position to the new
@@ -153,6 +154,9 @@ static double wheel_duty(int w)
 }
 
 static uint64_t busy;
+static uint16_t min_sp = 0xFFFF;
+#define R_SPL 0x5D
+#define R_SPH 0x5E
 
 /* simavr's default sleep callback waits out the sleep in wall-clock time; the lockstep caller
  * paces the simulation itself, so a sleep just skips the cycles */
@@ -200,6 +204,9 @@ static void advance(uint32_t us, const double target[N_WHEELS])
         }
         for (int w = 0; w < N_WHEELS; w++)
             duty_int[w] += duty[w] * (double)(avr->cycle - last);
+        uint16_t sp = avr->data[R_SPL] | avr->data[R_SPH] << 8;
+        if (sp < min_sp)
+            min_sp = sp;
         last = avr->cycle;
     }
     for (int w = 0; w < N_WHEELS; w++)
@@ -215,6 +222,7 @@ static void advance(uint32_t us, const double target[N_WHEELS])
     fwrite(tx, 1, n_tx, proto_out);
     fwrite(&n_marks, 2, 1, proto_out);
     fwrite(marks, 8, n_marks, proto_out);
+    fwrite(&min_sp, 2, 1, proto_out);
     fflush(proto_out);
     n_tx = 0;
     n_marks = 0;
@@ -226,9 +234,13 @@ int main(int argc, char **argv)
         fprintf(stderr, "usage: omni-harness FIRMWARE.elf [MCU_CLOCK_HZ]\n");
         return 2;
     }
-    /* the protocol keeps the real stdout; everything else printed goes to stderr */
+    /* the protocol keeps the real stdout; simavr's chatter on stdout (the .elf loader's
+     * lines) goes nowhere, its warnings and errors still reach stderr */
     proto_out = fdopen(dup(1), "wb");
-    dup2(2, 1);
+    FILE *null = fopen("/dev/null", "w");
+    if (!proto_out || !null)
+        die("cannot set up stdout");
+    dup2(fileno(null), 1);
     elf_firmware_t fw;
     memset(&fw, 0, sizeof fw);
     if (elf_read_firmware(argv[1], &fw) != 0)

@@ -1,0 +1,485 @@
+"""The ATmega8 firmware in the loop: the real .elf in simavr (``make firmware``), real ptys.
+
+Lockstep tests drive ``FirmwareRobot`` on the MCU's own clock (no wall-clock timing); the route
+and the gate run in real time on a pseudo-terminal. The module builds the firmware first
+(``make firmware``, which installs the Debian toolchain where it is missing) and skips, saying
+why, where that fails.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omni_env.protocol import serial_link as sl
+from omni_env.world_xml import load_world
+
+ROOT = Path(__file__).resolve().parents[1]
+WORLDS = ROOT / "worlds"
+CONFIG_H = ROOT / "firmware" / "config.h"
+T = 0.04
+ROOM = """<scene name="room">
+  <obstacles>
+    <cuboid><size x="2.0" y="0.02" z="0.15"/><pos x="1.0" y="0.0" z="0.075"/></cuboid>
+    <cuboid><size x="2.0" y="0.02" z="0.15"/><pos x="1.0" y="1.2" z="0.075"/></cuboid>
+    <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="0.0" y="0.6" z="0.075"/></cuboid>
+    <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="2.0" y="0.6" z="0.075"/></cuboid>
+  </obstacles>
+  <robot><pos x="0.4" y="0.4"/><rot_deg z="0"/></robot>
+  <route><waypoint x="0.9" y="0.4"/><waypoint x="0.9" y="0.7"/></route>
+</scene>
+"""
+
+
+@pytest.fixture(scope="module")
+def elf() -> Path:
+    """The firmware, (re)built by ``make firmware``; skips where the toolchain cannot be had."""
+    try:
+        out = subprocess.run(["make", "--no-print-directory", "firmware"], cwd=ROOT,
+                             capture_output=True, text=True, timeout=900, check=False)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        pytest.skip(f"cannot run `make firmware`: {e}")
+    from omni_env.firmware_loop import DEFAULT_ELF, firmware_available
+
+    if out.returncode != 0 or firmware_available() is not None:
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        pytest.skip(f"`make firmware` failed (gcc-avr/simavr not installable here?): {last}")
+    return DEFAULT_ELF
+
+
+@pytest.fixture(scope="module")
+def maze():
+    return load_world(WORLDS / "paper_maze.xml")
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    p = tmp_path_factory.mktemp("worlds") / "room.xml"
+    p.write_text(ROOM)
+    return load_world(p)
+
+
+def robot_at(world, pose=(1.0, 1.0, 0.0), noise=False, **kw):
+    from omni_env.firmware_loop import FirmwareRobot
+
+    return FirmwareRobot(world, np.random.default_rng(0), np.array(pose), sensor_noise=noise,
+                         keep_telemetry=True, **kw)
+
+
+def command(seq, refs_mm_s, flags=sl.CMD_ENABLE) -> bytes:
+    return sl.encode_frame(sl.CommandFrame(seq & 0xFFFF, tuple(refs_mm_s), flags))
+
+
+def drive_for(robot, refs_mm_s, seconds, seq0=0, flags=sl.CMD_ENABLE) -> int:
+    """Command ``refs_mm_s`` every 40 ms for ``seconds`` of robot time; returns the next seq."""
+    seq = seq0
+    for _ in range(round(seconds / T)):
+        robot.receive(command(seq, refs_mm_s, flags))
+        robot.advance(T)
+        seq += 1
+    return seq
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+# -- the firmware's constants against the robot file ----------------------------------------------
+def test_config_h_matches_the_robot_file():
+    """Every robot-derived constant of firmware/config.h, recomputed from omni3.xml."""
+    from omni_env.robot_xml import load_robot
+
+    defs = dict(re.findall(r"^#define (\w+) \(?(\d+)U?L?", CONFIG_H.read_text(), re.M))
+    c = {k: int(v) for k, v in defs.items()}
+    rob = load_robot(WORLDS / "robots" / "omni3.xml")
+    w = rob.wheels
+    f_cpu, baud = c["F_CPU"], c["BAUD"]
+    def baud_error(f: float, divisor: int) -> float:  # best UBRR for 8N1 at divisor 16 or 8
+        ubrr = round(f / (divisor * baud)) - 1
+        return f / (divisor * (ubrr + 1)) / baud - 1
+
+    assert baud_error(f_cpu, 16) == 0.0  # 115200 baud exact at 7.3728 MHz (UBRR 3)
+    assert min(abs(baud_error(8e6, d)) for d in (16, 8)) > 0.03  # 8 MHz: -3.5 % at best
+    assert (5 * f_cpu) % 1000 == 0 and c["TICK_CYCLES"] == 512  # the drift-free ms clock
+    assert c["PERIOD_MS"] == round(rob.period * 1000) and c["LOOP_MS"] == round(w.loop_dt * 1000)
+    assert all(s.samples == c["PERIOD_MS"] // c["ADC_BURST_MS"] for s in rob.sensors)
+    assert all(s.vref == 2.56 and s.adc_bits == 8 for s in rob.sensors)
+    counts_per_tick = w.loop_dt / w.metres_per_count  # per m/s
+    q8 = counts_per_tick / 1000 * 256  # Q8 counts per tick per mm/s
+    assert abs(c["MM_S_TO_Q8_MUL"] / 2 ** c["MM_S_TO_Q8_SHIFT"] / q8 - 1) < 1e-4
+    assert c["MAX_SPEED_MM_S"] == round(w.max_speed * 1000)
+    assert c["ACCEL_STEP_MM_S"] == round(w.max_accel * w.loop_dt * 1000)
+    k = w.free_rim_speed / 256 * counts_per_tick  # counts per tick per PWM count (duty u/256)
+    kp = w.motor_time_constant / (k * w.motor_tau)  # pole-zero cancellation, tau_cl = tau
+    ki = kp * w.loop_dt / w.motor_time_constant
+    assert c["KP_Q8"] == round(kp * 256) and c["KI_Q8"] == round(ki * 256)
+
+
+# -- lockstep: the firmware on the MCU's clock ---------------------------------------------------
+def test_telemetry_at_25_hz_with_a_drift_free_clock_and_little_jitter(elf, maze):
+    robot = robot_at(maze)
+    try:
+        robot.advance(2.0)
+        frames = robot.log.telemetry
+        starts = np.array(robot.log.frame_starts)
+        busy, stack = robot.log.busy_share, robot.log.stack_bytes
+    finally:
+        robot.close()
+    assert len(frames) == 50 and robot.decoder_stats.errors == 0
+    assert [f.seq for f in frames] == list(range(50))
+    assert [f.t_ms for f in frames] == [40 * (k + 1) for k in range(50)]
+    period = np.diff(starts)
+    jitter = np.abs(period - T)
+    print(f"\nframe period {period.mean() * 1e3:.6f} ms, jitter max {jitter.max() * 1e6:.1f} us, "
+          f"CPU awake {busy:.1%}, stack peak {stack} B")
+    assert abs(period.mean() - T) < 1e-6 and jitter.max() < 200e-6
+    assert all(f.watchdog_tripped and not f.motors_enabled for f in frames)  # never commanded
+    assert all(f.encoders == (0, 0, 0) for f in frames)
+    assert busy < 0.5 and 0 < stack < 300  # SRAM: 1 KB, ~300 B static
+
+
+def test_adc_channels_are_the_sensors_in_order_on_eq1_scale(elf, maze):
+    """Noise-free voltages: each sum is 10 samples of round(255 v / 2.56), in sensor order."""
+    from omni_env.ir_sensor import adc_sums
+
+    robot = robot_at(maze, pose=(0.3, 0.42, 0.3))
+    try:
+        robot.advance(0.2)
+        got = np.array(robot.log.telemetry[-1].adc)
+        want = adc_sums(robot.ir_true[None], robot.params.ir, None)[0]
+    finally:
+        robot.close()
+    assert len(set(want)) == 6  # six different readings: a swapped channel would show
+    # simavr's 1 mV pins and 10-bit ADC before the 8-bit mapping: at most 1 count per sample
+    assert np.all(np.abs(got - want) <= 10), (got, want)
+    assert np.sum(np.abs(got - want)) <= 20
+
+
+def test_encoder_signs_and_wheel_order_match_the_simulator(elf, maze):
+    """One wheel at a time forward: its encoder counts up, the others stay, and the robot moves
+    as the simulator moves it for the same wheel references."""
+    from omni_env.sim_plant import SimPlant
+
+    start = np.array([1.0, 1.0, 0.3])
+    for i in range(3):
+        refs = np.zeros(3, dtype=int)
+        refs[i] = 200
+        robot = robot_at(maze, pose=start)
+        try:
+            robot.advance(0.1)
+            drive_for(robot, refs, 1.0)
+            enc = np.sum([f.encoders for f in robot.log.telemetry], axis=0)
+            moved = robot.pose - start
+        finally:
+            robot.close()
+        sim = SimPlant(maze, np.random.default_rng(0), sensor_noise=False)
+        sim.reset(start)
+        sim_enc = np.sum([sim.step(refs / 1000.0).encoders for _ in range(25)], axis=0)
+        sim_moved = sim.pose - start
+        assert enc[i] > 500 and np.all(enc[np.arange(3) != i] == 0), enc
+        assert abs(enc[i] / sim_enc[i] - 1) < 0.05, (enc, sim_enc)  # ~20 ms behind it
+        assert np.linalg.norm(moved[:2] - sim_moved[:2]) < 0.1 * np.linalg.norm(sim_moved[:2])
+        assert abs(moved[2] - sim_moved[2]) < 0.1 * abs(sim_moved[2])
+
+
+def test_speed_loop_follows_the_reference_like_the_simulated_motor(elf, maze):
+    """Steps of the references: the firmware's shaped reference (the simulator's lag and
+    acceleration limit), feedforward and PI on the DC motor, against the simulator's motor."""
+    from omni_env.sim_plant import SimPlant
+
+    robot = robot_at(maze)
+    sim = SimPlant(maze, np.random.default_rng(0), sensor_noise=False)
+    sim.reset(np.array([1.0, 1.0, 0.0]))
+    refs = [(300, -300, 150)] * 10 + [(-200, 100, 0)] * 10
+    try:
+        robot.advance(0.1)  # boot: the UART is not listening before its first microseconds
+        ours, theirs, enc, sim_enc = [], [], 0, 0
+        for k, r in enumerate(refs):
+            robot.receive(command(k, r))
+            robot.advance(T)
+            ours.append(robot.speed.copy())
+            sim_enc = sim_enc + sim.step(np.array(r) / 1000.0).encoders
+            theirs.append(sim.wheel_speeds)
+        enc = np.sum([f.encoders for f in robot.log.telemetry[-len(refs):]], axis=0)
+    finally:
+        robot.close()
+    ours, theirs = np.array(ours), np.array(theirs)
+    lag = np.max(np.abs(ours - theirs))
+    print(f"\nspeed loop: largest speed gap to the simulator {lag * 1e3:.0f} mm/s, "
+          f"travel gap {np.max(np.abs(enc - sim_enc))} counts of {np.max(np.abs(sim_enc))}")
+    # up to ~20 ms behind (the next 10 ms tick, and the simulator's zero-order hold)
+    assert lag < 4.0 * 0.025
+    for k in (8, 9, 18, 19):  # settled on the reference
+        assert np.max(np.abs(ours[k] - np.array(refs[k]) / 1000.0)) < 0.02
+    assert np.max(np.abs(enc - sim_enc)) < 40  # 1 cm of rim
+
+
+def test_watchdog_stops_the_wheels_after_commands_are_cut(elf, maze):
+    robot = robot_at(maze)
+    try:
+        robot.advance(0.1)
+        drive_for(robot, (300, 300, 300), 1.0)
+        cut = robot.time  # the last command went out at the start of the last 40 ms
+        last_cmd = cut - T
+        speeds, times = [], []
+        while robot.time < cut + 0.4:
+            robot.step()
+            speeds.append(np.max(np.abs(robot.speed)))
+            times.append(robot.time)
+        frames = robot.log.telemetry
+    finally:
+        robot.close()
+    speeds, times = np.array(speeds), np.array(times)
+    stop = times[np.argmax(speeds < 0.02)] - last_cmd
+    slowing = times[np.argmax(speeds < 0.28)] - last_cmd
+    print(f"\nwatchdog: wheels slowing {slowing * 1e3:.0f} ms and below 2 cm/s "
+          f"{stop * 1e3:.0f} ms after the last command")
+    assert 0.1 <= slowing <= 0.1 + 0.01 + 0.04  # the trip: 100 ms, checked every 10 ms
+    assert stop <= slowing + 0.1  # then 0.3 m/s gone within 100 ms (ramp at 4 m/s^2 + lag)
+    assert speeds[-1] < 1e-3
+    after = [f for f in frames if f.t_ms / 1000 > last_cmd + 0.12]
+    before = [f for f in frames if last_cmd - 0.5 < f.t_ms / 1000 <= last_cmd + 0.1]
+    assert after and all(f.watchdog_tripped and not f.motors_enabled for f in after)
+    assert before and not any(f.watchdog_tripped for f in before)
+    assert all(f.motors_enabled for f in before)
+
+
+def test_stop_flag_and_disable_bring_the_wheels_to_rest(elf, maze):
+    for flags in (sl.CMD_ENABLE | sl.CMD_STOP, 0):
+        robot = robot_at(maze)
+        try:
+            robot.advance(0.1)
+            seq = drive_for(robot, (300, 300, 300), 0.6)
+            drive_for(robot, (300, 300, 300), 0.4, seq, flags)
+            last = robot.log.telemetry[-1]
+            speed = robot.speed
+        finally:
+            robot.close()
+        assert not last.motors_enabled and not last.watchdog_tripped
+        assert np.max(np.abs(speed)) < 1e-3 and last.encoders == (0, 0, 0)
+
+
+def test_crc_errors_and_garbage_on_the_wire_are_rejected(elf, maze):
+    """Commands with one bit flipped never move the wheels nor feed the watchdog; garbage and
+    oversize chunks cost nothing but themselves: the next valid frame is taken."""
+    rng = np.random.default_rng(3)
+    robot = robot_at(maze)
+    try:
+        for k in range(25):  # 1 s of corrupted commands only
+            b = bytearray(command(k, (300, 300, 300)))
+            b[int(rng.integers(1, len(b) - 1))] ^= 1 << int(rng.integers(0, 8))
+            robot.receive(bytes(b))
+            robot.advance(T)
+        assert np.max(np.abs(robot.speed)) == 0.0
+        assert all(f.watchdog_tripped for f in robot.log.telemetry)
+        garbage = rng.integers(1, 256, 100, dtype=np.uint8).tobytes()  # no delimiter: oversize
+        for k in range(25):  # valid commands, each after a garbage burst and a bad frame
+            robot.receive(garbage + b"\x00" + b"\x05\x43\x01\x02\x00" + command(100 + k,
+                                                                              (300, 300, 300)))
+            robot.advance(T)
+        last = robot.log.telemetry[-1]
+        speed = robot.speed
+    finally:
+        robot.close()
+    assert last.motors_enabled and not last.watchdog_tripped
+    assert np.max(np.abs(speed - 0.3)) < 0.03
+
+
+# -- real time, real pseudo-terminals --------------------------------------------------------
+class Running:
+    """``robot-emulator --firmware`` in a thread for at most ``duration`` seconds."""
+
+    def __init__(self, world, elf, duration=60.0, **kw):
+        from scripts.robot_emulator import make_emulator
+
+        self.emu = make_emulator(world, firmware=elf, **kw)
+        self.thread = threading.Thread(target=self.emu.run, args=(duration,), daemon=True)
+        self.thread.start()
+
+    def __enter__(self):
+        return self.emu
+
+    def __exit__(self, *exc):
+        self.emu.stop()
+        self.thread.join(5.0)
+        self.emu.close()
+
+
+def in_process_route(world):
+    """The paper maze route with the navigator on the in-process simulator (true poses)."""
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401 - registers the ids
+    from baselines.waypoint import WaypointNavigator
+
+    env = gym.make("OmniEnv/Nav-v0", world=world)
+    nav = WaypointNavigator(env.unwrapped.robot)
+    obs, info = env.reset(seed=0)
+    poses = [info["true_pose"]]
+    for _ in range(1000):
+        action, _ = nav.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        poses.append(info["true_pose"])
+        if terminated or truncated:
+            break
+    env.close()
+    assert terminated
+    return np.array(poses)
+
+
+def test_hardware_env_completes_the_paper_maze_route_against_the_firmware(elf, maze):
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401 - registers the ids
+    from baselines.waypoint import WaypointNavigator
+    from omni_env.plants.serial_plant import PreflightLimits
+
+    vp = free_udp_port()
+    with Running(maze, elf, seed=0, vision_port=vp) as emu:
+        env = gym.make("OmniEnv/Hardware-v0", port=emu.device, vision_port=vp, world=maze,
+                       verbose=False, preflight_limits=PreflightLimits(min_rate=15.0),
+                       timeout=0.5)
+        nav = WaypointNavigator(env.unwrapped.robot)
+        try:
+            obs, info = env.reset(seed=0)
+            nav.reset()
+            t0 = time.monotonic()
+            errors, poses, frames0 = [], [], None
+            for _ in range(1500):
+                action, _ = nav.predict(obs)
+                obs, _, terminated, truncated, info = env.step(action)
+                if frames0 is None:
+                    frames0, t0 = info["link"]["frames"], time.monotonic()
+                errors.append(info["pose_estimate"][:2] - info["true_pose"][:2])
+                poses.append(info["true_pose"])
+                if terminated or truncated:
+                    break
+            elapsed = time.monotonic() - t0
+            link = info["link"]
+        finally:
+            env.close()
+        fw_log = emu.fw.robot.log
+        starts = np.diff(fw_log.frame_starts)
+    assert terminated and not truncated, info.get("reason")
+    assert info["waypoint_index"] == len(maze.route)
+    rmse = float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+    ref = in_process_route(maze)
+    poses = np.array(poses)
+    # the largest distance of the firmware run's path from the in-process path
+    gap = np.max(np.min(np.linalg.norm(poses[:, None, :2] - ref[None, :, :2], axis=2), axis=1))
+    print(f"\nfirmware route: {len(poses)} steps in {elapsed:.1f} s, EKF RMSE {rmse * 1e3:.1f} mm, "
+          f"path gap to the in-process run max {gap * 1e3:.1f} mm, final poses "
+          f"{np.linalg.norm(poses[-1, :2] - ref[-1, :2]) * 1e3:.1f} mm apart; gate side "
+          f"{(link['frames'] - frames0) / elapsed:.1f} frames/s ({link['crc_errors']} CRC errors, "
+          f"{link['merged']} merged); in simavr: frame period jitter p50/p99/max "
+          + "/".join(f"{np.percentile(np.abs(starts - T), q) * 1e6:.0f}" for q in (50, 99, 100))
+          + f" us, CPU awake {fw_log.busy_share:.1%}, stack peak {fw_log.stack_bytes} B")
+    assert rmse < 0.03 and gap < 0.1
+    assert link["crc_errors"] == 0 and link["lost"] == 0
+
+
+def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
+    from baselines.waypoint import WaypointNavigator
+    from omni_env.env import OmniNavEnv
+    from omni_env.plants import SerialPlant, UdpPlant
+    from scripts.gate import Gate
+
+    vp = free_udp_port()
+    with Running(room, elf, seed=8, vision_port=vp) as emu:
+        gate = Gate(SerialPlant(emu.device, room.robot, vp, timeout=0.5), udp_port=0,
+                    client_port=0)
+        th = threading.Thread(target=gate.run, args=(20.0,), daemon=True)
+        th.start()
+        udp = UdpPlant(gate.address, listen_port=0, robot=room.robot, timeout=0.5)
+        env = OmniNavEnv(room, plant=udp)
+        try:
+            obs, info = env.reset(seed=0, options={"pose": room.start})
+            nav = WaypointNavigator(room.robot)
+            t0 = time.monotonic()
+            states0 = gate.stats.states
+            for _ in range(400):
+                action, _ = nav.predict(obs)
+                obs, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    break
+            rate = (gate.stats.states - states0) / (time.monotonic() - t0)
+        finally:
+            env.close()
+            gate.stop()
+            th.join(2.0)
+            gate.close()
+    print(f"\ngate against the firmware: {rate:.1f} state packets/s")
+    assert terminated and info["waypoint_index"] == 2
+    assert 20.0 < rate < 30.0
+    assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.1
+
+
+def test_cli_firmware_emulator_streams_and_sigterm_removes_its_link(elf, tmp_path, room):
+    link = tmp_path / "robot"
+    cmd = [sys.executable, "-m", "scripts.cli", "robot-emulator", "--world",
+           str(WORLDS / "paper_maze.xml"), "--firmware", str(elf), "--link", str(link)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        device = proc.stdout.readline().strip()
+        assert device.startswith("/dev/") and link.is_symlink()
+        fd = os.open(link, os.O_RDWR | os.O_NOCTTY)
+        try:
+            dec, frames = sl.StreamDecoder(), []
+            deadline = time.monotonic() + 10.0
+            while len(frames) < 10 and time.monotonic() < deadline:
+                frames += dec.feed(os.read(fd, 4096))
+        finally:
+            os.close(fd)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert len(frames) >= 10 and dec.stats.errors == 0
+    assert all(isinstance(f, sl.TelemetryFrame) for f in frames)
+    assert np.all(np.diff([f.t_ms for f in frames]) == 40)
+    assert proc.returncode == 0 and "robot-emulator done" in err
+    assert not link.exists() and not link.is_symlink()
+
+
+def test_missing_firmware_is_one_clear_line(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "scripts.cli", "robot-emulator", "--world",
+                          str(WORLDS / "paper_maze.xml"), "--firmware",
+                          str(tmp_path / "none.elf"), "--duration", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines()[-1] == (
+        f"robot-emulator: {tmp_path / 'none.elf'} is not built (run `make firmware`)")
+
+
+def test_dc_motor_step_is_the_exact_first_order_solution():
+    """Hand check: from rest at 6 V the rim speed rises to 0.8 m/s with tau_m = 50 ms."""
+    from omni_env.firmware_loop import dc_motor_step
+    from omni_env.robot import WheelParams
+
+    w = WheelParams()
+    assert math.isclose(w.motor_time_constant, 0.05) and math.isclose(w.free_rim_speed, 1.6)
+    v, travel = dc_motor_step(np.zeros(3), np.full(3, 6.0), w, 0.05)
+    assert np.allclose(v, 0.8 * (1 - math.exp(-1)))
+    assert np.allclose(travel, 0.8 * 0.05 - 0.8 * 0.05 * (1 - math.exp(-1)))
+    # many small steps integrate to the same
+    v2, t2 = np.zeros(3), np.zeros(3)
+    for _ in range(50):
+        v2, d = dc_motor_step(v2, np.full(3, 6.0), w, 0.001)
+        t2 += d
+    assert np.allclose(v2, v) and np.allclose(t2, travel)
