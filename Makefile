@@ -16,7 +16,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	SDL_VIDEODRIVER=dummy $(VENV)/bin/omni-nav demo --out out
 
+# the firmware first where its toolchain can be had (tests/test_firmware.py skips otherwise)
 test: $(STAMP)
+	@$(MAKE) --no-print-directory firmware \
+	  || echo "make firmware failed: tests/test_firmware.py will skip"
 	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(PY) -m pytest
 
 clean:

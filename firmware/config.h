@@ -3,8 +3,8 @@
  * The robot values come from worlds/robots/omni3.xml (tests/test_firmware.py checks every one
  * against the loaded robot file): wheel radius 0.04 m, 1000 encoder counts per wheel turn,
  * 10 ms speed loop, 40 ms control period, rim speed limit 1 m/s, acceleration limit 4 m/s^2,
- * closed-loop time constant 30 ms, and the DC motor: 12 V supply, ri 2 ohm, ki 0.01 N m/A,
- * gear 30, 2.25e-3 kg m^2 at the wheel axle.
+ * closed-loop time constant 30 ms, and SimTwo Omni3's DC motor: 12 V supply, ri 0.3 ohm,
+ * ki 0.024 N m/A, gear 12, with 2e-3 kg m^2 at the wheel axle.
  */
 #ifndef OMNI_CONFIG_H
 #define OMNI_CONFIG_H
@@ -12,7 +12,7 @@
 /* 7.3728 MHz crystal: 115200 baud is exact (UBRR = 3, 0.0 % error), unlike 8 MHz (-3.5 %). */
 #ifndef F_CPU
 #define F_CPU 7372800UL
-#endif
+#endif /* F_CPU */
 #define BAUD 115200UL
 #define UBRR_VALUE (F_CPU / (16UL * BAUD) - 1UL) /* 3 */
 
@@ -38,21 +38,21 @@
 #define MAX_SPEED_MM_S 1000    /* <motor max_speed="1"> */
 #define ACCEL_STEP_MM_S 40     /* <motor max_accel="4">: 4 m/s^2 * 10 ms */
 
-/* PI speed loop (per wheel), pole-zero cancellation of the DC motor (README "speed loop"):
- * plant K / (tau_m s + 1) from PWM counts (duty u / 256) to counts per tick with
- * K = 1.6 m/s / 256 * 39.7887 counts per tick per m/s = 0.248680, tau_m = J ri / (ki gear)^2
- * = 0.05 s. Kp = tau_m / (K tau_cl) = 6.7022 (Q8: 1716), Ki = Kp * 10 ms / tau_m = 1.3404
- * (Q8: 343): the closed loop is the first-order lag of tau_cl = 30 ms the simulator assumes. */
-#define KP_Q8 1716L
-#define KI_Q8 343L
-/* Reference shaping, the simulator's motor model: each tick the reference moves by
- * (1 - exp(-10 ms / 30 ms)) = 0.28347 of its distance to the target (Q10: 290), at most
- * ACCEL_STEP_MM_S. Feedforward, the motor's inverse over a tick: duty = (v1 + (v1 - v0)
- * d / (1 - d)) / K with d = exp(-10 ms / tau_m) = 0.81873: d / (1 - d) = 4.5167 (Q8: 1156),
- * 1 / K = 4.02124 (Q8: 1029). */
+/* The wheel's DC motor is K / (tau_m s + 1) from PWM counts (duty u / 256) to encoder counts
+ * per tick: K = 1.6667 m/s / 256 * 39.7887 counts per tick per m/s = 0.259041 and
+ * tau_m = J ri / (ki gear)^2 = 7.234 ms (README "speed loop").
+ * Reference shaping, the simulator's motor model: each tick the reference moves by
+ * 1 - exp(-10 ms / 30 ms) = 0.28347 of its distance to the target (Q10: 290), at most
+ * ACCEL_STEP_MM_S. Feedforward, the motor's inverse over one tick: duty = (v1 + (v1 - v0)
+ * d / (1 - d)) / K with d = exp(-10 ms / tau_m) = 0.25098: d / (1 - d) = 0.33507 (Q8: 86),
+ * 1 / K = 3.86039 (Q8: 988). PI on what is left, by pole-zero cancellation for a closed loop
+ * of tau_cl = 30 ms: Kp = tau_m / (K tau_cl) = 0.93084 (Q8: 238), Ki = Kp 10 ms / tau_m =
+ * 1.28680 (Q8: 329). */
 #define LAG_Q10 290L
-#define FF_ACC_Q8 1156L
-#define FF_Q8 1029L
+#define FF_ACC_Q8 86L
+#define FF_Q8 988L
+#define KP_Q8 238L
+#define KI_Q8 329L
 #define PWM_MAX 255
 
-#endif
+#endif /* OMNI_CONFIG_H */

@@ -63,7 +63,6 @@ DEFAULT_HARNESS = ROOT / "firmware" / "build" / "omni-harness"
 N_SAMPLES = 4  # voltages per ADC channel and step (harness.c N_SAMPLES)
 _MAGIC = 0x484E4D4F  # "OMNH"
 _VERSION = 1
-RAMEND = 0x45F  # the ATmega8's last SRAM address (the stack starts there)
 
 
 def firmware_available(elf: Path = DEFAULT_ELF, harness: Path = DEFAULT_HARNESS) -> str | None:
@@ -107,7 +106,7 @@ class HarnessStep:
     duty: np.ndarray  # (3,) signed PWM duty averaged over the step
     tx: bytes  # UART output
     frame_starts: list[int]  # cycles at which telemetry frames started
-    min_sp: int  # the lowest stack pointer since reset (SRAM address)
+    stack_bytes: int  # the stack's high-water mark since reset [bytes] (painted SRAM)
 
 
 class Harness:
@@ -154,8 +153,8 @@ class Harness:
         tx = self._read(n_tx)
         (m,) = struct.unpack("<H", self._read(2))
         starts = list(struct.unpack(f"<{m}Q", self._read(8 * m))) if m else []
-        (sp,) = struct.unpack("<H", self._read(2))
-        return HarnessStep(cycle, busy, np.array([d0, d1, d2]), tx, starts, sp)
+        (stack,) = struct.unpack("<H", self._read(2))
+        return HarnessStep(cycle, busy, np.array([d0, d1, d2]), tx, starts, stack)
 
     def close(self) -> None:
         if self._proc.poll() is None:
@@ -183,7 +182,7 @@ class FirmwareLog:
     frame_starts: list[float] = field(default_factory=list)  # telemetry frame start times
     telemetry: list[sl.TelemetryFrame] = field(default_factory=list)  # decoded, if kept
     busy_share: float = 0.0  # share of the MCU cycles the CPU was awake
-    stack_bytes: int = 0  # peak stack depth since reset [bytes] (RAMEND 0x45F - lowest SP)
+    stack_bytes: int = 0  # the stack's high-water mark since reset [bytes]
 
 
 class FirmwareRobot:
@@ -201,7 +200,7 @@ class FirmwareRobot:
 
     def __init__(self, world: World, rng: np.random.Generator, pose: np.ndarray | None = None,
                  sensor_noise: bool = True, elf: Path = DEFAULT_ELF,
-                 harness: Path = DEFAULT_HARNESS, step_us: int = 1000,
+                 harness: Path = DEFAULT_HARNESS, step_us: int = 2000,
                  keep_telemetry: bool = False) -> None:
         self.world = world
         self.robot = world.robot
@@ -291,7 +290,7 @@ class FirmwareRobot:
         self._duty = r.duty
         self.log.frame_starts += [c / self.clock_hz for c in r.frame_starts]
         self.log.busy_share = r.busy / max(r.cycle, 1)
-        self.log.stack_bytes = RAMEND - r.min_sp
+        self.log.stack_bytes = r.stack_bytes
         if r.tx:
             frames = [f for f in self._decoder.feed(r.tx) if isinstance(f, sl.TelemetryFrame)]
             if frames:

@@ -32,13 +32,13 @@ class WheelParams:
     motor_tau: float = 0.03  # [s] first-order motor lag time constant
     loop_dt: float = 0.01  # [s] wheel speed loop period
     slip_std: float = 0.0  # [-] relative std of per-wheel slip noise on each loop step
-    # The DC motor behind each wheel (firmware in the loop, omni_env.firmware_loop; the
-    # simulator's lag above is the closed speed loop these give with the firmware's PI):
+    # The DC motor behind each wheel, SimTwo Omni3's (firmware in the loop,
+    # omni_env.firmware_loop; the lag above is the closed speed loop of the firmware on it):
     supply_v: float = 12.0  # [V] H-bridge supply (SimTwo <motor vmax>)
-    motor_ri: float = 2.0  # [ohm] armature resistance (SimTwo <motor ri>)
-    motor_ki: float = 0.01  # [N m/A] = [V s/rad] torque / back-emf constant (SimTwo <motor ki>)
-    gear_ratio: float = 30.0  # [-] motor turns per wheel turn (SimTwo <gear ratio>)
-    wheel_inertia: float = 2.25e-3  # [kg m^2] inertia at the wheel axle (rotor, gears, body share)
+    motor_ri: float = 0.3  # [ohm] armature resistance (SimTwo <motor ri>)
+    motor_ki: float = 0.024  # [N m/A] = [V s/rad] torque / back-emf constant (<motor ki>)
+    gear_ratio: float = 12.0  # [-] motor turns per wheel turn (SimTwo <gear ratio>)
+    wheel_inertia: float = 2e-3  # [kg m^2] at the wheel axle: tyre, gears and a body share
 
     @property
     def angles_array(self) -> np.ndarray:

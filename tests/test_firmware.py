@@ -128,6 +128,9 @@ def test_config_h_matches_the_robot_file():
     kp = w.motor_time_constant / (k * w.motor_tau)  # pole-zero cancellation, tau_cl = tau
     ki = kp * w.loop_dt / w.motor_time_constant
     assert c["KP_Q8"] == round(kp * 256) and c["KI_Q8"] == round(ki * 256)
+    d = math.exp(-w.loop_dt / w.motor_time_constant)  # the motor's decay over one tick
+    assert c["FF_Q8"] == round(256 / k) and c["FF_ACC_Q8"] == round(256 * d / (1 - d))
+    assert c["LAG_Q10"] == round(1024 * (1 - math.exp(-w.loop_dt / w.motor_tau)))
 
 
 # -- lockstep: the firmware on the MCU's clock ---------------------------------------------------
@@ -410,22 +413,25 @@ def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
         try:
             obs, info = env.reset(seed=0, options={"pose": room.start})
             nav = WaypointNavigator(room.robot)
-            t0 = time.monotonic()
-            states0 = gate.stats.states
+            t0, states0, sent0 = time.monotonic(), gate.stats.states, emu.fw.stats.sent
             for _ in range(400):
                 action, _ = nav.predict(obs)
                 obs, _, terminated, truncated, info = env.step(action)
                 if terminated or truncated:
                     break
-            rate = (gate.stats.states - states0) / (time.monotonic() - t0)
+            elapsed = time.monotonic() - t0
+            rate = (gate.stats.states - states0) / elapsed
+            sent = (emu.fw.stats.sent - sent0) / elapsed
         finally:
             env.close()
             gate.stop()
             th.join(2.0)
             gate.close()
-    print(f"\ngate against the firmware: {rate:.1f} state packets/s")
+    print(f"\ngate against the firmware: {rate:.1f} state packets/s, the firmware sent "
+          f"{sent:.1f} frames/s")
     assert terminated and info["waypoint_index"] == 2
-    assert 20.0 < rate < 30.0
+    # one state per frame; 25 Hz on an idle machine, a loaded one may slow the simulation
+    assert 15.0 < rate < 27.0 and abs(rate - sent) < 0.1 * sent
     assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.1
 
 
@@ -468,18 +474,21 @@ def test_missing_firmware_is_one_clear_line(tmp_path):
 
 
 def test_dc_motor_step_is_the_exact_first_order_solution():
-    """Hand check: from rest at 6 V the rim speed rises to 0.8 m/s with tau_m = 50 ms."""
+    """Hand check, SimTwo Omni3's motor: no-load rim speed 12 V 0.04 m / (0.024 * 12) = 1.6667
+    m/s, tau_m = 2e-3 * 0.3 / (0.024 * 12)^2 = 7.2338 ms; from rest at 6 V, after tau_m the rim
+    runs at 0.8333 (1 - 1/e) m/s and has travelled 0.8333 tau_m / e."""
     from omni_env.firmware_loop import dc_motor_step
     from omni_env.robot import WheelParams
 
     w = WheelParams()
-    assert math.isclose(w.motor_time_constant, 0.05) and math.isclose(w.free_rim_speed, 1.6)
-    v, travel = dc_motor_step(np.zeros(3), np.full(3, 6.0), w, 0.05)
-    assert np.allclose(v, 0.8 * (1 - math.exp(-1)))
-    assert np.allclose(travel, 0.8 * 0.05 - 0.8 * 0.05 * (1 - math.exp(-1)))
+    tau = 2e-3 * 0.3 / (0.024 * 12) ** 2
+    assert math.isclose(w.motor_time_constant, tau) and math.isclose(w.free_rim_speed, 5 / 3)
+    v, travel = dc_motor_step(np.zeros(3), np.full(3, 6.0), w, tau)
+    assert np.allclose(v, 5 / 6 * (1 - math.exp(-1)))
+    assert np.allclose(travel, 5 / 6 * tau * math.exp(-1))
     # many small steps integrate to the same
     v2, t2 = np.zeros(3), np.zeros(3)
     for _ in range(50):
-        v2, d = dc_motor_step(v2, np.full(3, 6.0), w, 0.001)
+        v2, d = dc_motor_step(v2, np.full(3, 6.0), w, tau / 50)
         t2 += d
     assert np.allclose(v2, v) and np.allclose(t2, travel)

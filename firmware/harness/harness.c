@@ -17,7 +17,10 @@
  *                                                   over the step (-1..1; voltage = duty * Vs)
  *                                u16 n, u8 tx[n]    bytes the UART sent (to the gate)
  *                                u16 m, u64 at[m]   cycles at which telemetry frames started
- *                                u16 sp             the lowest stack pointer seen since reset
+ *                                u16 stack          the stack's high-water mark [bytes], by
+ *                                                   painting: SRAM above .data and .bss is
+ *                                                   filled with 0xA5 at reset, and the lowest
+ *                                                   overwritten byte marks the deepest stack
  *   'Q'       python -> harness  quit
  *
  * Over the step the harness moves each encoder linearly from its last position to the new
@@ -154,9 +157,18 @@ static double wheel_duty(int w)
 }
 
 static uint64_t busy;
-static uint16_t min_sp = 0xFFFF;
-#define R_SPL 0x5D
-#define R_SPH 0x5E
+#define SRAM_START 0x60
+#define RAMEND 0x45F
+#define PAINT 0xA5
+static uint16_t static_end; /* first SRAM byte above .data and .bss */
+
+static uint16_t stack_depth(void)
+{
+    uint16_t a = static_end;
+    while (a <= RAMEND && avr->data[a] == PAINT)
+        a++;
+    return (uint16_t)(RAMEND + 1 - a);
+}
 
 /* simavr's default sleep callback waits out the sleep in wall-clock time; the lockstep caller
  * paces the simulation itself, so a sleep just skips the cycles */
@@ -204,9 +216,6 @@ static void advance(uint32_t us, const double target[N_WHEELS])
         }
         for (int w = 0; w < N_WHEELS; w++)
             duty_int[w] += duty[w] * (double)(avr->cycle - last);
-        uint16_t sp = avr->data[R_SPL] | avr->data[R_SPH] << 8;
-        if (sp < min_sp)
-            min_sp = sp;
         last = avr->cycle;
     }
     for (int w = 0; w < N_WHEELS; w++)
@@ -222,7 +231,8 @@ static void advance(uint32_t us, const double target[N_WHEELS])
     fwrite(tx, 1, n_tx, proto_out);
     fwrite(&n_marks, 2, 1, proto_out);
     fwrite(marks, 8, n_marks, proto_out);
-    fwrite(&min_sp, 2, 1, proto_out);
+    uint16_t stack = stack_depth();
+    fwrite(&stack, 2, 1, proto_out);
     fflush(proto_out);
     n_tx = 0;
     n_marks = 0;
@@ -250,6 +260,9 @@ int main(int argc, char **argv)
         die("simavr has no atmega8");
     avr_init(avr);
     avr_load_firmware(avr, &fw);
+    static_end = (uint16_t)(SRAM_START + fw.datasize + fw.bsssize);
+    for (uint16_t a = static_end; a <= RAMEND; a++)
+        avr->data[a] = PAINT;
     avr->frequency = argc == 3 ? (uint32_t)strtoul(argv[2], NULL, 10) : 7372800;
     avr->log = LOG_WARNING;
     avr->sleep = sleep_skip;

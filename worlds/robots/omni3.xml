@@ -6,9 +6,9 @@
   <wheels>
     <tyre radius="0.04" centerdist="0.09"/>
     <encoder ppr="1000"/>
-    <motor tau="0.03" max_speed="1" max_accel="4" loop_dt="0.01" vmax="12" ri="2" ki="0.01"
-           inertia="0.00225"/>
-    <gear ratio="30"/>
+    <motor tau="0.03" max_speed="1" max_accel="4" loop_dt="0.01" vmax="12" ri="0.3" ki="0.024"
+           inertia="0.002"/>
+    <gear ratio="12"/>
     <slip std="0"/>
     <wheel><axis angle_deg="-60"/></wheel>
     <wheel><axis angle_deg="60"/></wheel>
