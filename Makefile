@@ -41,8 +41,12 @@ $(FW_BUILD)/.toolchain:
 	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" \
 	    || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
+	  sudo=""; [ "$$(id -u)" = 0 ] || sudo="sudo -n"; \
 	  echo "firmware: installing$$missing"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	  { $$sudo apt-get update -qq && $$sudo env DEBIAN_FRONTEND=noninteractive \
+	    apt-get install -y -qq $$missing; } \
+	  || { echo "firmware: could not install$$missing (run: sudo apt-get install$$missing)"; \
+	       exit 1; }; \
 	fi
 	@mkdir -p $(FW_BUILD) && touch $@
 

@@ -104,7 +104,7 @@ def test_config_h_matches_the_robot_file():
     """Every robot-derived constant of firmware/config.h, recomputed from omni3.xml."""
     from omni_env.robot_xml import load_robot
 
-    defs = dict(re.findall(r"^#define (\w+) \(?(\d+)U?L?", CONFIG_H.read_text(), re.M))
+    defs = dict(re.findall(r"^#define (\w+) \(?(\d+)U?L?", CONFIG_H.read_text(), re.MULTILINE))
     c = {k: int(v) for k, v in defs.items()}
     rob = load_robot(WORLDS / "robots" / "omni3.xml")
     w = rob.wheels
