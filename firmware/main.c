@@ -55,9 +55,12 @@ ISR(TIMER1_OVF_vect)
     uint8_t prev = enc_prev;
     if (pins != prev) { /* the pairs PD2/3, PD4/5, PD6/7, unrolled (constant shifts) */
         enc_prev = pins;
-        enc_count[0] += (int8_t)pgm_read_byte(&quad_step[((prev >> 0) & 0x0C) | ((pins >> 2) & 0x03)]);
-        enc_count[1] += (int8_t)pgm_read_byte(&quad_step[((prev >> 2) & 0x0C) | ((pins >> 4) & 0x03)]);
-        enc_count[2] += (int8_t)pgm_read_byte(&quad_step[((prev >> 4) & 0x0C) | ((pins >> 6) & 0x03)]);
+#define QUAD(shift) ((int8_t)pgm_read_byte(&quad_step[((prev >> ((shift) - 2)) & 0x0C) \
+                                                      | ((pins >> (shift)) & 0x03)]))
+        enc_count[0] += QUAD(2);
+        enc_count[1] += QUAD(4);
+        enc_count[2] += QUAD(6);
+#undef QUAD
     }
     ms_acc += MS_ACC_STEP;
     if (ms_acc < MS_ACC_WRAP)
@@ -93,7 +96,7 @@ ISR(ADC_vect)
 {
     /* eq. 1's 8-bit sample on the 10-bit code: round(255 code / 1023), full scale to full
      * scale (README "ADC"), as (16336 code + 32768) >> 16, equal for every code 0..1023 and
-     * without a division (this interrupt must stay shorter than the 256-cycle time base) */
+     * without a division (this interrupt must stay shorter than the 512-cycle time base) */
     uint16_t code = ADC; /* ADCL, then ADCH */
     uint8_t sample = (uint8_t)(((uint32_t)code * 16336U + 32768U) >> 16);
     uint8_t ch = adc_channel;
