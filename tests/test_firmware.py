@@ -430,8 +430,9 @@ def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
     print(f"\ngate against the firmware: {rate:.1f} state packets/s, the firmware sent "
           f"{sent:.1f} frames/s")
     assert terminated and info["waypoint_index"] == 2
-    # one state per frame; 25 Hz on an idle machine, a loaded one may slow the simulation
-    assert 15.0 < rate < 27.0 and abs(rate - sent) < 0.1 * sent
+    # a state per frame (frames that arrive together are merged into one): 25 Hz on an idle
+    # machine; a loaded one may slow the simulation
+    assert 15.0 < rate <= 1.02 * sent and sent < 26.0
     assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.1
 
 
@@ -461,6 +462,23 @@ def test_cli_firmware_emulator_streams_and_sigterm_removes_its_link(elf, tmp_pat
     assert np.all(np.diff([f.t_ms for f in frames]) == 40)
     assert proc.returncode == 0 and "robot-emulator done" in err
     assert not link.exists() and not link.is_symlink()
+
+
+def test_python_emulator_sigterm_removes_its_link(tmp_path):
+    """Issue 17: SIGTERM ends the emulator like Ctrl-C, and its --link symlink goes with it."""
+    link = tmp_path / "robot"
+    cmd = [sys.executable, "-m", "scripts.cli", "robot-emulator", "--world",
+           str(WORLDS / "paper_maze.xml"), "--link", str(link)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().startswith("/dev/") and link.is_symlink()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "robot-emulator done" in err
+    assert not link.is_symlink()
 
 
 def test_missing_firmware_is_one_clear_line(tmp_path):
