@@ -194,8 +194,10 @@ class FirmwareRobot:
         pose: start pose (default ``world.start``).
         sensor_noise: GP2D120 noise on the voltages.
         elf, harness: the firmware and harness to run.
-        step_us: lockstep granularity [us].
+        step_us: lockstep granularity [us]; it must divide the speed-loop tick (10 ms).
         keep_telemetry: decode and keep every telemetry frame the firmware sends (``log``).
+
+    A context manager: ``with FirmwareRobot(...) as robot:`` closes the harness at the end.
     """
 
     def __init__(self, world: World, rng: np.random.Generator, pose: np.ndarray | None = None,
@@ -209,6 +211,10 @@ class FirmwareRobot:
         self._ir_rng, self._slip_rng = rng.spawn(2)
         self.sensor_noise = sensor_noise
         self.step_us = int(step_us)
+        self._tick_len = round(self.wheels.loop_dt * 1e6)  # [us]
+        if self.step_us <= 0 or self._tick_len % self.step_us:
+            raise ValueError(f"step_us must divide the speed-loop tick of {self._tick_len} us, "
+                             f"got {step_us}")
         self._pose = np.array(world.start if pose is None else pose, dtype=np.float64)[None]
         self.speed = np.zeros(3)  # rim speeds [m/s]
         self.enc = np.zeros(3)  # encoder positions [counts]
@@ -274,13 +280,13 @@ class FirmwareRobot:
         dt = self.step_us * 1e-6
         if self.stalled:
             self.speed[:] = 0.0
-        else:  # eq.: duty * supply drives the motors (the duty of the previous step, held)
+        else:  # the duty of the previous step times the supply drives the motors (held)
             self.speed, travel = dc_motor_step(self.speed, self._duty * self.wheels.supply_v,
                                                self.wheels, dt)
             self.enc += travel / self.wheels.metres_per_count
             self._travel += travel
         self._tick_us += self.step_us
-        if self._tick_us >= round(self.wheels.loop_dt * 1e6):
+        if self._tick_us == self._tick_len:
             self._tick_us = 0
             self._move()
             self._sense()
@@ -301,6 +307,12 @@ class FirmwareRobot:
 
     def close(self) -> None:
         self._harness.close()
+
+    def __enter__(self) -> FirmwareRobot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # -- the world ---------------------------------------------------------------------------
     def _move(self) -> None:

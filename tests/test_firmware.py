@@ -397,13 +397,15 @@ def test_hardware_env_completes_the_paper_maze_route_against_the_firmware(elf, m
 
 
 def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
+    """Fig. 5 with the firmware, 10 % of its telemetry frames with a bit flipped on the wire."""
     from baselines.waypoint import WaypointNavigator
     from omni_env.env import OmniNavEnv
     from omni_env.plants import SerialPlant, UdpPlant
     from scripts.gate import Gate
+    from scripts.robot_emulator import Faults
 
     vp = free_udp_port()
-    with Running(room, elf, seed=8, vision_port=vp) as emu:
+    with Running(room, elf, seed=8, vision_port=vp, faults=Faults(corrupt=0.1)) as emu:
         gate = Gate(SerialPlant(emu.device, room.robot, vp, timeout=0.5), udp_port=0,
                     client_port=0)
         th = threading.Thread(target=gate.run, args=(20.0,), daemon=True)
@@ -422,14 +424,17 @@ def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
             elapsed = time.monotonic() - t0
             rate = (gate.stats.states - states0) / elapsed
             sent = (emu.fw.stats.sent - sent0) / elapsed
+            wire = gate.plant.stats.decoder
         finally:
             env.close()
             gate.stop()
             th.join(2.0)
             gate.close()
     print(f"\ngate against the firmware: {rate:.1f} state packets/s, the firmware sent "
-          f"{sent:.1f} frames/s")
+          f"{sent:.1f} frames/s; {emu.fw.stats.corrupted} corrupted on the wire, the gate "
+          f"counted {wire.crc_errors} CRC errors and {wire.partial} partial frames")
     assert terminated and info["waypoint_index"] == 2
+    assert emu.fw.stats.corrupted > 0 and wire.crc_errors + wire.partial > 0
     # a state per frame (frames that arrive together are merged into one): 25 Hz on an idle
     # machine; a loaded one may slow the simulation
     assert 15.0 < rate <= 1.02 * sent and sent < 26.0

@@ -83,6 +83,7 @@ static int last_tx_zero = 1;
 static uint8_t rx[4096];
 static uint16_t n_rx, rx_at;
 static int uart_xoff;
+static int overrun_reported;
 
 static void die(const char *msg)
 {
@@ -303,10 +304,17 @@ int main(int argc, char **argv)
         read_exact(volts, sizeof volts);
         uint16_t n;
         read_exact(&n, 2);
-        if (n_rx + n > (int)sizeof rx)
-            die("too many received bytes waiting for the UART");
-        read_exact(rx + n_rx, n);
-        n_rx += n;
+        static uint8_t in[65535];
+        read_exact(in, n);
+        /* a pty has no baud rate: what arrives faster than the UART takes it waits here, and
+         * beyond the buffer it is lost, as in a real UART's overrun */
+        uint16_t keep = n < sizeof rx - n_rx ? n : (uint16_t)(sizeof rx - n_rx);
+        if (keep < n && !overrun_reported) {
+            fprintf(stderr, "omni-harness: UART overrun, received bytes lost\n");
+            overrun_reported = 1;
+        }
+        memcpy(rx + n_rx, in, keep);
+        n_rx += keep;
         memset(adc_used, 0, sizeof adc_used);
         advance(us, target);
         memmove(rx, rx + rx_at, n_rx - rx_at); /* the UART was full: the rest waits */
