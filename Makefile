@@ -30,7 +30,8 @@ clean:
 FW_DEBS := gcc-avr avr-libc simavr libsimavr-dev
 FW_BUILD := firmware/build
 FW_CFLAGS := -mmcu=atmega8 -DF_CPU=7372800UL -Os -std=gnu11 -Wall -Wextra -Werror \
-	-ffunction-sections -fdata-sections -Wl,--gc-sections
+	-ffunction-sections -fdata-sections -Wl,--gc-sections -Wl,--undefined=_mmcu,--section-start=.mmcu=0x910000 \
+	-idirafter /usr/include/simavr
 FW_SRC := firmware/main.c firmware/link.c
 FW_HDR := firmware/config.h firmware/link.h
 HARNESS_SRC := firmware/harness/harness.c
@@ -57,5 +58,9 @@ $(FW_BUILD)/omni-harness: $(HARNESS_SRC) | $(FW_BUILD)/.toolchain
 	cc -O2 -std=gnu11 -Wall -Wextra -Werror -I/usr/include/simavr -o $@ $(HARNESS_SRC) \
 	  -lsimavr -lm
 
-firmware: $(FW_BUILD)/omni.elf $(FW_BUILD)/omni-harness
+# the image to flash (avrdude -p m8 -U flash:w:firmware/build/omni.hex:i), without simavr's section
+$(FW_BUILD)/omni.hex: $(FW_BUILD)/omni.elf
+	avr-objcopy -O ihex -R .mmcu -R .eeprom $< $@
+
+firmware: $(FW_BUILD)/omni.elf $(FW_BUILD)/omni.hex $(FW_BUILD)/omni-harness
 	@avr-size -C --mcu=atmega8 $(FW_BUILD)/omni.elf | grep -E "Device|Program|Data"

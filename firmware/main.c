@@ -17,6 +17,13 @@
 #include "config.h"
 #include "link.h"
 
+/* The MCU and its clock in the .elf's ".mmcu" section (not flashed), for simavr: the harness
+ * runs the firmware at the clock it was built for. */
+#if __has_include(<avr/avr_mcu_section.h>) /* simavr's, via -idirafter /usr/include/simavr */
+#include <avr/avr_mcu_section.h>
+AVR_MCU(F_CPU, "atmega8");
+#endif
+
 /* --- pins (README "pins"): PWM on OC1A, OC1B, OC2; direction high = positive -------------- */
 #define DIR_PORT PORTB
 #define DIR1 PB0

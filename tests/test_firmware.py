@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omni_env.protocol import serial_link as sl
 from omni_env.world_xml import load_world
@@ -515,3 +517,71 @@ def test_dc_motor_step_is_the_exact_first_order_solution():
         v2, d = dc_motor_step(v2, np.full(3, 6.0), w, tau / 50)
         t2 += d
     assert np.allclose(v2, v) and np.allclose(t2, travel)
+
+
+# -- link.c on the host, against the Python protocol ---------------------------------------------
+@pytest.fixture(scope="module")
+def link_c(tmp_path_factory):
+    """firmware/link.c built for the host as a shared library (it has no hardware access)."""
+    import ctypes
+    import shutil
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler on this host")
+    so = tmp_path_factory.mktemp("link") / "link.so"
+    subprocess.run([cc, "-O1", "-std=gnu11", "-Wall", "-Werror", "-shared", "-fPIC", "-o",
+                    str(so), str(ROOT / "firmware" / "link.c")], check=True)
+    lib = ctypes.CDLL(str(so))
+    lib.crc16.restype = ctypes.c_uint16
+    lib.cobs_encode.restype = ctypes.c_uint8
+    lib.cobs_decode.restype = ctypes.c_int8
+    lib.command_parse.restype = ctypes.c_int8
+    return lib
+
+
+def test_link_c_crc_is_ccitt_false(link_c):
+    assert link_c.crc16(b"123456789", 9) == 0x29B1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=1, max_size=40))
+def test_link_c_crc_and_cobs_match_the_python_protocol(link_c, data):
+    import ctypes
+
+    from cobs import cobs
+
+    assert link_c.crc16(data, len(data)) == sl.crc16(data)
+    out = ctypes.create_string_buffer(len(data) + 2)
+    n = link_c.cobs_encode(data, len(data), out)
+    assert out.raw[:n] == cobs.encode(data)
+    buf = ctypes.create_string_buffer(out.raw[:n], n)
+    assert link_c.cobs_decode(buf, n) == len(data) and buf.raw[:len(data)] == data
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 0xFFFF), st.lists(st.integers(-32768, 32767), min_size=3, max_size=3),
+       st.integers(0, 255), st.integers(-1, 13 * 8 - 1))
+def test_link_c_parses_commands_as_the_python_decoder_does(link_c, seq, refs, flags, flip):
+    """Every command the gate can send parses to its fields; with a bit flipped anywhere, the
+    firmware takes the frame exactly when the gate's reference decoder would."""
+    import ctypes
+
+    wire = bytearray(sl.encode_frame(sl.CommandFrame(seq, tuple(refs), flags)))[:-1]
+    if flip >= 0:
+        wire[flip // 8] ^= 1 << (flip % 8)
+
+    class Command(ctypes.Structure):
+        _fields_ = [("seq", ctypes.c_uint16), ("refs", ctypes.c_int16 * 3),
+                    ("flags", ctypes.c_uint8)]
+
+    c = Command()
+    got = link_c.command_parse(ctypes.create_string_buffer(bytes(wire), len(wire)), len(wire),
+                               ctypes.byref(c))
+    frames = sl.StreamDecoder().feed(bytes(wire) + b"\x00")
+    want = frames[0] if frames and isinstance(frames[0], sl.CommandFrame) else None
+    assert (got == 1) == (want is not None)
+    if want is not None:
+        assert (c.seq, tuple(c.refs), c.flags) == (want.seq, want.refs_mm_s, want.flags)
+    if flip < 0:
+        assert (want.seq, list(want.refs_mm_s), want.flags) == (seq, refs, flags)

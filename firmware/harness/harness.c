@@ -256,7 +256,13 @@ int main(int argc, char **argv)
     memset(&fw, 0, sizeof fw);
     if (elf_read_firmware(argv[1], &fw) != 0)
         die("cannot read the firmware .elf");
-    avr = avr_make_mcu_by_name("atmega8");
+    /* the MCU and clock the .elf names (its .mmcu section), else the firmware's defaults */
+    const char *mcu = fw.mmcu[0] ? fw.mmcu : "atmega8";
+    if (strcmp(mcu, "atmega8") != 0)
+        die("the firmware is not built for the atmega8");
+    uint32_t clock = argc == 3 ? (uint32_t)strtoul(argv[2], NULL, 10)
+                     : fw.frequency ? fw.frequency : 7372800;
+    avr = avr_make_mcu_by_name(mcu);
     if (!avr)
         die("simavr has no atmega8");
     avr_init(avr);
@@ -264,7 +270,7 @@ int main(int argc, char **argv)
     static_end = (uint16_t)(SRAM_START + fw.datasize + fw.bsssize);
     for (uint16_t a = static_end; a <= RAMEND; a++)
         avr->data[a] = PAINT;
-    avr->frequency = argc == 3 ? (uint32_t)strtoul(argv[2], NULL, 10) : 7372800;
+    avr->frequency = clock;
     avr->log = LOG_WARNING;
     avr->sleep = sleep_skip;
 
