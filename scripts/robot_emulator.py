@@ -297,6 +297,8 @@ class SimavrFirmware:
         self.robot.receive(data)
 
     def run_until(self, now: float) -> bytes:
+        """Run the MCU to robot time ``now`` [s] (at most 400 ms at once: a loaded machine
+        falls behind instead of freezing); the telemetry frames completed, faults injected."""
         stall = self.faults.stall_after
         self.robot.stalled = stall is not None and now >= stall
         self._tx += self.robot.advance_to(now)
@@ -323,6 +325,7 @@ class EmulatorLog:
     commands: list[float] = field(default_factory=list)  # when command bytes arrived
     disconnect_time: float | None = None
     overflow: int = 0  # telemetry bytes dropped because nobody read the port
+    max_lag: float = 0.0  # [s] the firmware in simavr furthest behind wall-clock time
 
 
 class RobotEmulator:
@@ -441,7 +444,9 @@ class RobotEmulator:
                 if r and (data := self._read()):
                     self.log.commands.append(time.monotonic())
                     fw.receive(data)
-                wire = fw.run_until(time.monotonic() - t0)
+                target = time.monotonic() - t0
+                wire = fw.run_until(target)
+                self.log.max_lag = max(self.log.max_lag, target - fw.time)
                 if wire:
                     self._write(wire)
                     now = time.monotonic()
@@ -536,6 +541,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"robot-emulator done: {s.ticks} periods, {s.sent} frames sent, {s.commands} commands, "
           f"{s.dropped} dropped, {s.corrupted} corrupted, {s.garbage_bursts} garbage bursts, "
           f"{s.watchdog_trips} watchdog trips", file=sys.stderr, flush=True)
+    if args.firmware and emu.log.max_lag > 2 * emu.fw.period:
+        print(f"robot-emulator: the firmware in simavr fell up to {emu.log.max_lag * 1e3:.0f} ms "
+              f"behind real time (a busy machine); its clock is right, the wall clock ran ahead",
+              file=sys.stderr, flush=True)
     return 0
 
 

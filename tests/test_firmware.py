@@ -471,6 +471,17 @@ def test_cli_firmware_emulator_streams_and_sigterm_removes_its_link(elf, tmp_pat
     assert not link.exists() and not link.is_symlink()
 
 
+def test_gate_cli_runs_against_the_firmware(elf, room):
+    with Running(room, elf, seed=9) as emu:
+        cmd = [sys.executable, "-m", "scripts.cli", "gate", "--port", emu.device, "--udp-port",
+               "0", "--duration", "2.0"]
+        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60,
+                             check=False)
+    assert out.returncode == 0, out.stderr
+    sent = int(out.stdout.split("gate done: ")[1].split()[0])
+    assert sent >= 30  # a state packet per telemetry frame, 25 per second
+
+
 def test_python_emulator_sigterm_removes_its_link(tmp_path):
     """Issue 17: SIGTERM ends the emulator like Ctrl-C, and its --link symlink goes with it."""
     link = tmp_path / "robot"
