@@ -37,6 +37,7 @@ import struct
 import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -308,7 +309,7 @@ class FirmwareRobot:
     def close(self) -> None:
         self._harness.close()
 
-    def __enter__(self) -> FirmwareRobot:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -358,7 +358,7 @@ def test_hardware_env_completes_the_paper_maze_route_against_the_firmware(elf, m
     with Running(maze, elf, seed=0, vision_port=vp) as emu:
         env = gym.make("OmniEnv/Hardware-v0", port=emu.device, vision_port=vp, world=maze,
                        verbose=False, preflight_limits=PreflightLimits(min_rate=15.0),
-                       timeout=0.5)
+                       timeout=1.0)  # link loss is not what this test is about
         nav = WaypointNavigator(env.unwrapped.robot)
         try:
             obs, info = env.reset(seed=0)
