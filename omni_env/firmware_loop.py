@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import struct
 import subprocess
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
@@ -44,7 +45,7 @@ import numpy as np
 from .ir_sensor import voltage, voltage_variance
 from .protocol import serial_link as sl
 from .raycast import cast_rays, sensor_rays
-from .robot import WheelParams
+from .robot import RobotParams, WheelParams, default_robot
 from .sim_plant import PlantParams, move_robots
 from .world import World
 
@@ -96,6 +97,24 @@ def dc_motor_step(speed: np.ndarray, volts: np.ndarray, wheels: WheelParams,
     decay = math.exp(-dt / tau)
     gap = np.asarray(speed, dtype=np.float64) - v_ss
     return v_ss + gap * decay, v_ss * dt + gap * tau * (1.0 - decay)
+
+
+# the WheelParams fields firmware/config.h is derived from (the rest does not enter the firmware)
+_FIRMWARE_FIELDS = ("radius", "ppr", "max_speed", "max_accel", "motor_tau", "loop_dt",
+                    "supply_v", "motor_ri", "motor_ki", "gear_ratio", "wheel_inertia")
+
+
+def _warn_if_not_the_firmwares_robot(robot: RobotParams) -> None:
+    """The firmware's constants are compiled for worlds/robots/omni3.xml: say which of this
+    robot's differ (the firmware then runs, but tuned for another robot)."""
+    ours, base = robot.wheels, default_robot()
+    off = [f for f in _FIRMWARE_FIELDS if getattr(ours, f) != getattr(base.wheels, f)]
+    if robot.period != base.period:
+        off.append("period")
+    if off:
+        warnings.warn(f"firmware/config.h is derived for worlds/robots/omni3.xml; this robot "
+                      f"differs in {', '.join(off)}: recompute config.h and rebuild "
+                      f"(tests/test_firmware.py names each constant)", stacklevel=3)
 
 
 @dataclass
@@ -207,6 +226,7 @@ class FirmwareRobot:
                  keep_telemetry: bool = False) -> None:
         self.world = world
         self.robot = world.robot
+        _warn_if_not_the_firmwares_robot(self.robot)
         self.params = PlantParams.from_robot(self.robot)
         self.wheels = self.robot.wheels
         self._ir_rng, self._slip_rng = rng.spawn(2)

@@ -596,3 +596,12 @@ def test_link_c_parses_commands_as_the_python_decoder_does(link_c, seq, refs, fl
         assert (c.seq, tuple(c.refs), c.flags) == (want.seq, want.refs_mm_s, want.flags)
     if flip < 0:
         assert (want.seq, list(want.refs_mm_s), want.flags) == (seq, refs, flags)
+
+
+def test_a_robot_the_firmware_was_not_built_for_is_named(elf, maze):
+    import dataclasses
+
+    wheels = dataclasses.replace(maze.robot.wheels, radius=0.05, gear_ratio=20.0)
+    other = dataclasses.replace(maze, robot=dataclasses.replace(maze.robot, wheels=wheels))
+    with pytest.warns(UserWarning, match="differs in radius, gear_ratio: recompute config.h"):
+        robot_at(other).close()
