@@ -58,7 +58,7 @@ ISR(TIMER1_OVF_vect)
 {
     static uint16_t ms_acc;
     static uint8_t ms_in_loop, ms_in_burst, ms_in_period;
-    uint8_t pins = PIND;
+    uint8_t pins = PIND & 0xFC; /* the encoder lines only, not RXD/TXD */
     uint8_t prev = enc_prev;
     if (pins != prev) { /* the pairs PD2/3, PD4/5, PD6/7, unrolled (constant shifts) */
         enc_prev = pins;
@@ -315,7 +315,7 @@ static void hardware_init(void)
     UBRRL = (uint8_t)UBRR_VALUE;
     UCSRB = _BV(RXEN) | _BV(TXEN) | _BV(RXCIE);
     UCSRC = _BV(URSEL) | _BV(UCSZ1) | _BV(UCSZ0);
-    enc_prev = PIND;
+    enc_prev = PIND & 0xFC;
     adc_channel = 0; /* the first burst now, so the first period has its 10 samples too */
     ADCSRA |= _BV(ADSC);
 }
