@@ -28,6 +28,9 @@
  * it answers each ADC conversion of channel c with the next of the step's four voltages of c
  * (the last one again when the firmware samples more often), and it feeds received bytes to
  * the UART as fast as simavr's UART takes them (115200 baud at the firmware's clock).
+ *
+ * Debugging: with OMNI_HARNESS_VCD=FILE.vcd in the environment the harness also writes the
+ * PWM and direction pins, the encoder lines and the UART bytes as a VCD trace (GTKWave).
  */
 #include <math.h>
 #include <stdint.h>
@@ -41,6 +44,7 @@
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
+#include "sim_vcd_file.h"
 
 #define VERSION 1
 #define N_WHEELS 3
@@ -293,14 +297,36 @@ int main(int argc, char **argv)
         set_encoder_lines(w);
     }
 
+    static avr_vcd_t vcd;
+    const char *vcd_path = getenv("OMNI_HARNESS_VCD");
+    if (vcd_path && *vcd_path) {
+        if (avr_vcd_init(avr, vcd_path, &vcd, 10000) != 0)
+            die("cannot write the VCD trace");
+        static const char *pb_names[] = {"dir1", "pwm1", "pwm2", "pwm3", "dir2", "dir3"};
+        static const uint8_t pb_pins[] = {0, 1, 2, 3, 4, 5};
+        for (int k = 0; k < 6; k++)
+            avr_vcd_add_signal(&vcd, avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'),
+                                                   pb_pins[k]), 1, pb_names[k]);
+        static const char *enc_names[] = {"enc1a", "enc1b", "enc2a", "enc2b", "enc3a", "enc3b"};
+        for (int k = 0; k < 6; k++)
+            avr_vcd_add_signal(&vcd, enc_irq[k / 2][k % 2], 1, enc_names[k]);
+        avr_vcd_add_signal(&vcd, avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'),
+                                               UART_IRQ_OUTPUT), 8, "uart_tx");
+        avr_vcd_add_signal(&vcd, uart_in, 8, "uart_rx");
+        avr_vcd_start(&vcd);
+    }
+
     uint32_t hello[3] = {0x484E4D4F /* "OMNH" */, VERSION, avr->frequency};
     fwrite(hello, 4, 3, proto_out);
     fflush(proto_out);
     for (;;) {
         uint8_t op;
         read_exact(&op, 1);
-        if (op == 'Q')
+        if (op == 'Q') {
+            if (vcd_path && *vcd_path)
+                avr_vcd_close(&vcd);
             return 0;
+        }
         if (op != 'A')
             die("unknown request");
         uint32_t us;
