@@ -605,3 +605,23 @@ def test_a_robot_the_firmware_was_not_built_for_is_named(elf, maze):
     other = dataclasses.replace(maze, robot=dataclasses.replace(maze.robot, wheels=wheels))
     with pytest.warns(UserWarning, match="differs in radius, gear_ratio: recompute config.h"):
         robot_at(other).close()
+
+
+def test_vcd_trace_of_the_pins(elf, maze, tmp_path, monkeypatch):
+    vcd = tmp_path / "fw.vcd"
+    monkeypatch.setenv("OMNI_HARNESS_VCD", str(vcd))
+    robot = robot_at(maze)
+    try:
+        robot.advance(0.1)
+        drive_for(robot, (200, 0, 0), 0.12)
+    finally:
+        robot.close()
+    text = vcd.read_text()
+    ids = dict(re.findall(r"\$var wire \d+ (\S+) (\w+) \$end", text))
+    names = {v: k for k, v in ids.items()}
+    assert {"pwm1", "dir1", "enc1a", "enc1b", "uart_tx", "uart_rx"} <= set(names)
+    changes = re.findall(r"^([01])(\S+)$", text, re.MULTILINE)
+    assert sum(1 for _, i in changes if i == names["pwm1"]) > 100  # 14.4 kHz PWM switching
+    assert sum(1 for _, i in changes if i == names["enc1a"]) > 10  # wheel 1 turns
+    assert sum(1 for _, i in changes if i == names["enc2a"]) <= 1  # wheel 2 does not (its
+    # initial value only)
