@@ -40,8 +40,8 @@ __all__ = [
 
 ROBOT_DEF_TAGS = ["kind", "wheels", "body", "sensors", "control"]
 ROBOT_DEF_IGNORED = {"solids", "shells", "articulations"}  # SimTwo parts not modelled
-_WHEEL_PART_TAGS = ["tyre", "encoder", "motor", "slip"]
-_WHEEL_IGNORED = {"omni", "gear", "friction", "controller", "color_rgb", "surface"}
+_WHEEL_PART_TAGS = ["tyre", "encoder", "motor", "gear", "slip"]
+_WHEEL_IGNORED = {"omni", "friction", "controller", "color_rgb", "surface"}
 _IR_TAGS = ["pos", "rot_deg", "noise", "adc", "range"]
 _IR_IGNORED = {"beam", "color_rgb", "ID"}
 
@@ -51,12 +51,14 @@ _WHEEL_ATTRS = {
     "encoder": ({"ppr": "ppr"}, {"mean", "stdev"}),
     "motor": (
         {"tau": "motor_tau", "max_speed": "max_speed", "max_accel": "max_accel",
-         "loop_dt": "loop_dt"},
-        {"ri", "ki", "vmax", "imax", "active", "li"},
+         "loop_dt": "loop_dt", "vmax": "supply_v", "ri": "motor_ri", "ki": "motor_ki",
+         "inertia": "wheel_inertia"},
+        {"imax", "active", "li"},
     ),
+    "gear": ({"ratio": "gear_ratio"}, set()),
     "slip": ({"std": "slip_std"}, set()),
 }
-_OPTIONAL_ATTRS = {"motor"}  # SimTwo's <motor> carries none of ours: each attribute optional
+_OPTIONAL_ATTRS = {"motor"}  # SimTwo's <motor> carries some of ours: each attribute optional
 
 # field -> (lo, hi, unit): the accepted range of every number of a robot file
 RANGES = {
@@ -68,6 +70,11 @@ RANGES = {
     "motor_tau": (1e-4, 10.0, "s"),
     "loop_dt": (1e-4, 0.1, "s"),
     "slip_std": (0.0, 1.0, ""),
+    "supply_v": (0.1, 100.0, "V"),  # motor supply (SimTwo's vmax)
+    "motor_ri": (1e-3, 100.0, "ohm"),
+    "motor_ki": (1e-4, 10.0, "N m/A"),
+    "wheel_inertia": (1e-7, 1.0, "kg m^2"),
+    "gear_ratio": (0.1, 1000.0, ""),
     "body_radius": (0.01, 2.0, "m"),
     "period": (1e-3, 1.0, "s"),
     "sensor_xy": (-2.0, 2.0, "m"),
@@ -353,7 +360,10 @@ def robot_xml_lines(robot: RobotParams, indent: str = "  ") -> list[str]:
            f'{i2}<tyre radius="{fmt(w.radius)}" centerdist="{fmt(w.center_dist)}"/>',
            f'{i2}<encoder ppr="{int(w.ppr)}"/>',
            (f'{i2}<motor tau="{fmt(w.motor_tau)}" max_speed="{fmt(w.max_speed)}" '
-            f'max_accel="{fmt(w.max_accel)}" loop_dt="{fmt(w.loop_dt)}"/>'),
+            f'max_accel="{fmt(w.max_accel)}" loop_dt="{fmt(w.loop_dt)}" '
+            f'vmax="{fmt(w.supply_v)}" ri="{fmt(w.motor_ri)}" ki="{fmt(w.motor_ki)}" '
+            f'inertia="{fmt(w.wheel_inertia)}"/>'),
+           f'{i2}<gear ratio="{fmt(w.gear_ratio)}"/>',
            f'{i2}<slip std="{fmt(w.slip_std)}"/>']
     out += [f'{i2}<wheel><axis angle_deg="{fmt_deg(a)}"/></wheel>' for a in w.angles]
     out += [f"{i1}</wheels>",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import select
 import signal
 import socket
 import struct
@@ -312,6 +313,26 @@ def _blast(sock: socket.socket, intruder: socket.socket, dest, data: list[bytes]
     return n_client, n_intruder
 
 
+def _first_reply(sock: socket.socket, addr: tuple[str, int], timeout: float = 180.0) -> int:
+    """Send zero controls to ``addr`` until its first reply (or ``timeout`` [s]), drain the
+    replies; the number of controls sent."""
+    deadline = time.monotonic() + timeout
+    zero = _CONTROL.pack(*[0.0] * 8, 0, 0, 0, 0, *[0.0] * 4)
+    sent = 0
+    while time.monotonic() < deadline:
+        sock.sendto(zero, addr)
+        sent += 1
+        ready, _, _ = select.select([sock], [], [], 2.0)
+        if ready:
+            time.sleep(0.2)  # the replies to the controls still queued
+            while True:
+                try:
+                    sock.recv(4096)
+                except BlockingIOError:
+                    return sent
+    raise TimeoutError(f"no reply from {addr} within {timeout:g} s")
+
+
 def _udp() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -334,8 +355,9 @@ def fuzz_sim_server(n: int = 20000, seed: int = 0) -> dict:
     client, intruder = _udp(), _udp()
     client.setblocking(False)
     try:
-        client.sendto(_CONTROL.pack(*[0.0] * 8, 0, 0, 0, 0, *[0.0] * 4), ("127.0.0.1", port))
-        time.sleep(0.2)  # the first valid sender is pinned: the client
+        # the first valid sender is pinned: the client; its first state reply says the server
+        # is stepping (a cold start may compile first), so no datagram is lost to a busy server
+        first = _first_reply(client, ("127.0.0.1", port))
         sent = _blast(client, intruder, ("127.0.0.1", port), adversarial_datagrams(rng, n), rng)
         time.sleep(0.5)
         alive = proc.poll() is None
@@ -349,7 +371,7 @@ def fuzz_sim_server(n: int = 20000, seed: int = 0) -> dict:
     c = _counts(out.split("sim-server done: ")[-1])
     counted = (c.get("control_packets", 0) + c.get("bad_packets_ignored", 0)
                + c.get("rejected", 0) + c.get("foreign", 0))
-    return {"sent": 1 + sum(sent), "from_intruder": sent[1], "alive": alive, "counted": counted,
+    return {"sent": first + sum(sent), "from_intruder": sent[1], "alive": alive, "counted": counted,
             "counters": c}
 
 
