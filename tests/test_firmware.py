@@ -358,7 +358,7 @@ def test_hardware_env_completes_the_paper_maze_route_against_the_firmware(elf, m
     with Running(maze, elf, seed=0, vision_port=vp) as emu:
         env = gym.make("OmniEnv/Hardware-v0", port=emu.device, vision_port=vp, world=maze,
                        verbose=False, preflight_limits=PreflightLimits(min_rate=15.0),
-                       timeout=1.0)  # link loss is not what this test is about
+                       timeout=1.0, max_age=1.0)  # link loss and staleness are not under test
         nav = WaypointNavigator(env.unwrapped.robot)
         try:
             obs, info = env.reset(seed=0)
@@ -408,7 +408,7 @@ def test_gate_bridges_the_firmware_to_the_simtwo_link(elf, room):
 
     vp = free_udp_port()
     with Running(room, elf, seed=8, vision_port=vp, faults=Faults(corrupt=0.1)) as emu:
-        gate = Gate(SerialPlant(emu.device, room.robot, vp, timeout=0.5), udp_port=0,
+        gate = Gate(SerialPlant(emu.device, room.robot, vp, timeout=0.5, max_age=1.0), udp_port=0,
                     client_port=0)
         th = threading.Thread(target=gate.run, args=(20.0,), daemon=True)
         th.start()
