@@ -9,11 +9,15 @@ and ``omni-nav evaluate`` accept any agent. Agents never see the env's ``info`` 
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["OBS_SIZE", "Agent", "ObsIndex", "as_batch"]
+from omni_env.model.action import check_action_mode
+from omni_env.robot import RobotParams
+
+__all__ = ["OBS_SIZE", "Agent", "ObsIndex", "as_batch", "check_agent_env", "env_action_mode",
+           "env_robot"]
 
 OBS_SIZE = 17
 
@@ -64,3 +68,47 @@ def as_batch(observation: np.ndarray) -> tuple[np.ndarray, bool]:
     if not np.all(np.isfinite(obs)):
         raise ValueError("observation contains NaN or inf")
     return obs, single
+
+
+def _env_attr(env: Any, name: str) -> Any:
+    """``name`` of an omni-nav env: a Gymnasium env or vector env (through its wrappers) or an
+    SB3 VecEnv (``get_attr``, the same value in every env); None when it has none."""
+    value = getattr(getattr(env, "unwrapped", env), name, None)
+    if value is None and hasattr(env, "get_attr"):  # an SB3 VecEnv
+        try:
+            values = env.get_attr(name)
+        except AttributeError:
+            return None
+        if any(v != values[0] for v in values[1:]):
+            raise ValueError(f"the envs of {type(env).__name__} differ in {name}")
+        value = values[0] if values else None
+    return value
+
+
+def env_action_mode(env: Any) -> str:
+    """The action mode an env declares (``env.unwrapped.action_mode``), or ``env`` itself when it
+    is a mode name. Raises ValueError for an env that declares none."""
+    mode = env if isinstance(env, str) else _env_attr(env, "action_mode")
+    if mode is None:
+        raise ValueError(
+            f"{type(env).__name__} declares no action_mode (expected an omni-nav env); "
+            "pass action_mode='wheels' or 'body'"
+        )
+    return check_action_mode(mode)
+
+
+def env_robot(env: Any) -> RobotParams | None:
+    """The robot an env simulates or drives (``env.unwrapped.robot``); None when unknown."""
+    robot = _env_attr(env, "robot")
+    return robot if isinstance(robot, RobotParams) else None
+
+
+def check_agent_env(agent: Any, env: Any) -> None:
+    """Raise ValueError when ``agent`` emits actions of another mode than ``env`` declares (an
+    agent without an ``action_mode`` attribute is not checked)."""
+    mode = getattr(agent, "action_mode", None)
+    if mode is not None and mode != env_action_mode(env):
+        raise ValueError(
+            f"{type(agent).__name__} emits {mode!r} actions but the env has action_mode="
+            f"{env_action_mode(env)!r}: build the agent with .for_env(env) (or env=env)"
+        )

@@ -20,9 +20,9 @@ the EKF heading and the six IR distances. Each control period (T = 0.04 s) it
    the change of rim speed per period to ``max_accel * T`` and the rim speeds to ``max_speed``
    (one factor for all three wheels, so the direction of motion is kept).
 
-The action is the three rim speeds / max_speed (``action_mode="wheels"``) or the robot-frame body
-velocity scaled as the env expects (``action_mode="body"``: vx / max_speed, vy / max_speed,
-w L / max_speed). Its state, per env of a batch, is the previous rim speeds (for the acceleration
+The action is those rim speeds in the env's action convention (``omni_env.model.action``:
+``wheels_to_action``, for ``action_mode="wheels"`` or ``"body"``); build the navigator with
+``WaypointNavigator.for_env(env)`` to take the env's mode and robot. Its state, per env of a batch, is the previous rim speeds (for the acceleration
 limit) and the current leg (previous and next waypoint); it is returned as the SB3 ``state`` and
 restarted where ``episode_start`` is true.
 """
@@ -31,22 +31,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from omni_env.kinematics import (
-    body_velocity_robot,
-    clip_wheels,
-    wheel_speeds_robot,
-    wrap_angle,
-)
+from omni_env.kinematics import clip_wheels, wheel_speeds_robot, wrap_angle
+from omni_env.model.action import DEFAULT_ACTION_MODE, check_action_mode, wheels_to_action
 from omni_env.robot import RobotParams, default_robot
 
-from .agent import ObsIndex, as_batch
+from .agent import ObsIndex, as_batch, env_action_mode, env_robot
 
 __all__ = ["NavigatorParams", "WaypointNavigator"]
-
-ACTION_MODES = ("wheels", "body")
 
 
 @dataclass(frozen=True)
@@ -88,18 +83,20 @@ class WaypointNavigator:
     Args:
         robot: robot parameters (wheel geometry, limits, sensor mounts); defaults to
             ``default_robot()``. Must match the env's robot.
-        action_mode: ``"wheels"`` or ``"body"``, as the env's ``action_mode``.
+        action_mode: the env's ``action_mode`` (``"wheels"``, the registered ids' default, or
+            ``"body"``).
         params: gains and limits.
+
+    ``WaypointNavigator.for_env(env)`` takes the robot and the action mode from the env.
     """
 
     def __init__(
         self,
         robot: RobotParams | None = None,
-        action_mode: str = "wheels",
+        action_mode: str = DEFAULT_ACTION_MODE,
         params: NavigatorParams | None = None,
     ) -> None:
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        check_action_mode(action_mode)
         self.robot = default_robot() if robot is None else robot
         self.action_mode = action_mode
         self.params = NavigatorParams() if params is None else params
@@ -116,6 +113,12 @@ class WaypointNavigator:
         self._d_max = np.array([s.d_max for s in self.robot.sensors])
         # per env of a batch: previous rim speeds (n, 3) [m/s], current leg (n, 4) [m]
         self._state: tuple[np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def for_env(cls, env: Any, params: NavigatorParams | None = None) -> WaypointNavigator:
+        """A navigator for ``env`` (a Gymnasium env or vector env of omni-nav, wrapped or not, or
+        an SB3 VecEnv of one): its robot and its ``action_mode``."""
+        return cls(env_robot(env), env_action_mode(env), params)
 
     def reset(self) -> None:
         """Forget the previous wheel speeds and leg (the robot is assumed at rest)."""
@@ -239,11 +242,6 @@ class WaypointNavigator:
         wheels = clip_wheels(prev + delta, self._vmax)
         self._state = (wheels, seg)
 
-        vmax = self.robot.wheels.max_speed
-        if self.action_mode == "wheels":
-            action = wheels / vmax
-        else:
-            body = body_velocity_robot(wheels, self._angles, self._L)  # eq. 13 inverse
-            action = body / np.array([vmax, vmax, vmax / self._L])
+        action = wheels_to_action(wheels, self.action_mode, self.robot)
         action = np.clip(action, -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), (wheels.copy(), seg.copy())

@@ -16,7 +16,8 @@ Spaces:
         references, ``a * max_speed`` [m/s]. ``action_mode="body"``: robot-frame
         ``(vx, vy, w) = a * (max_speed, max_speed, max_speed / L)`` [m/s, m/s, rad/s], turned into
         rim speeds by eq. 13 and scaled down together (``clip_wheels``) when a wheel would exceed
-        the limit. NaN or inf raises ``ValueError``.
+        the limit (``omni_env.model.action``, the one definition agents follow). NaN or inf
+        raises ``ValueError``.
     observation: ``obs_mode="vector"``: ``Box((17,), float32)``, the layout of
         ``omni_env.observation`` (EKF x, y, cos, sin; EKF stds; six measured IR distances with
         invalid = d_max; next waypoint in the robot frame and its distance; fraction of the route
@@ -46,13 +47,17 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from . import observation as obs_lib
 from .core import PlantCore, SimCore
 from .frames import RobotFrame
-from .kinematics import clip_wheels, wheel_speeds_robot
 from .localization import Estimate
+from .model.action import (
+    DEFAULT_ACTION_MODE,
+    action_space,
+    action_to_wheels,
+    check_action_mode,
+)
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
 from .task import TERMS, TaskParams
@@ -62,7 +67,7 @@ __all__ = [
     "MazeSpec",
     "OmniNavEnv",
     "RandomMazeEnv",
-    "action_to_wheels",
+    "action_to_wheels",  # (omni_env.model.action's, for older imports)
     "resolve_robot",
     "resolve_world",
     "task_route",
@@ -116,16 +121,6 @@ def task_route(world: World) -> np.ndarray:
     )
 
 
-def action_to_wheels(action: np.ndarray, mode: str, robot: RobotParams) -> np.ndarray:
-    """Rim speed references (..., 3) [m/s] from actions (..., 3) in [-1, 1] (already clipped)."""
-    w = robot.wheels
-    a = np.asarray(action, dtype=np.float64)
-    if mode == "wheels":
-        return a * w.max_speed
-    body = a * np.array([w.max_speed, w.max_speed, w.max_speed / w.center_dist])
-    return clip_wheels(wheel_speeds_robot(body, w.angles_array, w.center_dist), w.max_speed)
-
-
 def _invalid_as_inf(ir: np.ndarray) -> np.ndarray:
     """A fresh float64 copy of IR distances with invalid (NaN) readings as inf."""
     out = np.array(ir, dtype=np.float64)
@@ -165,7 +160,8 @@ class OmniNavEnv(gym.Env):
     Args:
         world: a ``World``, a world file path, or None (the paper's maze).
         robot: robot parameters or a robot XML file; None keeps the world's.
-        action_mode: "wheels" (rim speed references) or "body" (robot-frame velocities).
+        action_mode: "wheels" (rim speed references, the default) or "body" (robot-frame
+            velocities): ``omni_env.model.action``; agents read it as ``env.unwrapped.action_mode``.
         obs_mode: "vector" (flat Box) or "dict".
         terminate_on_collision: end the episode when the robot touches a wall.
         render_mode: None, "human" or "rgb_array".
@@ -183,7 +179,7 @@ class OmniNavEnv(gym.Env):
         self,
         world: World | str | Path | None = None,
         robot: RobotParams | str | Path | None = None,
-        action_mode: str = "wheels",
+        action_mode: str = DEFAULT_ACTION_MODE,
         obs_mode: str = "vector",
         terminate_on_collision: bool = True,
         render_mode: str | None = None,
@@ -192,8 +188,7 @@ class OmniNavEnv(gym.Env):
         plant: Any = None,
         task: TaskParams | None = None,
     ) -> None:
-        if action_mode not in ("wheels", "body"):
-            raise ValueError(f"action_mode must be 'wheels' or 'body', got {action_mode!r}")
+        check_action_mode(action_mode)
         if obs_mode not in ("vector", "dict"):
             raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -212,7 +207,7 @@ class OmniNavEnv(gym.Env):
             self._robot_override or default_robot()
         )
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.action_space = action_space()
         self.observation_space = (
             obs_lib.vector_space(self._d_max)
             if obs_mode == "vector"

@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -52,6 +51,7 @@ from .env import (
     resolve_world,
     task_route,
 )
+from .model.action import DEFAULT_ACTION_MODE, action_space, check_action_mode
 from .raycast import WallBatch
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
@@ -88,7 +88,7 @@ class OmniNavVectorEnv(VectorEnv):
         num_envs: int = 1,
         world: World | str | Path | None = None,
         robot: RobotParams | str | Path | None = None,
-        action_mode: str = "wheels",
+        action_mode: str = DEFAULT_ACTION_MODE,
         obs_mode: str = "vector",
         terminate_on_collision: bool = True,
         render_mode: str | None = None,
@@ -100,8 +100,7 @@ class OmniNavVectorEnv(VectorEnv):
     ) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if action_mode not in ("wheels", "body"):
-            raise ValueError(f"action_mode must be 'wheels' or 'body', got {action_mode!r}")
+        check_action_mode(action_mode)
         if obs_mode not in ("vector", "dict"):
             raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -129,7 +128,7 @@ class OmniNavVectorEnv(VectorEnv):
         self.core = SimCore(self.num_envs, self.robot, self.task, action_mode, self.sensor_noise,
                             self.slip)
 
-        self.single_action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.single_action_space = action_space()
         self.single_observation_space = (
             obs_lib.vector_space(self._d_max)
             if obs_mode == "vector"

@@ -33,6 +33,7 @@ import tyro
 ROOT = Path(__file__).resolve().parent.parent
 WORLDS = ROOT / "worlds"
 DEFAULT_MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
+RANDOM = Path("random")  # the suite of unseen random mazes (``evaluate``)
 
 __all__ = [
     "Args",
@@ -57,9 +58,10 @@ class Args:
     agents: str = "waypoint,ppo"
     """comma list of agents: waypoint, waypoint-body (the navigator in body action mode), ppo"""
     suite: str = "test"
-    """test | train | worlds | paper | all, a comma list of them, or a world file / directory"""
+    """test | train | worlds | paper | all, a comma list of them, or a world file / directory;
+    or random: unseen random mazes, one per episode (OmniEnv/RandomMaze-v0)"""
     episodes: int = 5
-    """episodes (seeds) per world"""
+    """episodes (seeds) per world (for random: the number of mazes)"""
     seed: int = 0
     """first seed; episode k of a world uses seed + k"""
     max_worlds: int | None = None
@@ -68,6 +70,11 @@ class Args:
     """the PPO model zip for the ppo agent (loading unpickles it: use only trusted files)"""
     max_steps: int = 3000
     """step limit per episode (25 Hz: 3000 steps = 120 s)"""
+    action_mode: str = "wheels"
+    """the envs' action mode; every agent follows it (a PPO trained in body mode is converted)"""
+    slip_std: float | None = None
+    """wheel slip (relative std per wheel loop step) of the simulator and the EKF's Q, e.g. 0.05
+    as omni-nav paper runs; None keeps the robot file's"""
     out: Path = Path("out/evaluate")
     """output directory"""
     plots: bool = True
@@ -108,7 +115,9 @@ def suite_worlds(suite: str) -> list[Path]:
     """World files of a suite name (see the module docstring), in a stable order."""
     paths: list[Path] = []
     for name in [s.strip() for s in suite.split(",") if s.strip()]:
-        if name in ("test", "train"):
+        if name == "random":
+            found = [RANDOM]
+        elif name in ("test", "train"):
             found = sorted((WORLDS / "suites" / name).glob("*.xml"))
         elif name == "worlds":
             found = sorted(WORLDS.glob("*.xml")) + sorted(WORLDS.glob("mazes/*.txt"))
@@ -119,7 +128,7 @@ def suite_worlds(suite: str) -> list[Path]:
         else:
             p = Path(name)
             found = sorted(p.glob("*.xml")) if p.is_dir() else [p]
-        missing = [p for p in found if not p.is_file()]
+        missing = [p for p in found if p != RANDOM and not p.is_file()]
         if not found or missing:
             raise FileNotFoundError(f"suite {name!r}: no world files ({missing or 'none found'})")
         paths += [p for p in found if p not in paths]
@@ -142,20 +151,21 @@ def model_config(model: Path) -> dict[str, Any]:
     return json.loads(meta.read_text()) if meta.is_file() else {}
 
 
-def make_agent(name: str, model: Path = DEFAULT_MODEL, robot: Any = None) -> tuple[Any, str]:
-    """An agent by name and the env action mode it drives: ``waypoint`` / ``waypoint-body`` (the
-    navigator in wheels / body mode) or ``ppo`` (``LearnedPolicy.load(model)``)."""
+def make_agent(name: str, model: Path = DEFAULT_MODEL, robot: Any = None,
+               action_mode: str = "wheels") -> tuple[Any, str]:
+    """An agent by name and the env action mode it drives: ``waypoint`` (the navigator),
+    ``waypoint-body`` (the navigator on a body-mode env) or ``ppo`` (``LearnedPolicy.load(model)``,
+    its actions converted from the mode it was trained in when that differs)."""
     from baselines.waypoint import WaypointNavigator
 
     if name == "waypoint":
-        return WaypointNavigator(robot, action_mode="wheels"), "wheels"
+        return WaypointNavigator(robot, action_mode=action_mode), action_mode
     if name == "waypoint-body":
         return WaypointNavigator(robot, action_mode="body"), "body"
     if name == "ppo":
         from baselines.learned import LearnedPolicy
 
-        mode = model_config(model).get("config", {}).get("action_mode", "wheels")
-        return LearnedPolicy.load(model), mode
+        return LearnedPolicy.load(model, action_mode=action_mode, robot=robot), action_mode
     raise ValueError(f"unknown agent {name!r}: use waypoint, waypoint-body or ppo")
 
 
@@ -176,8 +186,11 @@ def run_episode(
 
     The agent gets only observations; metrics come from ``info``. ``record`` keeps the trace:
     ``t`` (n,) [s], ``true`` and ``est`` (n, 3) poses, ``std`` (n, 3) EKF standard deviations,
-    ``route`` (m, 2).
+    ``route`` (m, 2), ``world`` (the episode's ``World``).
     """
+    from baselines.agent import check_agent_env
+
+    check_agent_env(agent, env)  # a mode mismatch drives garbage: refuse it
     base = env.unwrapped
     obs, info = env.reset(seed=seed)
     agent.reset()
@@ -222,7 +235,7 @@ def run_episode(
     trace = None
     if record:
         trace = {"t": np.arange(len(true_a)) * period, "true": true_a, "est": est_a,
-                 "std": std_a, "route": route}
+                 "std": std_a, "route": route, "world": world}
     return EpisodeResult(
         agent=agent_name,
         world=world_name,
@@ -244,6 +257,17 @@ def run_episode(
     )
 
 
+def with_slip(robot: Any, slip_std: float | None) -> Any:
+    """``robot`` with its wheel slip (relative std per wheel loop step, the simulator's and the
+    EKF's Q) replaced; ``robot`` itself for None."""
+    if slip_std is None:
+        return robot
+    import dataclasses
+
+    return dataclasses.replace(robot, wheels=dataclasses.replace(robot.wheels,
+                                                                 slip_std=float(slip_std)))
+
+
 def evaluate(
     agents: list[str],
     worlds: list[Path],
@@ -254,14 +278,24 @@ def evaluate(
     record_worlds: int = 6,
     progress: bool = True,
     ppo_action_mode: str | None = None,
+    action_mode: str = "wheels",
+    slip_std: float | None = None,
 ) -> list[EpisodeResult]:
     """Run every agent on every world for ``episodes`` seeds; traces kept for the first seed of
-    the first ``record_worlds`` worlds. ``ppo_action_mode`` overrides the action mode read from
-    the model's JSON."""
+    the first ``record_worlds`` worlds. The envs have ``action_mode`` (``ppo_action_mode`` for
+    the ppo agent when given) and every agent follows it; ``slip_std`` replaces the worlds'
+    wheel slip.
+
+    ``RANDOM`` among the worlds (the ``random`` suite): ``episodes`` unseen random mazes, the
+    episodes of one ``OmniEnv/RandomMaze-v0`` env with seeds ``seed, seed + 1, ...`` (a new maze
+    per seed, labelled ``random/<seed>``; the first ``record_worlds`` recorded).
+    """
     import gymnasium as gym
     from tqdm import tqdm
 
     import omni_env  # noqa: F401  (registers the ids)
+    from omni_env.robot import default_robot
+    from omni_env.world_xml import load_world
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -269,15 +303,23 @@ def evaluate(
     bar = tqdm(total=len(agents) * len(worlds) * episodes, desc="evaluate", unit="ep",
                disable=not progress)
     for name in agents:
-        agent, mode = make_agent(name, model)
-        if name == "ppo" and ppo_action_mode is not None:
-            mode = ppo_action_mode
+        mode = ppo_action_mode if name == "ppo" and ppo_action_mode is not None else action_mode
+        agent, mode = make_agent(name, model, action_mode=mode)
         for wi, path in enumerate(worlds):
-            env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode,
-                           max_episode_steps=max_steps)
+            random = path == RANDOM
+            if random:
+                env = gym.make("OmniEnv/RandomMaze-v0", action_mode=mode,
+                               robot=with_slip(default_robot(), slip_std),
+                               max_episode_steps=max_steps)
+            else:
+                robot = None if slip_std is None else with_slip(load_world(path).robot, slip_std)
+                env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode, robot=robot,
+                               max_episode_steps=max_steps)
             for k in range(episodes):
-                res = run_episode(agent, env, seed + k, name, world_label(path),
-                                  record=(k == 0 and wi < record_worlds))
+                label = f"random/{seed + k}" if random else world_label(path)
+                res = run_episode(agent, env, seed + k, name, label,
+                                  record=(k < record_worlds) if random
+                                  else (k == 0 and wi < record_worlds))
                 results.append(res)
                 bar.update(1)
                 ok = np.mean([r.success for r in results if r.agent == name])
@@ -352,11 +394,12 @@ def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Pa
     import matplotlib.pyplot as plt
 
     from omni_env.plot_world import draw_world
-    from omni_env.world_xml import load_world
 
-    shown = [w for w in worlds
-             if any(r.trace is not None and r.world == world_label(w) for r in results)]
-    shown = shown[:max_worlds]
+    shown: dict[str, Any] = {}  # label -> World, in the order of the suite
+    for label in [world_label(w) for w in worlds if w != RANDOM] + [r.world for r in results]:
+        trace = next((r.trace for r in results if r.world == label and r.trace is not None), None)
+        if trace is not None and label not in shown and len(shown) < max_worlds:
+            shown[label] = trace["world"]
     if not shown:
         raise ValueError("no recorded trajectories to plot")
     n = len(shown)
@@ -365,15 +408,14 @@ def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Pa
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     agents = list(dict.fromkeys(r.agent for r in results))
-    for ax, wpath in zip(axes.flat, shown):
-        world = load_world(wpath)
+    for ax, (label, world) in zip(axes.flat, shown.items()):
         draw_world(ax, world)
         if ax.get_legend() is not None:
             ax.get_legend().remove()  # one legend for the figure, below
         status = []
         for ai, name in enumerate(agents):
             for r in results:
-                if r.agent == name and r.world == world_label(wpath) and r.trace is not None:
+                if r.agent == name and r.world == label and r.trace is not None:
                     tr = r.trace
                     if not len(world.route):  # a planned route: draw_world does not know it
                         rt = np.vstack([tr["true"][:1, :2], tr["route"]])
@@ -382,7 +424,7 @@ def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Pa
                             lw=1.4, label=f"{name} (true path)")
                     status.append(f"{name} {'ok' if r.success else 'FAIL'}")
                     break
-        ax.set_title(f"{world_label(wpath)}: " + ", ".join(status), fontsize=9)
+        ax.set_title(f"{label}: " + ", ".join(status), fontsize=9)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
     handles: dict[str, Any] = {}
@@ -462,10 +504,12 @@ def main(argv: list[str] | None = None) -> int:
         worlds = worlds[: args.max_worlds]
     t0 = time.perf_counter()
     results = evaluate(agents, worlds, args.episodes, args.seed, args.model, args.max_steps,
-                       record_worlds=args.plot_worlds if args.plots else 0)
+                       record_worlds=args.plot_worlds if args.plots else 0,
+                       action_mode=args.action_mode, slip_std=args.slip_std)
     meta = {"agents": agents, "suite": args.suite, "worlds": [world_label(w) for w in worlds],
             "episodes_per_world": args.episodes, "seed": args.seed,
             "model": str(args.model) if "ppo" in agents else None,
+            "action_mode": args.action_mode, "slip_std": args.slip_std,
             "wall_time_s": round(time.perf_counter() - t0, 1)}
     summary = write_outputs(results, worlds, args.out, meta, args.plots, args.plot_worlds)
     print(format_table(summary))

@@ -99,7 +99,7 @@ def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str
 
     from .evaluate import run_episode, summarize, world_label
 
-    agent = LearnedPolicy(model)
+    agent = LearnedPolicy(model, action_mode=action_mode)  # trained mode: the model's env's
     results = []
     for k, path in enumerate(worlds):
         env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=action_mode,
@@ -239,6 +239,7 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     command = "omni-nav train " + shlex.join(sys.argv[1:] if argv is None else argv)
     result: dict[str, Any] = {
         "command": command,
+        "action_mode": args.action_mode,  # what LearnedPolicy.load reads (the trained mode)
         "config": config,
         "status": "training",
         "machine": {"torch_threads": args.torch_threads, "python": platform.python_version(),
@@ -266,6 +267,7 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
         model.save(out / "model.zip")
     result["best_eval_success_rate"] = max((c["success_rate"] for c in curve), default=None)
     result["status"] = "evaluating"
+    (out / "model.json").write_text(json.dumps(result, indent=2))  # the mode, for the loader
     if args.final_episodes > 0:
         from baselines.learned import LearnedPolicy  # noqa: F401  (fail early if missing)
 

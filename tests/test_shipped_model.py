@@ -1,4 +1,5 @@
-"""The shipped PPO model (baselines/models/ppo_omni.zip) still does what its JSON claims."""
+"""The shipped PPO model (baselines/models/ppo_omni.zip) still does what its JSON claims, and both
+shipped agents, built the documented way, solve unseen mazes on one default env."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import gymnasium as gym
 from conftest import ROOT
 
 import omni_env  # noqa: F401
-from baselines.learned import LearnedPolicy
+from baselines import LearnedPolicy, WaypointNavigator
 from scripts.evaluate import run_episode, suite_worlds, world_label
 
 MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
@@ -24,16 +25,17 @@ def test_shipped_model_is_small_and_documented():
     assert meta["command"].startswith("omni-nav train")
     assert meta["final_eval"]["suite"] == "test"
     assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
+    assert meta["action_mode"] == meta["config"]["action_mode"] == "body"  # as it was trained
 
 
 def test_shipped_model_success_rate_holds():
     meta = json.loads(META.read_text())
     claimed = meta["final_eval"]["success_rate"]
-    mode = meta["config"]["action_mode"]
-    agent = LearnedPolicy.load(MODEL)
+    mode = meta["action_mode"]
     results = []
     for path in suite_worlds("test")[:N_WORLDS]:
         env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode)
+        agent = LearnedPolicy.load(MODEL, env=env)
         results.append(run_episode(agent, env, seed=0, world_name=world_label(path)))
         env.close()
     rate = sum(r.success for r in results) / len(results)
@@ -44,3 +46,21 @@ def test_shipped_model_success_rate_holds():
         f"(recorded on these episodes: {recorded})"
     )
 
+
+
+UNSEEN = range(50_000, 50_006)  # RandomMaze seeds: mazes no training run drew
+
+
+def test_both_agents_solve_unseen_mazes_on_one_default_env():
+    """The issue's user: one ``gym.make`` with defaults (action_mode "wheels"), each agent built
+    as docs/agents.md shows; the body-trained PPO is converted through the kinematics."""
+    env = gym.make("OmniEnv/RandomMaze-v0")
+    agents = {"waypoint": WaypointNavigator.for_env(env),
+              "ppo": LearnedPolicy.load(MODEL, env=env)}
+    assert agents["ppo"].trained_mode == "body" and agents["ppo"].action_mode == "wheels"
+    for name, agent in agents.items():
+        results = [run_episode(agent, env, seed) for seed in UNSEEN]
+        solved = sum(r.success for r in results)
+        assert solved >= len(UNSEEN) - 1, f"{name}: {solved}/{len(UNSEEN)} unseen mazes"
+        assert all(r.collisions == 0 for r in results), name
+    env.close()

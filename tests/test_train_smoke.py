@@ -31,10 +31,11 @@ def test_train_smoke(tmp_path):
     assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
     assert meta["final_eval"]["episodes"] == len(suite_worlds("test"))
 
-    agent = LearnedPolicy.load(tmp_path / "model.zip")
-    assert agent.model.policy.mlp_extractor.policy_net[0].out_features == 16
     env = gym.make("OmniEnv/Nav-v0", world=str(suite_worlds("test")[0]), action_mode="body",
                    max_episode_steps=50)
+    agent = LearnedPolicy.load(tmp_path / "model.zip", env=env)
+    assert agent.trained_mode == meta["action_mode"] == "body"
+    assert agent.model.policy.mlp_extractor.policy_net[0].out_features == 16
     r = run_episode(agent, env, seed=0)
     env.close()
     assert 1 <= r.steps <= 50 and np.isfinite(r.pos_rmse)

@@ -190,7 +190,7 @@ def test_navigator_completes_the_route_without_collision(path, mode):
     from scripts.evaluate import run_episode
 
     env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode)
-    nav = WaypointNavigator(env.unwrapped.robot, action_mode=mode)
+    nav = WaypointNavigator.for_env(env)
     # two seeds in wheels mode, one in body mode (the same law through another action scaling)
     for seed in ((0, 1) if mode == "wheels" else (2,)):
         r = run_episode(nav, env, seed)
