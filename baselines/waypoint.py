@@ -60,19 +60,40 @@ class NavigatorParams:
     push_gain: float = 4.0  # [1/s] push speed per metre of intrusion
     slow_range: float = 0.05  # [m] beyond the clearance: approach speed scales from 0 (at the
     #   clearance) to full (at clearance + slow_range)
-    line_gain: float = 3.0  # [1/s] cross-track correction toward the line between waypoints
+    wall_normals: bool = True  # a pair's two beams give its wall's direction (eq. 9's geometry):
+    #   slow and push along the wall's normal at the centre's distance from the wall, not along
+    #   the pair axis (which overstates the distance of an oblique wall by 1 / cos of its angle)
+    wall_tolerance: float = math.radians(20.0)  # [rad] walls are axis-aligned (DESIGN 3): the
+    #   line of a pair's two hits, turned into the world by the EKF heading, is snapped to the
+    #   nearest axis; a line farther than this from every axis saw two walls (a corner), and the
+    #   nearer beam counts, along the pair axis
+    wall_extend: float = 0.15  # [m] a snapped wall counts whole (along its normal) while the
+    #   robot is beside it within this of its two hits; farther, the nearer hit counts as a point
+    sigma_margin: float = 3.0  # [-] the clearance grows by this many EKF position stds...
+    max_inflation: float = 0.015  # [m] ...up to this (a 0.40 m cell leaves 0.02 m of play)
+    sigma_slow: float = 0.01  # [m] above this EKF position std the cruise speed scales down as
+    #   sigma_slow / std (the IR fixes then come closer together and inside the gates)...
+    heading_sigma_slow: float = 0.03  # [rad] ...and as heading_sigma_slow / std above this
+    line_gain: float = 3.0  # [1/s] cross-track correction toward the line between waypoints...
+    max_lateral: float = 0.7  # [-] ...at most this fraction of the cruise speed, so that at least
+    #   sqrt(1 - max_lateral^2) of it goes along the line (a bumper that blocks the correction
+    #   then cannot stop the robot)
     switch_distance: float = 0.05  # [m] a waypoint that moves more than this is a new one
     speed_fraction: float = 1.0  # [-] of the robot's rim speed limit the navigator may use
     accel_fraction: float = 1.0  # [-] of the robot's rim acceleration limit it may use
 
     def __post_init__(self) -> None:
-        for name in ("cruise_speed", "slow_radius", "heading_step", "max_turn_rate"):
+        for name in ("cruise_speed", "slow_radius", "heading_step", "max_turn_rate",
+                     "wall_tolerance", "sigma_slow", "heading_sigma_slow"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"NavigatorParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("min_speed", "heading_gain", "clearance", "push_gain", "slow_range",
-                     "line_gain", "switch_distance"):
+                     "line_gain", "switch_distance", "sigma_margin", "max_inflation",
+                     "wall_extend"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"NavigatorParams.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.max_lateral <= 1:
+            raise ValueError(f"NavigatorParams.max_lateral must be in [0, 1], got {self.max_lateral}")
         if not (0 < self.speed_fraction <= 1 and 0 < self.accel_fraction <= 1):
             raise ValueError("speed_fraction and accel_fraction must be in (0, 1]")
 
@@ -135,40 +156,97 @@ class WaypointNavigator:
         straight for the waypoint.
         """
         p = self.params
+        std = obs[:, ObsIndex.STD]
+        pos_std = np.maximum(std[:, 0], std[:, 1])  # [m] the EKF's, the worse axis
+        # the EKF's doubt slows the cruise (never below min_speed)
+        doubt = np.maximum(pos_std / p.sigma_slow, std[:, 2] / p.heading_sigma_slow)
+        floor = min(p.min_speed, p.cruise_speed)
+        cruise = np.maximum(p.cruise_speed / np.maximum(doubt, 1.0), floor)
         wp = obs[:, ObsIndex.WAYPOINT]
         dist = np.hypot(wp[:, 0], wp[:, 1])
-        speed = np.clip(p.cruise_speed * dist / p.slow_radius, p.min_speed, p.cruise_speed)
+        speed = np.clip(cruise * dist / p.slow_radius, p.min_speed, cruise)
         speed = np.minimum(speed, dist / self.robot.period)  # never overshoot in one period
         direction = wp / np.maximum(dist, 1e-9)[:, None]
         v = direction * speed[:, None]
         theta = np.arctan2(obs[:, ObsIndex.SIN], obs[:, ObsIndex.COS])
         if segment is not None and p.line_gain > 0:
-            v = self._follow_line(obs, theta, segment, dist, v)
+            v = self._follow_line(obs, theta, segment, dist, v, cruise)
 
-        # IR, per pair: distance from the robot centre to the wall along the pair's axis (exact
-        # for a wall square to the beams); the nearer valid beam of the pair counts
-        d = obs[:, ObsIndex.IR]
-        valid = (d >= self._d_min) & (d < self._d_max)
-        along = np.where(valid, self._mount_along + d, np.inf)  # (n, 6) [m]
-        limit = self.robot.body_radius + p.clearance
-        for i, j in self.robot.pairs:
-            r = np.minimum(along[:, i], along[:, j])
-            u = self._mount_dir[i]
+        # the IR pairs as bumpers, with the clearance grown by the EKF's doubt
+        limit = (self.robot.body_radius + p.clearance
+                 + np.minimum(p.sigma_margin * pos_std, p.max_inflation))
+        r, normal = self.pair_walls(obs)
+        for k in range(r.shape[1]):
+            u = normal[:, k]
             # slow the approach: none inside the clearance, full speed beyond it + slow_range
-            slow = np.clip((r - limit) / max(p.slow_range, 1e-9), 0.0, 1.0)
-            toward = v @ u
+            slow = np.clip((r[:, k] - limit) / max(p.slow_range, 1e-9), 0.0, 1.0)
+            toward = np.einsum("ni,ni->n", v, u)
             v = v - (np.maximum(toward, 0.0) * (1.0 - slow))[:, None] * u
             # push away from a wall inside the clearance
-            v = v - (p.push_gain * np.maximum(limit - r, 0.0))[:, None] * u
+            v = v - (p.push_gain * np.maximum(limit - r[:, k], 0.0))[:, None] * u
 
         off = p.heading_offset
         target = np.round((theta - off) / p.heading_step) * p.heading_step + off
         w = np.clip(p.heading_gain * wrap_angle(target - theta), -p.max_turn_rate, p.max_turn_rate)
         return np.column_stack([v, np.atleast_1d(w)])
 
+    def pair_walls(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The wall each IR pair sees: distance from the robot centre (n, pairs) [m] (inf: none)
+        and the unit direction toward it (n, pairs, 2), robot frame.
+
+        A pair's two hits (mount + reading along the beams) give its wall's line; walls being
+        axis-aligned, the line's normal, in the world by the EKF heading, is snapped to the
+        nearest axis (so a per-sensor gain error of a few percent, which turns the two-hit line
+        by degrees, does not turn the wall), and the distance is the centre's from the snapped
+        wall through the two hits (their mean; ``wall_normals``). A line farther than
+        ``wall_tolerance`` from its snapped axis, a snapped wall within ``wall_tolerance`` of
+        parallel to the beams (which could not hit it), or a pair with one valid reading: the
+        nearer reading counts, along the pair axis (exact for a square wall).
+        """
+        d = obs[:, ObsIndex.IR]
+        valid = (d >= self._d_min) & (d < self._d_max)
+        along = np.where(valid, self._mount_along + d, np.inf)  # (n, 6) [m]
+        pairs = np.array(self.robot.pairs)
+        i, j = pairs[:, 0], pairs[:, 1]
+        r = np.minimum(along[:, i], along[:, j])  # (n, pairs)
+        axis = self._mount_dir[i]  # (pairs, 2): the two beams of a pair are parallel
+        normal = np.broadcast_to(axis, (*r.shape, 2)).copy()
+        if self.params.wall_normals:
+            hit_i = self._mount_xy[i] + np.where(valid[:, i], d[:, i], 0.0)[..., None] * axis
+            hit_j = self._mount_xy[j] + np.where(valid[:, j], d[:, j], 0.0)[..., None] * axis
+            t = hit_i - hit_j  # along the wall (never 0: the beams are 2 Ls apart)
+            seen = np.arctan2(t[..., 0], -t[..., 1])  # a normal of the line, robot frame [rad]
+            theta = np.arctan2(obs[:, ObsIndex.SIN], obs[:, ObsIndex.COS])[:, None]
+            quarter = math.pi / 2
+            snapped = np.round((theta + seen) / quarter) * quarter - theta  # robot frame [rad]
+            n = np.stack([np.cos(snapped), np.sin(snapped)], axis=-1)
+            n *= np.where(np.sum(n * axis, axis=-1) < 0.0, -1.0, 1.0)[..., None]  # toward it
+            tol = self.params.wall_tolerance
+            off_axis = np.abs(wrap_angle(theta + seen - np.round((theta + seen) / quarter)
+                                         * quarter))
+            facing = np.sum(n * axis, axis=-1) > math.sin(tol)  # not ~parallel to the beams
+            one_wall = valid[:, i] & valid[:, j] & (off_axis <= tol) & facing
+            dist = 0.5 * np.sum(n * (hit_i + hit_j), axis=-1)  # centre to the snapped wall
+            # the wall is known near its hits only: beside the robot (the foot of the normal
+            # within wall_extend of them along the wall) it counts whole, else the nearer hit
+            # counts as a point (an opening may lie between)
+            tang = np.stack([-n[..., 1], n[..., 0]], axis=-1)
+            s_i, s_j = np.sum(tang * hit_i, axis=-1), np.sum(tang * hit_j, axis=-1)
+            ext = self.params.wall_extend
+            beside = (np.minimum(s_i, s_j) - ext <= 0.0) & (np.maximum(s_i, s_j) + ext >= 0.0)
+            near = np.where((np.linalg.norm(hit_i, axis=-1)
+                             <= np.linalg.norm(hit_j, axis=-1))[..., None], hit_i, hit_j)
+            near_r = np.linalg.norm(near, axis=-1)
+            dist = np.where(beside, dist, near_r)
+            n = np.where(beside[..., None], n, near / np.maximum(near_r, 1e-12)[..., None])
+            r = np.where(one_wall, dist, r)
+            normal = np.where(one_wall[..., None], n, normal)
+        return r, normal
+
     def _follow_line(self, obs: np.ndarray, theta: np.ndarray, segment: np.ndarray,
-                     dist: np.ndarray, v_direct: np.ndarray) -> np.ndarray:
-        """Robot-frame velocity (n, 2) along the segment with cross-track correction."""
+                     dist: np.ndarray, v_direct: np.ndarray, cruise: np.ndarray) -> np.ndarray:
+        """Robot-frame velocity (n, 2) along the segment with cross-track correction, at most
+        ``cruise`` (n,) [m/s]."""
         p = self.params
         c, s = np.cos(theta), np.sin(theta)
         seg = segment[:, 2:] - segment[:, :2]
@@ -177,9 +255,9 @@ class WaypointNavigator:
         normal = np.column_stack([-tang[:, 1], tang[:, 0]])
         rel = obs[:, 0:2] - segment[:, :2]  # EKF position from the segment start
         cross = np.einsum("ni,ni->n", rel, normal)  # signed cross-track error [m]
-        lateral = np.clip(-p.line_gain * cross, -p.cruise_speed, p.cruise_speed)
-        along = np.sqrt(np.maximum(p.cruise_speed**2 - lateral**2, 0.0))
-        along = np.minimum(along, p.cruise_speed * dist / p.slow_radius)
+        lateral = np.clip(-p.line_gain * cross, -p.max_lateral * cruise, p.max_lateral * cruise)
+        along = np.sqrt(np.maximum(cruise**2 - lateral**2, 0.0))
+        along = np.minimum(along, cruise * dist / p.slow_radius)
         vw = along[:, None] * tang + lateral[:, None] * normal  # world frame
         v_line = np.column_stack([c * vw[:, 0] + s * vw[:, 1], -s * vw[:, 0] + c * vw[:, 1]])
         use = (

@@ -38,6 +38,7 @@ RANDOM = Path("random")  # the suite of unseen random mazes (``evaluate``)
 __all__ = [
     "Args",
     "EpisodeResult",
+    "PlantGap",
     "evaluate",
     "format_table",
     "main",
@@ -47,6 +48,7 @@ __all__ = [
     "run_episode",
     "suite_worlds",
     "summarize",
+    "with_slip",
     "world_label",
 ]
 
@@ -75,6 +77,12 @@ class Args:
     slip_std: float | None = None
     """wheel slip (relative std per wheel loop step) of the simulator and the EKF's Q, e.g. 0.05
     as omni-nav paper runs; None keeps the robot file's"""
+    plant_error: float = 0.0
+    """scale of a model mismatch between the simulated robot and the nominal one the EKF and
+    agents use (``PlantGap``: wheel radius +2 %, centre distance -3 %, IR gains +-4 %, beams
+    +-1 deg, per unit); 0 = none"""
+    ir_latency: bool = False
+    """IR readings one period late in the simulated robot (a ``PlantGap``)"""
     out: Path = Path("out/evaluate")
     """output directory"""
     plots: bool = True
@@ -268,6 +276,80 @@ def with_slip(robot: Any, slip_std: float | None) -> Any:
                                                                  slip_std=float(slip_std)))
 
 
+@dataclass(frozen=True)
+class PlantGap:
+    """A simulated robot that differs from the nominal robot file the EKF and the agents use:
+    a fixed model mismatch and IR latency, a stand-in for a randomized plant. The plant gets
+    (scaled by ``scale``) wheel radius +2 %, centre distance -3 %, per-sensor IR gain k2 +-4 %
+    and beam angle +-1 deg (alternating signs), and IR readings one period late with
+    ``ir_latency``."""
+
+    scale: float = 1.0
+    ir_latency: bool = True
+
+    def robot(self, nominal: Any) -> Any:
+        """The plant's true robot for a ``nominal`` one."""
+        import dataclasses
+
+        k = self.scale
+        w = nominal.wheels
+        wheels = dataclasses.replace(w, radius=w.radius * (1 + 0.02 * k),
+                                     center_dist=w.center_dist * (1 - 0.03 * k))
+        sensors = tuple(
+            dataclasses.replace(sn, k2=sn.k2 * (1 + 0.04 * k * sign),
+                                angle=sn.angle + math.radians(1.0) * k * sign)
+            for sn, sign in zip(nominal.sensors, [1, -1] * len(nominal.sensors))
+        )
+        return dataclasses.replace(nominal, wheels=wheels, sensors=sensors)
+
+    def env(self, world: Any, mode: str, slip_std: float | None, max_steps: int,
+            seed: int) -> Any:
+        """``OmniEnv/Nav-v0`` on ``world`` (nominal robot, slip replaced by ``slip_std``) with a
+        ``SimPlant`` of the true robot, its noise seeded by ``seed``."""
+        import dataclasses
+
+        import gymnasium as gym
+
+        from omni_env.sim_plant import SimPlant
+
+        nominal = with_slip(world.robot, slip_std)
+        plant = SimPlant(dataclasses.replace(world, robot=self.robot(nominal)),
+                         np.random.default_rng(seed), ir_latency=self.ir_latency)
+        return gym.make("OmniEnv/Nav-v0", world=world, robot=nominal, action_mode=mode,
+                        plant=plant, max_episode_steps=max_steps)
+
+
+def _sim_env(path: Path, mode: str, slip_std: float | None, max_steps: int) -> Any:
+    """The simulated env of a suite entry: one ``RandomMaze-v0`` for ``RANDOM``, else
+    ``Nav-v0`` on the file; ``slip_std`` replaces the robot's wheel slip."""
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401  (registers the ids)
+    from omni_env.robot import default_robot
+    from omni_env.world_xml import load_world
+
+    if path == RANDOM:
+        return gym.make("OmniEnv/RandomMaze-v0", action_mode=mode,
+                        robot=with_slip(default_robot(), slip_std), max_episode_steps=max_steps)
+    robot = None if slip_std is None else with_slip(load_world(path).robot, slip_std)
+    return gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode, robot=robot,
+                    max_episode_steps=max_steps)
+
+
+def _episode_world(path: Path, seed: int) -> Any:
+    """The world of an episode: the file's, or for ``RANDOM`` the maze that
+    ``OmniEnv/RandomMaze-v0`` draws for ``seed`` (the same mazes with and without a gap)."""
+    from omni_env.world_xml import load_world
+
+    if path != RANDOM:
+        return load_world(path)
+    env = _sim_env(RANDOM, "wheels", None, 1)
+    env.reset(seed=seed)
+    world = env.unwrapped.world
+    env.close()
+    return world
+
+
 def evaluate(
     agents: list[str],
     worlds: list[Path],
@@ -280,22 +362,18 @@ def evaluate(
     ppo_action_mode: str | None = None,
     action_mode: str = "wheels",
     slip_std: float | None = None,
+    gap: PlantGap | None = None,
 ) -> list[EpisodeResult]:
     """Run every agent on every world for ``episodes`` seeds; traces kept for the first seed of
     the first ``record_worlds`` worlds. The envs have ``action_mode`` (``ppo_action_mode`` for
     the ppo agent when given) and every agent follows it; ``slip_std`` replaces the worlds'
-    wheel slip.
+    wheel slip; ``gap`` makes the simulated robot differ from the nominal one (``PlantGap``).
 
     ``RANDOM`` among the worlds (the ``random`` suite): ``episodes`` unseen random mazes, the
     episodes of one ``OmniEnv/RandomMaze-v0`` env with seeds ``seed, seed + 1, ...`` (a new maze
     per seed, labelled ``random/<seed>``; the first ``record_worlds`` recorded).
     """
-    import gymnasium as gym
     from tqdm import tqdm
-
-    import omni_env  # noqa: F401  (registers the ids)
-    from omni_env.robot import default_robot
-    from omni_env.world_xml import load_world
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -307,15 +385,11 @@ def evaluate(
         agent, mode = make_agent(name, model, action_mode=mode)
         for wi, path in enumerate(worlds):
             random = path == RANDOM
-            if random:
-                env = gym.make("OmniEnv/RandomMaze-v0", action_mode=mode,
-                               robot=with_slip(default_robot(), slip_std),
-                               max_episode_steps=max_steps)
-            else:
-                robot = None if slip_std is None else with_slip(load_world(path).robot, slip_std)
-                env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode, robot=robot,
-                               max_episode_steps=max_steps)
+            env = None if gap is not None else _sim_env(path, mode, slip_std, max_steps)
             for k in range(episodes):
+                if gap is not None:  # its own plant per episode, its noise from the seed
+                    env = gap.env(_episode_world(path, seed + k), mode, slip_std, max_steps,
+                                  seed + k)
                 label = f"random/{seed + k}" if random else world_label(path)
                 res = run_episode(agent, env, seed + k, name, label,
                                   record=(k < record_worlds) if random
@@ -324,7 +398,10 @@ def evaluate(
                 bar.update(1)
                 ok = np.mean([r.success for r in results if r.agent == name])
                 bar.set_postfix(agent=name, ok=f"{ok:.2f}")
-            env.close()
+                if gap is not None:
+                    env.close()
+            if gap is None:
+                env.close()
     bar.close()
     return results
 
@@ -505,11 +582,14 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     results = evaluate(agents, worlds, args.episodes, args.seed, args.model, args.max_steps,
                        record_worlds=args.plot_worlds if args.plots else 0,
-                       action_mode=args.action_mode, slip_std=args.slip_std)
+                       action_mode=args.action_mode, slip_std=args.slip_std,
+                       gap=(PlantGap(args.plant_error, args.ir_latency)
+                            if args.plant_error or args.ir_latency else None))
     meta = {"agents": agents, "suite": args.suite, "worlds": [world_label(w) for w in worlds],
             "episodes_per_world": args.episodes, "seed": args.seed,
             "model": str(args.model) if "ppo" in agents else None,
             "action_mode": args.action_mode, "slip_std": args.slip_std,
+            "plant_error": args.plant_error, "ir_latency": args.ir_latency,
             "wall_time_s": round(time.perf_counter() - t0, 1)}
     summary = write_outputs(results, worlds, args.out, meta, args.plots, args.plot_worlds)
     print(format_table(summary))

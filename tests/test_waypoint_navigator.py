@@ -16,11 +16,12 @@ ROBOT = default_robot()
 W = ROBOT.wheels
 
 
-def obs(wp=(1.0, 0.0), theta=0.0, ir=1.0) -> np.ndarray:
-    """An observation: pose at the origin with heading theta, IR readings, next waypoint."""
+def obs(wp=(1.0, 0.0), theta=0.0, ir=1.0, std=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """An observation: pose at the origin with heading theta, EKF stds (x, y [m], theta [rad]),
+    IR readings, next waypoint."""
     o = np.zeros(17, dtype=np.float32)
     o[2], o[3] = math.cos(theta), math.sin(theta)
-    o[4:7] = 0.01
+    o[4:7] = std
     o[7:13] = ir
     o[13:15] = wp
     o[15] = math.hypot(*wp)
@@ -126,6 +127,122 @@ def test_close_wall_ahead_stops_the_approach_and_pushes_back():
     assert a[0] * W.max_speed == pytest.approx(NavigatorParams().cruise_speed, rel=1e-5)
 
 
+def oblique_wall(r0: float, deg: float) -> np.ndarray:
+    """Six readings: the forward pair (mounts (0.08, +-0.03), beams along +x) on a wall whose
+    normal points at ``deg`` from the robot's x axis, ``r0`` from the centre; the rest see
+    nothing. The hit of beam at y = s satisfies cos(a) (0.08 + d) + sin(a) s = r0."""
+    a = math.radians(deg)
+    ir = np.full(6, 1.0)
+    ir[0] = (r0 - math.sin(a) * 0.03) / math.cos(a) - 0.08
+    ir[1] = (r0 + math.sin(a) * 0.03) / math.cos(a) - 0.08
+    return ir
+
+
+def test_a_pair_measures_an_oblique_wall_along_its_normal():
+    # heading -30 deg: the world's x wall has its normal at +30 deg in the robot frame
+    o = obs(theta=math.radians(-30.0), ir=oblique_wall(0.16, 30.0))[None]
+    r, normal = WaypointNavigator(ROBOT).pair_walls(o)
+    assert r[0, 0] == pytest.approx(0.16, abs=1e-6)
+    np.testing.assert_allclose(normal[0, 0], [math.cos(math.radians(30)), 0.5], atol=1e-6)
+    assert np.isinf(r[0, 1:]).all()
+    # the pair axis alone (the old law) overstates it: the nearer beam, 0.08 m + its reading
+    ir = o[0, 7:9]
+    r, normal = WaypointNavigator(ROBOT, params=NavigatorParams(wall_normals=False)).pair_walls(o)
+    assert r[0, 0] == pytest.approx(0.08 + min(ir), abs=1e-6) and r[0, 0] > 0.167
+    np.testing.assert_allclose(normal[0, 0], [1.0, 0.0])
+    # 0.01 m inside the clearance (0.17 m): pushed straight away from the wall, along its normal
+    p = NavigatorParams()
+    a = settle(WaypointNavigator(ROBOT, "body"),
+               obs((0.0, 0.0), theta=math.radians(-30.0), ir=oblique_wall(0.16, 30.0)), n=40)
+    push = -p.push_gain * 0.01 * np.array([math.cos(math.radians(30)), 0.5])
+    np.testing.assert_allclose(a[:2] * W.max_speed, push, atol=1e-6)
+
+
+def test_a_gain_error_turns_the_line_but_not_the_snapped_wall():
+    # the readings of a wall at +30 deg with the EKF heading at -25 deg: the two-hit line is
+    # 5 deg off the world's axes (as a per-sensor gain error would make it); the wall is taken
+    # at the axis, +25 deg in the robot frame, through the mean of the two hits
+    ir = oblique_wall(0.16, 30.0)
+    r, normal = WaypointNavigator(ROBOT).pair_walls(obs(theta=math.radians(-25.0), ir=ir)[None])
+    n = np.array([math.cos(math.radians(25.0)), math.sin(math.radians(25.0))])
+    hits = np.array([[0.08 + ir[0], 0.03], [0.08 + ir[1], -0.03]])
+    np.testing.assert_allclose(normal[0, 0], n, atol=1e-6)
+    assert r[0, 0] == pytest.approx(np.mean(hits @ n), abs=1e-6)
+    # 25 deg off every axis (beyond wall_tolerance, 20 deg): not one wall, the pair axis counts
+    r, normal = WaypointNavigator(ROBOT).pair_walls(obs(theta=math.radians(-5.0), ir=ir)[None])
+    assert r[0, 0] == pytest.approx(0.08 + min(ir[0], ir[1]), abs=1e-6)
+    np.testing.assert_allclose(normal[0, 0], [1.0, 0.0])
+
+
+def wall_readings(r0: float, deg: float, pair: int) -> np.ndarray:
+    """Six readings with only ``pair`` on a straight wall (normal at ``deg``, robot frame, r0
+    from the centre): sensor k at m_k along u_k reads (r0 - n.m_k) / (n.u_k)."""
+    n = np.array([math.cos(math.radians(deg)), math.sin(math.radians(deg))])
+    mounts = ROBOT.sensor_array()
+    ir = np.full(6, 1.0)
+    for k in ROBOT.pairs[pair]:
+        u = np.array([math.cos(mounts[k, 2]), math.sin(mounts[k, 2])])
+        ir[k] = (r0 - n @ mounts[k, :2]) / (n @ u)
+    return ir
+
+
+def test_a_wall_seen_far_along_counts_only_near_its_hits():
+    # heading 0, the +120 deg pair on the wall behind (normal at 180 deg, 0.16 m away): its hits
+    # lie 0.2-0.3 m to the left, so an opening may separate the robot from that wall: the nearer
+    # hit counts, as a point
+    ir = wall_readings(0.16, 180.0, pair=1)
+    np.testing.assert_allclose(ir[:2], 1.0)
+    r, normal = WaypointNavigator(ROBOT).pair_walls(obs(ir=ir)[None])
+    mounts = ROBOT.sensor_array()
+    hits = [mounts[k, :2] + ir[k] * np.array([math.cos(mounts[k, 2]), math.sin(mounts[k, 2])])
+            for k in ROBOT.pairs[1]]
+    near = min(hits, key=np.linalg.norm)
+    assert np.allclose([h[0] for h in hits], -0.16) and abs(near[1]) > 0.15
+    assert r[0, 1] == pytest.approx(np.linalg.norm(near), abs=1e-6) and r[0, 1] > 0.26
+    np.testing.assert_allclose(normal[0, 1], near / np.linalg.norm(near), atol=1e-6)
+    # the same wall, whole, with a longer wall_extend
+    r, normal = WaypointNavigator(ROBOT, params=NavigatorParams(wall_extend=0.5)).pair_walls(
+        obs(ir=ir)[None])
+    assert r[0, 1] == pytest.approx(0.16, abs=1e-6)
+    np.testing.assert_allclose(normal[0, 1], [-1.0, 0.0], atol=1e-6)
+
+
+def test_two_walls_in_one_pair_fall_back_to_the_nearer_beam():
+    ir = np.full(6, 1.0)
+    ir[0:2] = 0.10, 0.30  # a 0.2 m step over 0.06 m: a corner (the line is near-parallel to
+    #   the beams, so no wall they could both hit), not one wall
+    r, normal = WaypointNavigator(ROBOT).pair_walls(obs(ir=ir)[None])
+    assert r[0, 0] == pytest.approx(0.18, abs=1e-6)
+    np.testing.assert_allclose(normal[0, 0], [1.0, 0.0])
+
+
+def test_the_ekf_std_grows_the_clearance_up_to_a_cap():
+    p = NavigatorParams()
+    ir = np.full(6, 1.0)
+    ir[0:2] = 0.095  # a square wall 0.175 m ahead: outside the bare clearance (0.17 m)
+    nav = WaypointNavigator(ROBOT, "body")
+    a = settle(nav, obs((0.0, 0.0), ir=ir))
+    np.testing.assert_allclose(a, 0.0, atol=1e-7)
+    # std 4 mm: the clearance grows by 3 x 4 mm to 0.182 m; the wall is 7 mm inside it
+    a = settle(nav, obs((0.0, 0.0), ir=ir, std=(0.004, 0.001, 0.0)))
+    assert a[0] * W.max_speed == pytest.approx(-p.push_gain * 0.007, rel=1e-4)
+    # std 5 cm: capped at max_inflation
+    a = settle(nav, obs((0.0, 0.0), ir=ir, std=(0.0, 0.05, 0.0)))
+    assert a[0] * W.max_speed == pytest.approx(
+        -p.push_gain * (0.17 + p.max_inflation - 0.175), rel=1e-4)
+
+
+@pytest.mark.parametrize("std, fraction", [((0.005, 0.0, 0.0), 1.0), ((0.02, 0.0, 0.0), 0.5),
+                                           ((0.0, 0.02, 0.09), 1 / 3), ((0.0, 0.0, 0.045), 2 / 3),
+                                           ((1.0, 1.0, 1.0), None)])
+def test_the_cruise_slows_as_the_ekf_doubts(std, fraction):
+    """cruise_speed / max(1, std_xy / sigma_slow, std_theta / heading_sigma_slow), >= min_speed"""
+    p = NavigatorParams()
+    a = settle(WaypointNavigator(ROBOT, "body"), obs((1.0, 0.0), std=std))
+    expected = p.min_speed if fraction is None else p.cruise_speed * fraction
+    assert a[0] * W.max_speed == pytest.approx(expected, rel=1e-5)
+
+
 def test_steers_back_onto_the_line_between_waypoints():
     p = NavigatorParams()
     nav = WaypointNavigator(ROBOT, "body")
@@ -146,6 +263,34 @@ def test_steers_back_onto_the_line_between_waypoints():
     o2[0], o2[1] = 0.5, 0.05
     _, (_, seg) = nav.predict(o2)
     np.testing.assert_allclose(seg[0], [2.0, 0.0, 2.0, 0.5], atol=1e-6)
+
+
+def test_a_blocked_line_correction_cannot_stop_the_robot():
+    """Far off the line, toward a wall the bumper holds: the correction takes at most
+    max_lateral of the cruise, so the robot still moves along the leg (the old law, all of it
+    lateral, stood still: a deadlock seen when the EKF was 9 cm off)."""
+    p = NavigatorParams()
+    wall = wall_readings(0.165, -90.0, pair=2)  # a wall on the right, inside the clearance
+
+    def drive(params):
+        nav = WaypointNavigator(ROBOT, "body", params=params)
+        nav.predict(obs((2.0, 0.0)), episode_start=np.array([True]))  # leg (0, 0) -> (2, 0)
+        o = obs((1.5, -0.2), ir=wall)  # 0.2 m left of the line, at x = 0.5
+        o[0], o[1] = 0.5, 0.2
+        return settle_from(nav, o) * W.max_speed
+
+    v = drive(p)
+    assert v[0] == pytest.approx(p.cruise_speed * math.sqrt(1 - p.max_lateral**2), rel=1e-4)
+    assert v[1] > 0.0  # pushed off the wall, toward the line
+    v = drive(NavigatorParams(max_lateral=1.0))
+    assert abs(v[0]) < 1e-6
+
+
+def settle_from(nav: WaypointNavigator, o: np.ndarray, n: int = 30) -> np.ndarray:
+    """The action after n steps of a constant observation, continuing the navigator's episode."""
+    for _ in range(n):
+        a, _ = nav.predict(o)
+    return a
 
 
 def test_batched_predict_matches_single_and_rejects_bad_input():
@@ -199,3 +344,20 @@ def test_navigator_completes_the_route_without_collision(path, mode):
         assert r.min_clearance > 0.03  # [m] body to wall, true pose
         assert r.pos_rmse < 0.02  # [m] the EKF stays locked when the heading is held square
     env.close()
+
+
+def test_the_robustness_harness_runs_random_mazes_with_slip_and_a_plant_gap():
+    """scripts.evaluate's options for docs/agents.md's figures: one unseen random maze, 5 % slip,
+    a mismatched plant with IR latency; the measured clearance is the true body's."""
+    from scripts.evaluate import RANDOM, PlantGap, evaluate
+
+    gap = PlantGap(1.0)
+    true = gap.robot(ROBOT)
+    assert true.wheels.radius == pytest.approx(W.radius * 1.02)
+    assert true.wheels.center_dist == pytest.approx(W.center_dist * 0.97)
+    assert [s.k2 / n.k2 for s, n in zip(true.sensors, ROBOT.sensors)] == pytest.approx(
+        [1.04, 0.96] * 3)
+    (r,) = evaluate(["waypoint"], [RANDOM], 1, seed=20000, slip_std=0.05, gap=gap,
+                    progress=False, record_worlds=0)
+    assert r.world == "random/20000" and r.success and r.collisions == 0
+    assert 0.02 < r.min_clearance < 0.19 and r.pos_rmse > 0.002  # the gap shows in the EKF
