@@ -5,26 +5,28 @@ the EKF heading and the six IR distances. Each control period (T = 0.04 s) it
 
 1. translates toward the waypoint at a cruise speed, slowing inside ``slow_radius`` of it; on the
    way it steers back onto the line from the previous waypoint (both in the world frame, from the
-   EKF pose and the waypoint in the observation), so that corners cut by the env's waypoint
-   tolerance do not bring the robot closer to the walls;
+   EKF pose and the waypoint in the observation; the correction takes at most ``max_lateral`` of
+   the cruise), so that corners cut by the env's waypoint tolerance do not bring the robot closer
+   to the walls; the cruise slows as the EKF's standard deviations (observation 4-6) grow;
 2. turns toward the nearest multiple of ``heading_step`` (90 deg by default): with axis-aligned
    walls, such a heading keeps the pair at 0 deg square to one wall family and the pairs at
    +-120 deg on the other, which is what the pair estimates of eq. 9-10 need (both beams of a
    pair on one wall; see docs/results.md for the measured comparison of steps);
-3. uses the IR readings: each pair gives the distance from the robot centre to the wall along its
-   axis (mount offset + the nearer valid reading); the velocity component along a pair axis whose
-   wall is closer than ``body_radius + clearance + slow_range`` is scaled down (to zero at
+3. uses the IR pairs as bumpers (``pair_walls``): a pair's two hits give the wall it sees (its
+   normal snapped to the world's axes), and the robot's distance from it; the velocity toward a
+   wall closer than ``body_radius + clearance + slow_range`` is scaled down (to zero at
    ``body_radius + clearance``), and a wall inside ``body_radius + clearance`` pushes the robot
-   back along that axis;
+   back; the clearance grows with the EKF's position std (``sigma_margin``, capped);
 4. maps the body velocity (robot frame) to rim speeds by eq. 13 (``omni_env.kinematics``), limits
    the change of rim speed per period to ``max_accel * T`` and the rim speeds to ``max_speed``
    (one factor for all three wheels, so the direction of motion is kept).
 
 The action is those rim speeds in the env's action convention (``omni_env.model.action``:
 ``wheels_to_action``, for ``action_mode="wheels"`` or ``"body"``); build the navigator with
-``WaypointNavigator.for_env(env)`` to take the env's mode and robot. Its state, per env of a batch, is the previous rim speeds (for the acceleration
-limit) and the current leg (previous and next waypoint); it is returned as the SB3 ``state`` and
-restarted where ``episode_start`` is true.
+``WaypointNavigator.for_env(env)`` to take the env's mode and robot. Its state, per env of a
+batch, is the previous rim speeds (for the acceleration limit) and the current leg (previous and
+next waypoint); it is returned as the SB3 ``state`` and restarted where ``episode_start`` is
+true. The knobs (``NavigatorParams``) and measured figures are in docs/agents.md.
 """
 
 from __future__ import annotations
@@ -215,17 +217,15 @@ class WaypointNavigator:
             hit_i = self._mount_xy[i] + np.where(valid[:, i], d[:, i], 0.0)[..., None] * axis
             hit_j = self._mount_xy[j] + np.where(valid[:, j], d[:, j], 0.0)[..., None] * axis
             t = hit_i - hit_j  # along the wall (never 0: the beams are 2 Ls apart)
-            seen = np.arctan2(t[..., 0], -t[..., 1])  # a normal of the line, robot frame [rad]
             theta = np.arctan2(obs[:, ObsIndex.SIN], obs[:, ObsIndex.COS])[:, None]
-            quarter = math.pi / 2
-            snapped = np.round((theta + seen) / quarter) * quarter - theta  # robot frame [rad]
-            n = np.stack([np.cos(snapped), np.sin(snapped)], axis=-1)
+            seen = theta + np.arctan2(t[..., 0], -t[..., 1])  # a normal of the line, world [rad]
+            axis_angle = np.round(seen / (math.pi / 2)) * (math.pi / 2)  # the nearest axis
+            n = np.stack([np.cos(axis_angle - theta), np.sin(axis_angle - theta)], axis=-1)
             n *= np.where(np.sum(n * axis, axis=-1) < 0.0, -1.0, 1.0)[..., None]  # toward it
             tol = self.params.wall_tolerance
-            off_axis = np.abs(wrap_angle(theta + seen - np.round((theta + seen) / quarter)
-                                         * quarter))
             facing = np.sum(n * axis, axis=-1) > math.sin(tol)  # not ~parallel to the beams
-            one_wall = valid[:, i] & valid[:, j] & (off_axis <= tol) & facing
+            one_wall = (valid[:, i] & valid[:, j] & facing
+                        & (np.abs(wrap_angle(seen - axis_angle)) <= tol))
             dist = 0.5 * np.sum(n * (hit_i + hit_j), axis=-1)  # centre to the snapped wall
             # the wall is known near its hits only: beside the robot (the foot of the normal
             # within wall_extend of them along the wall) it counts whole, else the nearer hit
