@@ -346,18 +346,24 @@ def test_navigator_completes_the_route_without_collision(path, mode):
     env.close()
 
 
-def test_the_robustness_harness_runs_random_mazes_with_slip_and_a_plant_gap():
-    """scripts.evaluate's options for docs/agents.md's figures: one unseen random maze, 5 % slip,
-    a mismatched plant with IR latency; the measured clearance is the true body's."""
-    from scripts.evaluate import RANDOM, PlantGap, evaluate
+def test_the_robustness_harness_runs_random_mazes_with_slip_and_a_plant_gap(tmp_path):
+    """omni-nav evaluate's options for docs/agents.md's figures: one unseen random maze, 5 % slip,
+    a mismatched plant with IR latency; the clearance measured is the true body's."""
+    import json
 
-    gap = PlantGap(1.0)
-    true = gap.robot(ROBOT)
+    from scripts.evaluate import PlantGap, main
+
+    true = PlantGap(1.0).robot(ROBOT)
     assert true.wheels.radius == pytest.approx(W.radius * 1.02)
     assert true.wheels.center_dist == pytest.approx(W.center_dist * 0.97)
     assert [s.k2 / n.k2 for s, n in zip(true.sensors, ROBOT.sensors)] == pytest.approx(
         [1.04, 0.96] * 3)
-    (r,) = evaluate(["waypoint"], [RANDOM], 1, seed=20000, slip_std=0.05, gap=gap,
-                    progress=False, record_worlds=0)
-    assert r.world == "random/20000" and r.success and r.collisions == 0
-    assert 0.02 < r.min_clearance < 0.19 and r.pos_rmse > 0.002  # the gap shows in the EKF
+    assert main(["--agents", "waypoint", "--suite", "random", "--episodes", "1", "--seed",
+                 "20000", "--slip-std", "0.05", "--plant-error", "1", "--ir-latency",
+                 "--plot-worlds", "1", "--out", str(tmp_path)]) == 0
+    out = json.loads((tmp_path / "summary.json").read_text())
+    assert out["meta"]["plant_error"] == 1.0 and out["meta"]["ir_latency"] is True
+    s = out["summary"]["waypoint"]
+    assert s["success_rate"] == 1.0 and s["collisions"] == 0
+    assert 0.02 < s["min_clearance_m"] < 0.19 and s["pos_rmse_m"] > 0.002  # the gap shows
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000  # drawn from the episode's maze
