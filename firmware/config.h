@@ -28,7 +28,15 @@
 #define ADC_BURST_MS 4U /* one sample of each of the 6 channels every 4 ms: 10 per period */
 #define ADC_SAMPLES (PERIOD_MS / ADC_BURST_MS) /* 10 (<adc samples="10">) */
 #define N_ADC 6
-#define WATCHDOG_MS 100U /* no valid command for this long: stop */
+/* The watchdog: no valid command for more than WATCHDOG_MS (checked every millisecond) trips
+ * it, and the H-bridges brake at once (0 V on the motors, no ramp). 1.5 control periods: one
+ * command may come up to 20 ms late. Braked, a wheel slows with tau_m = 7.234 ms (below): from
+ * the 1 m/s limit to 2 cm/s in tau_m ln 50 = 28.3 ms, so the wheels are stopped at most
+ * 61 + 28.3 = 89.3 ms after the last command (README "watchdog"). */
+#define WATCHDOG_MS 60U
+#if WATCHDOG_MS >= 255
+#error "WATCHDOG_MS must fit the 8-bit command age counter"
+#endif
 
 /* Speeds inside the loop are Q8 encoder counts per 10 ms tick. One count is 2 pi 0.04 m / 1000
  * = 0.2513 mm of rim, so 1 mm/s = 0.01 / 0.2513e-3 = 0.0397887 counts per tick = 10.18592 Q8:

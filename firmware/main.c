@@ -2,8 +2,9 @@
  *
  * Interrupts do the timing, the main loop does the work:
  * - TIMER1_OVF (every 512 cycles, 14.4 kHz, the PWM timer's overflow): decodes the three
- *   quadrature encoders, keeps the millisecond clock, starts an ADC burst every 4 ms and flags
- *   the 10 ms speed loop and the 40 ms telemetry period;
+ *   quadrature encoders, keeps the millisecond clock and the watchdog (which brakes the wheels
+ *   when it trips), starts an ADC burst every 4 ms and flags the 10 ms speed loop and the 40 ms
+ *   telemetry period;
  * - ADC: sums one 8-bit sample per channel per burst, channels 0..5 in turn;
  * - USART_RXC / USART_UDRE: byte ring buffers for the command and telemetry frames.
  * The main loop runs the flagged speed loop and period, decodes received frames, then sleeps.
@@ -42,6 +43,11 @@ static volatile uint32_t period_ms;
 static volatile int16_t period_count[3];
 static volatile uint16_t period_adc[N_ADC];
 static volatile uint8_t adc_channel = N_ADC; /* N_ADC: no burst running */
+/* The watchdog: milliseconds since the last valid command, counted by the timer interrupt up to
+ * WATCHDOG_MS + 1 (then it trips); tripped from power-up until the first valid command. */
+static volatile uint8_t cmd_age_ms = WATCHDOG_MS + 1, tripped = 1;
+static volatile uint8_t enabled; /* by the last valid command; at power-up: motors off */
+static volatile uint8_t period_status; /* the status bits, latched at the period boundary */
 
 #define RX_SIZE 64 /* power of two */
 #define TX_SIZE 64
@@ -53,6 +59,14 @@ static volatile uint8_t tx_buf[TX_SIZE], tx_head, tx_tail;
  * 0 -> 1 -> 3 -> 2 -> 0), 0 for no change or a skipped state (both lines changed). */
 static const int8_t quad_step[16] PROGMEM = {0, 1, -1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 0, -1, 1, 0};
 static uint8_t enc_prev;
+
+/* All three PWM outputs disconnected: the pins go low and the H-bridges brake (0 V across the
+ * motors, README "watchdog"). */
+static inline void brake_all(void)
+{
+    TCCR1A &= ~(_BV(COM1A1) | _BV(COM1B1));
+    TCCR2 &= ~_BV(COM21);
+}
 
 ISR(TIMER1_OVF_vect)
 {
@@ -74,6 +88,10 @@ ISR(TIMER1_OVF_vect)
         return;
     ms_acc -= MS_ACC_WRAP;
     now_ms++;
+    if (cmd_age_ms <= WATCHDOG_MS && ++cmd_age_ms > WATCHDOG_MS) {
+        tripped = 1; /* the watchdog: brake now, whatever the main loop is doing */
+        brake_all();
+    }
     if (++ms_in_period == PERIOD_MS) { /* latch the period's counts and sums exactly here */
         ms_in_period = 0;
         period_ms = now_ms;
@@ -83,6 +101,7 @@ ISR(TIMER1_OVF_vect)
             period_adc[i] = adc_acc[i];
             adc_acc[i] = 0;
         }
+        period_status = tripped ? STATUS_WATCHDOG : (enabled ? STATUS_MOTORS_ENABLED : 0);
         period_due = 1;
     }
     if (++ms_in_loop == LOOP_MS) {
@@ -153,6 +172,10 @@ static void uart_send(const uint8_t *data, uint8_t len)
  * |u| - 1; u = 0 disconnects the output (the pin stays low). */
 static void pwm_set(uint8_t wheel, int16_t u)
 {
+    uint8_t sreg = SREG;
+    cli(); /* atomic against the watchdog's brake_all(): a tripped watchdog keeps u = 0 */
+    if (tripped)
+        u = 0;
     uint8_t duty = (uint8_t)(u < 0 ? -u : u);
     uint8_t ocr = duty ? duty - 1 : 0;
     if (u < 0)
@@ -169,6 +192,7 @@ static void pwm_set(uint8_t wheel, int16_t u)
         OCR2 = ocr;
         TCCR2 = duty ? TCCR2 | _BV(COM21) : TCCR2 & ~_BV(COM21);
     }
+    SREG = sreg;
 }
 
 typedef struct {
@@ -180,9 +204,6 @@ typedef struct {
 } wheel_t;
 
 static wheel_t wheels[3];
-static uint8_t enabled, tripped = 1; /* at power-up: motors off, no command yet */
-static uint32_t last_cmd_ms;
-static uint8_t have_cmd;
 
 static int16_t clamp16(int32_t v, int16_t lim)
 {
@@ -195,11 +216,10 @@ static int32_t counts_q8(int32_t mm_s_q8)
     return ((mm_s_q8 >> 4) * MM_S_TO_Q8_MUL) >> (MM_S_TO_Q8_SHIFT + 4);
 }
 
-static void speed_loop(uint32_t ms)
+static void speed_loop(void)
 {
-    if (!have_cmd || ms - last_cmd_ms > WATCHDOG_MS)
-        tripped = 1;
-    uint8_t on = enabled && !tripped;
+    uint8_t trip = tripped;
+    uint8_t on = enabled && !trip;
     for (uint8_t i = 0; i < 3; i++) {
         wheel_t *w = &wheels[i];
         cli();
@@ -209,7 +229,8 @@ static void speed_loop(uint32_t ms)
         w->last_count = count;
         /* the reference: the simulator's motor model (omni_env.motors.motor_step), a
          * first-order lag of tau toward the target with the change limited to max_accel;
-         * stopping (disabled, stop flag, watchdog) ramps straight down at max_accel */
+         * stopping (disabled, stop flag) ramps straight down at max_accel; the watchdog has
+         * braked the wheel already and the reference restarts from rest */
         int32_t err = ((int32_t)(on ? w->target_mm_s : 0) << 8) - w->ref_q8;
         int32_t step = on ? (err * LAG_Q10) >> 10 : err;
         if (step == 0)
@@ -217,7 +238,7 @@ static void speed_loop(uint32_t ms)
         const int32_t dv_max = (int32_t)ACCEL_STEP_MM_S << 8;
         step = step > dv_max ? dv_max : (step < -dv_max ? -dv_max : step);
         int32_t ref_prev = w->ref_q8;
-        w->ref_q8 += step;
+        w->ref_q8 = trip ? 0 : w->ref_q8 + step;
         if (!on && w->ref_q8 == 0) { /* off and at rest: brake (PWM low), loop reset */
             w->integ = 0;
             w->tracked_q8 = 0;
@@ -254,8 +275,8 @@ static void send_telemetry(void)
     }
     for (uint8_t i = 0; i < N_ADC; i++)
         t.adc[i] = period_adc[i];
+    t.status = period_status;
     sei();
-    t.status = (tripped ? STATUS_WATCHDOG : 0) | (enabled && !tripped ? STATUS_MOTORS_ENABLED : 0);
     uint8_t wire[MAX_ENCODED + 1];
     uart_send(wire, telemetry_encode(&t, wire));
 }
@@ -264,17 +285,19 @@ static void send_telemetry(void)
 static uint8_t chunk[MAX_ENCODED];
 static uint8_t chunk_len, chunk_overflow;
 
-static void apply(const command_t *c, uint32_t ms)
+static void apply(const command_t *c)
 {
-    have_cmd = 1;
-    last_cmd_ms = ms;
+    uint8_t on = (c->flags & CMD_ENABLE) && !(c->flags & CMD_STOP);
+    cli(); /* one change for the timer interrupt (watchdog, status latch) */
+    cmd_age_ms = 0;
     tripped = 0;
-    enabled = (c->flags & CMD_ENABLE) && !(c->flags & CMD_STOP);
+    enabled = on;
+    sei();
     for (uint8_t i = 0; i < 3; i++)
-        wheels[i].target_mm_s = enabled ? clamp16(c->refs_mm_s[i], MAX_SPEED_MM_S) : 0;
+        wheels[i].target_mm_s = on ? clamp16(c->refs_mm_s[i], MAX_SPEED_MM_S) : 0;
 }
 
-static void receive(uint32_t ms)
+static void receive(void)
 {
     while (rx_tail != rx_head) {
         uint8_t b = rx_buf[rx_tail];
@@ -289,7 +312,7 @@ static void receive(uint32_t ms)
         if (chunk_len && !chunk_overflow) {
             command_t c;
             if (command_parse(chunk, chunk_len, &c) == 1)
-                apply(&c, ms);
+                apply(&c);
         }
         chunk_len = 0;
         chunk_overflow = 0;
@@ -334,14 +357,13 @@ int main(void)
             sleep_disable();
             continue;
         }
-        uint32_t ms = now_ms;
         uint8_t do_loop = loop_due, do_period = period_due;
         loop_due = period_due = 0;
         sei();
         if (do_period) /* first: the frame's start is the period's timing on the wire */
             send_telemetry();
         if (do_loop)
-            speed_loop(ms);
-        receive(ms);
+            speed_loop();
+        receive();
     }
 }

@@ -22,7 +22,7 @@ Safety (docs/protocol.md, "Safety"):
 - Any exit (SIGTERM, SIGINT, ``q`` in the terminal, an exception, ``--duration``) sends stop
   frames first; SIGTERM sends them from its handler at once.
 - If the remote application goes quiet the gate forwards nothing and the robot's watchdog stops
-  the wheels after 100 ms.
+  the wheels within 100 ms of the last command (it trips after 60 ms and brakes).
 
 Example::
 

@@ -7,8 +7,10 @@ protocol of ``omni_env.protocol.serial_link``:
 - every 40 ms it steps the simulator with the current wheel references and sends a telemetry
   frame (sequence number, its clock in ms, encoder increments, IR ADC sums, status);
 - it applies every valid command frame (enable + references, or stop) at the next period;
-- watchdog: when no valid command came for 100 ms, it trips (status bit 0) and ramps the wheel
-  references to zero at the wheels' acceleration limit (``max_accel``), until commands return;
+- watchdog: when no valid command came for 60 ms (``serial_link.WATCHDOG_TIMEOUT``), it trips
+  (status bit 0) at the next period boundary and stops the wheels there (rim speeds and
+  references zero: the firmware's brake, resolved to the period), until commands return; so the
+  wheels are at rest at most 100 ms after the last command, as on the firmware;
 - optionally it sends the true pose as the global-vision datagram over UDP (``omni_env.vision``)
   to ``--vision-port`` with ``--vision-noise`` and ``--vision-latency``.
 
@@ -50,7 +52,7 @@ from omni_env.world import World
 
 __all__ = ["Args", "Faults", "RobotEmulator", "RobotFirmware", "SimavrFirmware", "main"]
 
-WATCHDOG = 0.1  # [s] no valid reference for this long trips the watchdog
+WATCHDOG = sl.WATCHDOG_TIMEOUT  # [s] no valid reference for this long trips the watchdog
 
 
 @dataclass
@@ -162,8 +164,8 @@ class RobotFirmware:
         self.applied = np.zeros(3)  # references given to the speed loop [m/s]
         self.enabled = False
         self.last_valid = -np.inf  # robot time of the last valid command [s]
-        self.tripped = False
-        self.trip_time: float | None = None
+        self.tripped = True  # from power-up until the first valid command (not counted)
+        self.trip_time: float | None = None  # robot time of the last trip [s]
         self.seq = 0
         self.last_cmd: sl.CommandFrame | None = None
 
@@ -203,10 +205,8 @@ class RobotFirmware:
         """One period ending at robot time ``now`` [s]: apply the references, step the simulator,
         return the telemetry bytes to send (after fault injection)."""
         self.stats.ticks += 1
-        if self._watchdog(now):  # ramp to zero at the wheels' acceleration limit
-            dv = self.robot.wheels.max_accel * self.period
-            self.applied = np.sign(self.applied) * np.maximum(np.abs(self.applied) - dv, 0.0)
-        else:
+        tripped = self._watchdog(now)
+        if not tripped:
             self.applied = self.refs.copy() if self.enabled else np.zeros(3)
         stalled = self.faults.stall_after is not None and now >= self.faults.stall_after
         if stalled:  # blocked wheels: nothing moves or counts, readings freeze
@@ -215,8 +215,11 @@ class RobotFirmware:
         else:
             self.frame = self.plant.step(self.applied)
             enc, adc = self.frame.encoders, self.frame.ir_adc
-        status = (sl.STATUS_WATCHDOG if self.tripped else 0) | (
-            sl.STATUS_MOTORS_ENABLED if self.enabled and not self.tripped else 0)
+        if tripped:  # the brake, at the period boundary at or after the trip: wheels at rest
+            self.applied = np.zeros(3)
+            self.plant.state.wheel[:] = 0.0
+        status = (sl.STATUS_WATCHDOG if tripped else 0) | (
+            sl.STATUS_MOTORS_ENABLED if self.enabled and not tripped else 0)
         tf = sl.TelemetryFrame(
             self.seq, round(now * 1000.0) & 0xFFFFFFFF,
             tuple(int(e) for e in np.clip(enc, -32768, 32767)),
@@ -274,7 +277,7 @@ class SimavrFirmware:
         self.stats = FirmwareStats()
         self._commands = sl.StreamDecoder()
         self._tx = bytearray()
-        self._tripped = False
+        self._tripped = True  # the firmware starts tripped (not counted as a trip)
 
     @property
     def pose(self) -> np.ndarray:

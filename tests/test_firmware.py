@@ -234,34 +234,89 @@ def test_speed_loop_follows_the_reference_like_the_simulated_motor(elf, maze):
     assert np.max(np.abs(enc - sim_enc)) < 40  # 1 cm of rim
 
 
-def test_watchdog_stops_the_wheels_after_commands_are_cut(elf, maze):
-    robot = robot_at(maze)
+@pytest.mark.parametrize("speed_mm_s", [1000, 300])
+def test_watchdog_brakes_the_wheels_within_100ms_of_the_last_command_then_resumes(
+        elf, maze, speed_mm_s):
+    """Commands cut at full speed and at 0.3 m/s: the watchdog trips 60 ms after the last one
+    (checked every millisecond) and brakes (0 V: the DC motors stop with their own time
+    constant, no ramp), so the rims are below 2 cm/s within 100 ms of it; the status bit is set
+    from the trip until commands return, then the wheels follow again."""
+    from omni_env.robot_xml import load_robot
+
+    w = load_robot(WORLDS / "robots" / "omni3.xml").wheels
+    refs = (speed_mm_s,) * 3  # a turn on the spot: no wall in the way at any speed
+    robot = robot_at(maze, step_us=1000)
     try:
         robot.advance(0.1)
-        drive_for(robot, (300, 300, 300), 1.0)
-        cut = robot.time  # the last command went out at the start of the last 40 ms
-        last_cmd = cut - T
+        seq = drive_for(robot, refs, 0.6)
+        cut = robot.time
+        # the last command's last byte: fed to the UART from the start of the last 40 ms
+        last_cmd = cut - T + len(command(seq, refs)) * 10 / 115200
         speeds, times = [], []
-        while robot.time < cut + 0.4:
+        while robot.time < cut + 0.16:
             robot.step()
             speeds.append(np.max(np.abs(robot.speed)))
             times.append(robot.time)
-        frames = robot.log.telemetry
+        cut_frames = list(robot.log.telemetry)
+        drive_for(robot, refs, 0.6, seq)  # commands return
+        back_frames = robot.log.telemetry[len(cut_frames):]
+        back_speed = robot.speed
     finally:
         robot.close()
-    speeds, times = np.array(speeds), np.array(times)
-    stop = times[np.argmax(speeds < 0.02)] - last_cmd
-    slowing = times[np.argmax(speeds < 0.28)] - last_cmd
-    print(f"\nwatchdog: wheels slowing {slowing * 1e3:.0f} ms and below 2 cm/s "
-          f"{stop * 1e3:.0f} ms after the last command")
-    assert 0.1 <= slowing <= 0.1 + 0.01 + 0.04  # the trip: 100 ms, checked every 10 ms
-    assert stop <= slowing + 0.1  # then 0.3 m/s gone within 100 ms (ramp at 4 m/s^2 + lag)
+    v, speeds, times = speed_mm_s / 1000, np.array(speeds), np.array(times)
+    assert np.all(speeds[times < last_cmd + sl.WATCHDOG_TIMEOUT] > 0.97 * v)  # still driving
+    braking = times[np.argmax(speeds < 0.97 * v)] - last_cmd
+    stop = times[np.argmax(speeds < sl.WATCHDOG_STOP_SPEED)] - last_cmd
+    print(f"\nfirmware watchdog from {v} m/s: braking {braking * 1e3:.1f} ms and below "
+          f"{sl.WATCHDOG_STOP_SPEED * 100:.0f} cm/s {stop * 1e3:.1f} ms after the last command")
+    # the trip: 60-61 ms (a 1 ms check), seen in the motor after one 1 ms step of duty
+    assert sl.WATCHDOG_TIMEOUT < braking <= sl.WATCHDOG_TIMEOUT + 0.001 + 0.002
+    assert stop <= sl.WATCHDOG_STOP_TIME
+    # braked, not ramped: the motor's own decay, tau_m ln(v / 2 cm/s) (a ramp at 4 m/s^2 would
+    # take v / 4 s)
+    decay = w.motor_time_constant * math.log(speeds[times <= last_cmd + braking][-1]
+                                             / sl.WATCHDOG_STOP_SPEED)
+    assert abs(stop - braking - decay) < 0.002
     assert speeds[-1] < 1e-3
-    after = [f for f in frames if f.t_ms / 1000 > last_cmd + 0.12]
-    before = [f for f in frames if last_cmd - 0.5 < f.t_ms / 1000 <= last_cmd + 0.1]
+    after = [f for f in cut_frames if f.t_ms / 1000 > last_cmd + sl.WATCHDOG_TIMEOUT + 0.001]
+    before = [f for f in cut_frames if last_cmd - 0.5 < f.t_ms / 1000 <= last_cmd + 0.06]
     assert after and all(f.watchdog_tripped and not f.motors_enabled for f in after)
-    assert before and not any(f.watchdog_tripped for f in before)
-    assert all(f.motors_enabled for f in before)
+    assert before and all(f.motors_enabled and not f.watchdog_tripped for f in before)
+    # resumed: the next valid command clears the bit and enables; the reference restarts
+    # from rest (the 4 m/s^2 ramp and the 30 ms lag)
+    assert all(f.motors_enabled and not f.watchdog_tripped for f in back_frames[1:])
+    assert np.all(np.abs(back_speed - v) < 0.02)
+
+
+def test_watchdog_tolerates_a_late_command_not_a_lost_one(elf, maze):
+    """Commands 40 ms apart but one 15 ms late (a 55 ms gap): no trip; one command lost (an
+    80 ms gap): the watchdog trips, brakes, and the next command resumes."""
+    refs = (300, 300, 300)
+    robot = robot_at(maze, step_us=1000)
+    try:
+        seq = drive_for(robot, refs, 0.4)
+        robot.advance(0.015)  # late
+        seq = drive_for(robot, refs, 0.2, seq)
+        late_min = min(np.abs(robot.speed))
+        n_late = len(robot.log.telemetry)
+        robot.advance(T)  # one lost
+        low = []
+        for _ in range(5):
+            robot.receive(command(seq, refs))
+            seq += 1
+            for _ in range(round(T / 0.001)):
+                robot.step()
+                low.append(np.max(np.abs(robot.speed)))
+        frames = robot.log.telemetry
+        speed = robot.speed
+    finally:
+        robot.close()
+    assert not any(f.watchdog_tripped for f in frames[5:n_late])
+    assert late_min > 0.29
+    assert min(low) < 0.2  # braked for the 20 ms until the next command
+    assert any(f.watchdog_tripped for f in frames[n_late:])
+    assert frames[-1].motors_enabled and not frames[-1].watchdog_tripped
+    assert np.all(np.abs(speed - 0.3) < 0.03)
 
 
 def test_stop_flag_and_disable_bring_the_wheels_to_rest(elf, maze):

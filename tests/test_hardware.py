@@ -90,30 +90,44 @@ def drive(env, nav, max_steps=400, options=None):
 
 
 # -- the firmware's logic under a test clock ---------------------------------------------------
-def test_watchdog_trips_after_100ms_and_ramps_the_wheels_to_zero(world):
-    fw = RobotFirmware(world, np.random.default_rng(0))
+@pytest.mark.parametrize("speed", [1.0, 0.3])
+@pytest.mark.parametrize("phase", [0.001, 0.01, 0.02, 0.039])
+def test_watchdog_trips_and_the_wheels_are_at_rest_within_100ms_then_resume(world, speed, phase):
+    """Commands cut at ``speed`` [m/s], the last one ``phase`` [s] after a period boundary: the
+    watchdog trips at the first boundary more than 60 ms after it, the wheels are at rest there
+    (within 100 ms of the last command), the status bit stays set until commands return, and
+    then the wheels follow again."""
+    fw = RobotFirmware(world, np.random.default_rng(0), sensor_noise=False)
     dec = sl.StreamDecoder()
-    last_cmd = 0.97  # [s] robot time of the last reference
-    rows = []
-    for k in range(1, 40):
+    refs = [speed, speed, speed]  # a turn on the spot: no wall in the way at any speed
+    cut, resume = 0.8, 1.2  # [s] no commands in between
+    rows, last_cmd, back = [], None, None
+    for k in range(1, 50):
         now = k * T
-        if now - 0.03 <= last_cmd + 1e-9:
-            fw.receive(sl.encode_frame(sl.CommandFrame.from_rim(k, [0.3, -0.3, 0.0])), now - 0.03)
+        t_cmd = now - T + phase  # a command arrives `phase` after the previous boundary
+        if t_cmd <= cut or t_cmd >= resume:
+            fw.receive(sl.encode_frame(sl.CommandFrame.from_rim(k, refs)), t_cmd)
+            last_cmd = t_cmd if t_cmd <= cut else last_cmd
+            back = now if t_cmd >= resume and back is None else back  # commands returned
         (frame,) = dec.feed(fw.tick(now))
-        rows.append((now, frame, fw.applied.copy(), fw.plant.wheel_speeds))
+        rows.append((now, frame, fw.plant.wheel_speeds))
     trip = fw.trip_time
+    stop = trip - last_cmd
+    print(f"\nemulator watchdog ({speed} m/s, command {phase * 1e3:.0f} ms into its period): "
+          f"tripped and at rest {stop * 1e3:.0f} ms after the last command")
     assert fw.stats.watchdog_trips == 1
-    assert 0.1 < trip - last_cmd <= 0.1 + T  # first period boundary past 100 ms
-    for now, frame, applied, speed in rows:
-        assert frame.watchdog_tripped == (now >= trip - 1e-9)
-        assert frame.motors_enabled == (now < trip - 1e-9)
-        if now < trip - 1e-9:
-            assert np.allclose(applied, [0.3, -0.3, 0.0])
-        # ramp at the acceleration limit (4 m/s^2): 0.3 m/s is gone within 100 ms of the trip
-        if now >= trip + 0.1 - 1e-9:
-            assert np.all(applied == 0.0)
-            assert np.max(np.abs(speed)) < 0.02  # and the wheels (30 ms motor lag) follow
-    assert rows[-1][1].encoders == (0, 0, 0)
+    assert sl.WATCHDOG_TIMEOUT < stop <= sl.WATCHDOG_TIMEOUT + T + 1e-9  # next boundary
+    assert stop <= sl.WATCHDOG_STOP_TIME + 1e-9
+    for now, frame, v in rows:
+        off = trip - 1e-9 <= now < back - 1e-9
+        assert frame.watchdog_tripped == off and frame.motors_enabled == (not off), now
+        if now >= 0.4 and not off:  # driving (before the cut and again 0.4 s after resuming)
+            if now < trip or now > back + 0.4:
+                assert np.all(np.abs(v - speed) < 0.02 * speed), (now, v)
+        if off:
+            assert np.all(v == 0.0), (now, v)  # at rest at the trip's boundary already
+        if trip + 1e-9 < now < back - 1e-9:
+            assert frame.encoders == (0, 0, 0)
 
 
 def test_stop_flag_and_disable_zero_the_wheels_at_once(world):
@@ -268,9 +282,9 @@ def test_stalled_robot_truncates(world):
 
 
 def test_stopping_the_references_stops_the_wheels(world):
-    """On the pty: references stop -> the watchdog flag in the telemetry after 100 ms (plus at
-    most one period, its granularity), the wheels at rest 100 ms later (ramp and motor lag);
-    on the robot's clock."""
+    """On the pty: references stop -> the watchdog flag in the telemetry after 60 ms (plus at
+    most one period, its granularity), the wheels at rest from that frame on, within 100 ms of
+    the last reference; on the robot's clock."""
     from omni_env.plants import SerialPlant
 
     with Running(world, seed=6) as emu:
@@ -289,11 +303,11 @@ def test_stopping_the_references_stops_the_wheels(world):
     t = np.array([f.t_ms for f in frames]) / 1000.0  # robot clock [s]
     tripped = np.array([f.watchdog_tripped for f in frames])
     counts = np.array([np.max(np.abs(f.encoders)) for f in frames])
-    assert np.all(counts[t < last_cmd + 0.1] > 30)  # it was driving at 0.3 m/s (48 counts)
+    assert np.all(counts[t < last_cmd + sl.WATCHDOG_TIMEOUT] > 30)  # driving at 0.3 m/s (48)
     first_trip = t[tripped][0]
-    assert last_cmd + 0.1 < first_trip <= last_cmd + 0.1 + T + 1e-9
-    # stopped: at most 1 count per period (< 6.3 mm/s at the rim) from 100 ms after the trip
-    assert np.all(counts[t > first_trip + 0.1] <= 1) and counts[-1] == 0
+    wd = sl.WATCHDOG_TIMEOUT
+    assert last_cmd + wd < first_trip <= min(last_cmd + wd + T, last_cmd + 0.1) + 1e-9
+    assert np.all(counts[t > first_trip] == 0)  # at rest from the trip's frame on
     assert tripped[t >= first_trip].all()
 
 

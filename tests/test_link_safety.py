@@ -333,7 +333,7 @@ def test_cut_command_line_is_reported_as_the_robots_watchdog(world):
             env.close()
             relay.close()
     assert truncated and "watchdog" in info["reason"]
-    assert t_detect - t_cut < 0.35  # 100 ms watchdog + its period + two steps
+    assert t_detect - t_cut < 0.35  # 60 ms watchdog + its period + two steps
 
 
 def test_reset_after_link_loss_reopens_and_goes_on(world, tmp_path):

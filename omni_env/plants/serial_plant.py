@@ -431,8 +431,9 @@ class SerialPlant:
         # the first frame after a command may predate its arrival: two steps in a row
         self._watchdog_steps = self._watchdog_steps + 1 if f.watchdog_tripped else 0
         if self._watchdog_steps >= 2:
-            reason = ("robot watchdog tripped: the robot has had no valid command for 100 ms "
-                      "although commands are being sent (command line cut?)")
+            reason = (f"robot watchdog tripped: the robot has had no valid command for "
+                      f"{sl.WATCHDOG_TIMEOUT * 1000:.0f} ms although commands are being sent "
+                      f"(command line cut?)")
             self.lost = reason
             raise RobotWatchdog(reason)
 

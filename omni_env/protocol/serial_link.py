@@ -39,6 +39,9 @@ __all__ = [
     "STATUS_MOTORS_ENABLED",
     "STATUS_WATCHDOG",
     "TELEMETRY",
+    "WATCHDOG_STOP_SPEED",
+    "WATCHDOG_STOP_TIME",
+    "WATCHDOG_TIMEOUT",
     "CommandFrame",
     "DecoderStats",
     "StreamDecoder",
@@ -50,7 +53,13 @@ __all__ = [
 
 TELEMETRY = 0x54  # 'T'
 COMMAND = 0x43  # 'C'
-STATUS_WATCHDOG = 0x01  # telemetry status bit 0: watchdog tripped (no valid reference for 100 ms)
+# The robot's watchdog (docs/protocol.md section 2): no valid command for this long [s] trips
+# it; the wheels brake at once and the rim speeds are below WATCHDOG_STOP_SPEED [m/s] within
+# WATCHDOG_STOP_TIME [s] of the last valid command, from any speed up to the 1 m/s limit.
+WATCHDOG_TIMEOUT = 0.06
+WATCHDOG_STOP_SPEED = 0.02
+WATCHDOG_STOP_TIME = 0.1
+STATUS_WATCHDOG = 0x01  # telemetry status bit 0: watchdog tripped (WATCHDOG_TIMEOUT, until a command)
 STATUS_MOTORS_ENABLED = 0x02  # telemetry status bit 1: motors enabled
 CMD_ENABLE = 0x01  # command flags bit 0: enable the motors
 CMD_STOP = 0x02  # command flags bit 1: stop (wheels to zero, references ignored)
