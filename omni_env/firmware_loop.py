@@ -152,6 +152,11 @@ class Harness:
             self.close()
             raise RuntimeError(f"{harness}: not an omni-harness of version {_VERSION}")
 
+    @property
+    def pid(self) -> int:
+        """The harness process id (e.g. to give it real-time priority)."""
+        return self._proc.pid
+
     def _read(self, n: int) -> bytes:
         buf = b""
         while len(buf) < n:
@@ -269,6 +274,11 @@ class FirmwareRobot:
     def duty(self) -> np.ndarray:
         """(3,) signed PWM duty of the last step."""
         return self._duty.copy()
+
+    @property
+    def harness_pid(self) -> int:
+        """The simavr harness's process id."""
+        return self._harness.pid
 
     @property
     def decoder_stats(self) -> sl.DecoderStats:

@@ -405,10 +405,13 @@ class RobotEmulator:
             if self.vision is not None:
                 self.vision.close()
 
-    def _realtime(self) -> None:
+    def _realtime(self, *pids: int) -> None:
+        """SCHED_FIFO for this thread (and ``pids``: the simavr harness, which the loop waits
+        on) when ``rt_priority`` asks for it."""
         if self.rt_priority > 0:  # like the robot's MCU: nothing else preempts the loop
             try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                for pid in (0, *pids):
+                    os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(self.rt_priority))
             except (OSError, AttributeError) as e:
                 print(f"robot-emulator: no real-time priority ({e})", file=sys.stderr)
 
@@ -427,7 +430,7 @@ class RobotEmulator:
         """The firmware in simavr, kept at wall-clock time: robot time = MCU time = wall time
         since the start; the MCU runs in lockstep steps (1 ms) as time passes."""
         fw = self.fw
-        self._realtime()
+        self._realtime(fw.robot.harness_pid)
         self.t0 = t0 = time.monotonic()
         cut = fw.faults.disconnect_after
         try:

@@ -133,6 +133,11 @@ def test_config_h_matches_the_robot_file():
     d = math.exp(-w.loop_dt / w.motor_time_constant)  # the motor's decay over one tick
     assert c["FF_Q8"] == round(256 / k) and c["FF_ACC_Q8"] == round(256 * d / (1 - d))
     assert c["LAG_Q10"] == round(1024 * (1 - math.exp(-w.loop_dt / w.motor_tau)))
+    # the watchdog: the protocol's timeout, and braked (0 V) from max_speed the motor's decay
+    # brings the rims below the stop speed within the stop time, with the 1 ms check
+    assert c["WATCHDOG_MS"] == round(sl.WATCHDOG_TIMEOUT * 1000)
+    brake = w.motor_time_constant * math.log(w.max_speed / sl.WATCHDOG_STOP_SPEED)
+    assert (c["WATCHDOG_MS"] + 1) / 1000 + brake < sl.WATCHDOG_STOP_TIME
 
 
 # -- lockstep: the firmware on the MCU's clock ---------------------------------------------------
@@ -362,12 +367,15 @@ def test_crc_errors_and_garbage_on_the_wire_are_rejected(elf, maze):
 
 # -- real time, real pseudo-terminals --------------------------------------------------------
 class Running:
-    """``robot-emulator --firmware`` in a thread for at most ``duration`` seconds."""
+    """``robot-emulator --firmware`` in a thread for at most ``duration`` seconds, under
+    SCHED_FIFO where the host allows it (as the robot's MCU, the simulated one must keep wall
+    time: a loaded host stalling it for tens of ms delays its telemetry and so the commands, and
+    trips the 60 ms watchdog)."""
 
-    def __init__(self, world, elf, duration=60.0, **kw):
+    def __init__(self, world, elf, duration=60.0, rt_priority=10, **kw):
         from scripts.robot_emulator import make_emulator
 
-        self.emu = make_emulator(world, firmware=elf, **kw)
+        self.emu = make_emulator(world, firmware=elf, rt_priority=rt_priority, **kw)
         self.thread = threading.Thread(target=self.emu.run, args=(duration,), daemon=True)
         self.thread.start()
 
@@ -446,7 +454,7 @@ def test_hardware_env_completes_the_paper_maze_route_against_the_firmware(elf, m
           f"path gap to the in-process run max {gap * 1e3:.1f} mm, final poses "
           f"{np.linalg.norm(poses[-1, :2] - ref[-1, :2]) * 1e3:.1f} mm apart; gate side "
           f"{(link['frames'] - frames0) / elapsed:.1f} frames/s ({link['crc_errors']} CRC errors, "
-          f"{link['merged']} merged); in simavr: frame period jitter p50/p99/max "
+          f"{link['merged']} merged, {link['watchdog_frames']} watchdog frames); in simavr: frame period jitter p50/p99/max "
           + "/".join(f"{np.percentile(np.abs(starts - T), q) * 1e6:.0f}" for q in (50, 99, 100))
           + f" us, CPU awake {fw_log.busy_share:.1%}, stack peak {fw_log.stack_bytes} B")
     assert rmse < 0.03 and gap < 0.1

@@ -121,9 +121,8 @@ def test_watchdog_trips_and_the_wheels_are_at_rest_within_100ms_then_resume(worl
     for now, frame, v in rows:
         off = trip - 1e-9 <= now < back - 1e-9
         assert frame.watchdog_tripped == off and frame.motors_enabled == (not off), now
-        if now >= 0.4 and not off:  # driving (before the cut and again 0.4 s after resuming)
-            if now < trip or now > back + 0.4:
-                assert np.all(np.abs(v - speed) < 0.02 * speed), (now, v)
+        if 0.4 <= now < trip or now > back + 0.4:  # driving (before the cut, after resuming)
+            assert np.all(np.abs(v - speed) < 0.02 * speed), (now, v)
         if off:
             assert np.all(v == 0.0), (now, v)  # at rest at the trip's boundary already
         if trip + 1e-9 < now < back - 1e-9:
