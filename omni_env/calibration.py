@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import ir_sensor
-from .kinematics import wrap_angle
+from .model.kinematics import wrap_angle
 from .robot import IRParams, RobotParams
 
 __all__ = [

@@ -5,7 +5,7 @@ One step is the data flow of DESIGN section 1::
     action -> wheel references -> plant -> localizer -> route progress, reward terms, done
            -> observation -> info
 
-run by a core (``omni_env.core``): ``SimCore(1)``, the simulator, localizer and task as one
+run by a core (``omni_env.engine.core``): ``SimCore(1)``, the simulator, localizer and task as one
 fused numba kernel (the N = 1 case of the vector env's), or, with ``plant=``, ``PlantCore``:
 ``plant.step`` and the filterpy ``Localizer`` with the same task and observation stages (route
 progress, the waypoint reached on the true pose, comes before the observation because the
@@ -18,11 +18,11 @@ Spaces:
         rim speeds by eq. 13 and scaled down together (``clip_wheels``) when a wheel would exceed
         the limit. NaN or inf raises ``ValueError``.
     observation: ``obs_mode="vector"``: ``Box((17,), float32)``, the layout of
-        ``omni_env.observation`` (EKF x, y, cos, sin; EKF stds; six measured IR distances with
+        ``omni_env.model.observation`` (EKF x, y, cos, sin; EKF stds; six measured IR distances with
         invalid = d_max; next waypoint in the robot frame and its distance; fraction of the route
         done). ``obs_mode="dict"``: the same entries as a flat ``Dict``.
 
-Reward and termination: ``omni_env.task`` (named, weighted terms judged on the true pose).
+Reward and termination: ``omni_env.model.task`` (named, weighted terms judged on the true pose).
 Truncation: the step limit of the registration (``TimeLimit``).
 
 ``info`` keys (every step and at reset): ``true_pose`` (3,), ``pose_estimate`` (3,), ``pose_cov``
@@ -48,14 +48,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import observation as obs_lib
-from .core import PlantCore, SimCore
+from .model import observation as obs_lib
+from .engine.core import SimCore
+from .plant_core import PlantCore
 from .frames import RobotFrame
-from .kinematics import clip_wheels, wheel_speeds_robot
+from .model.kinematics import clip_wheels, wheel_speeds_robot
 from .localization import Estimate
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .task import TERMS, TaskParams
+from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = [
@@ -172,7 +173,7 @@ class OmniNavEnv(gym.Env):
         sensor_noise, slip: noise switches of the simulator (ignored with ``plant=``).
         plant: any plant (``reset(pose) / step(refs) -> RobotFrame``) to use instead of the
             simulator, e.g. the serial gate of the hardware env; it runs with the filterpy
-            ``Localizer`` (``core.PlantCore``). Without it the simulator, localizer and task run
+            ``Localizer`` (``plant_core.PlantCore``). Without it the simulator, localizer and task run
             as ``core.SimCore(1)``, one fused kernel per step.
         task: reward weights and waypoint tolerance (``terminate_on_collision`` overrides its flag).
     """
@@ -222,7 +223,8 @@ class OmniNavEnv(gym.Env):
         self.plant: Any = plant
         self._core: SimCore | PlantCore = (
             SimCore(1, self.robot, self.task, action_mode, self.sensor_noise, self.slip)
-            if plant is None else PlantCore(plant, self.robot, self.task, action_mode)
+            if plant is None else PlantCore(plant, self.robot, self.task, action_mode,
+                                            action_to_wheels)
         )
         self._action = np.zeros((1, 3))
         self._slip_rng: np.random.Generator | None = None

@@ -32,7 +32,7 @@ from .env import OmniNavEnv, resolve_robot, resolve_world
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
 from .robot import RobotParams
-from .task import TERMS, TaskParams
+from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = ["HardwareEnv", "PreflightError"]

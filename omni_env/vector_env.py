@@ -44,18 +44,18 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import observation as obs_lib
-from .core import SimCore
+from .model import observation as obs_lib
+from .engine.core import SimCore
 from .env import (
     MazeSpec,
     resolve_robot,
     resolve_world,
     task_route,
 )
-from .raycast import WallBatch
+from .model.geometry import WallBatch
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .task import TERMS, TaskParams
+from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import wrap_angle
+from .model.kinematics import wrap_angle
 
 __all__ = [
     "VISION_MAGIC",

@@ -90,7 +90,7 @@ class WallMap:
 TOL = 1e-9  # [m] coordinates closer than this are the same
 
 
-def walls_from_blocks(blocks, backend: str = "auto") -> WallMap:
+def walls_from_blocks(blocks) -> WallMap:
     """The robot's map from axis-aligned blocks (paper section IV.B).
 
     Every block face becomes a line: the bottom face (y = ymin) a horizontal line with VFB2T set,
@@ -103,14 +103,10 @@ def walls_from_blocks(blocks, backend: str = "auto") -> WallMap:
     Args:
         blocks: a sequence of objects with ``xmin, xmax, ymin, ymax`` [m] (``world.Block``), or an
             (n, 4) array of rows ``(xmin, ymin, xmax, ymax)`` [m].
-        backend: "numpy", "numba" or "auto" (numba when installed) for the interval subtraction;
-            the two give the same lines (tested).
 
     Returns:
         A WallMap with lines sorted by (axis, visibility, c, lo).
     """
-    if backend not in ("auto", "numpy", "numba"):
-        raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
     b = _block_boxes(blocks)
     rows: list[tuple[int, bool, float, float, float]] = []  # (axis, vis, c, lo, hi)
     nb = len(b)
@@ -119,15 +115,6 @@ def walls_from_blocks(blocks, backend: str = "auto") -> WallMap:
         axis = np.tile([HORIZONTAL, HORIZONTAL, VERTICAL, VERTICAL], nb)
         vis = np.tile([True, False, True, False], nb)
         c = np.column_stack([b[:, 1], b[:, 3], b[:, 0], b[:, 2]]).ravel()
-        use_numba = backend == "numba" or (backend == "auto" and _face_pieces_nb is not None)
-        if use_numba and _face_pieces_nb is None:
-            raise ValueError("backend='numba' needs numba installed")
-        if use_numba:
-            f, p_lo, p_hi = _face_pieces_nb(b, TOL)
-            ax, nv, mc, mlo, mhi = _merge_nb(axis[f].astype(np.int64), (~vis[f]).astype(np.int64),
-                                             c[f], p_lo, p_hi, TOL)
-            lines = np.column_stack([ax.astype(np.float64), mc, mlo, mhi])
-            return WallMap(lines, nv == 0)
         f, p_lo, p_hi = _face_pieces_numpy(b)
         rows = list(zip(axis[f].tolist(), vis[f].tolist(), c[f].tolist(), p_lo.tolist(),
                         p_hi.tolist()))
@@ -176,121 +163,6 @@ def _face_pieces_numpy(b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     keep = np.concatenate([gap, live[:, -1:]], 1) & (p_hi - p_lo > TOL)
     f, k = np.nonzero(keep)  # face order, then piece order
     return f, p_lo[f, k], p_hi[f, k]
-
-
-def _face_pieces_impl(b, tol):  # pragma: no cover - numba twin of _face_pieces_numpy
-    # the same comparisons and the same max / min per face, one face at a time (no faces x
-    # blocks temporaries: ~40 numpy calls cost ~0.6 ms for a 5 x 5 maze's 12 blocks)
-    nb = b.shape[0]
-    f_out = np.empty(4 * nb * (nb + 1), dtype=np.int64)
-    lo_out = np.empty(4 * nb * (nb + 1))
-    hi_out = np.empty(4 * nb * (nb + 1))
-    a_s = np.empty(max(nb, 1))
-    z_s = np.empty(max(nb, 1))
-    m = 0
-    for f in range(4 * nb):
-        i, side = f // 4, f % 4
-        horiz = side < 2
-        up = side % 2 == 1
-        c = b[i, 1 + 2 * side] if horiz else b[i, 2 * (side - 2)]  # y0, y1, x0, x1
-        lo = b[i, 0] if horiz else b[i, 1]
-        hi = b[i, 2] if horiz else b[i, 3]
-        cnt = 0
-        for o in range(nb):
-            if o == i:
-                continue
-            n_lo, n_hi = (b[o, 1], b[o, 3]) if horiz else (b[o, 0], b[o, 2])
-            t_lo, t_hi = (b[o, 0], b[o, 2]) if horiz else (b[o, 1], b[o, 3])
-            if up:
-                cov = n_lo <= c + tol and n_hi > c + tol
-            else:
-                cov = n_hi >= c - tol and n_lo < c - tol
-            if cov and t_hi > lo + tol and t_lo < hi - tol:
-                k = cnt  # insertion into (a, z) order
-                while k > 0 and (a_s[k - 1] > t_lo or (a_s[k - 1] == t_lo and z_s[k - 1] > t_hi)):
-                    a_s[k] = a_s[k - 1]
-                    z_s[k] = z_s[k - 1]
-                    k -= 1
-                a_s[k] = t_lo
-                z_s[k] = t_hi
-                cnt += 1
-        cur = lo
-        for k in range(cnt):
-            if cur < hi - tol and a_s[k] > cur + tol:
-                p_hi = min(a_s[k], hi)
-                if p_hi - cur > tol:
-                    f_out[m], lo_out[m], hi_out[m] = f, cur, p_hi
-                    m += 1
-            cur = max(cur, z_s[k])  # = max(lo, the covered ends so far)
-        if cur < hi - tol and hi - cur > tol:
-            f_out[m], lo_out[m], hi_out[m] = f, cur, hi
-            m += 1
-    return f_out[:m], lo_out[:m], hi_out[:m]
-
-
-def _before(a0, a1, a2, a3, b0, b1, b2, b3):  # pragma: no cover - (a) < (b), lexicographic
-    if a0 != b0:
-        return a0 < b0
-    if a1 != b1:
-        return a1 < b1
-    if a2 != b2:
-        return a2 < b2
-    return a3 < b3
-
-
-def _merge_impl(axis, nv, c, lo, hi, tol):  # pragma: no cover - numba twin of _merge
-    # rows (axis, not visible, c, lo, hi) as arrays; the same stable sorts (insertion sorts: a
-    # map has hundreds of rows at most, and numba's mergesort costs ~10 s to compile) and the
-    # same walks as _merge
-    n = axis.shape[0]
-    o = np.arange(n)
-    for q in range(1, n):  # by (axis, not vis, c)
-        r = o[q]
-        k = q
-        while k > 0 and _before(axis[r], nv[r], c[r], 0.0, axis[o[k - 1]], nv[o[k - 1]],
-                                c[o[k - 1]], 0.0):
-            o[k] = o[k - 1]
-            k -= 1
-        o[k] = r
-    sc = np.empty(n)  # the canonical c of each row's cluster, by row
-    for q in range(n):
-        r = o[q]
-        prev = o[q - 1]
-        if q == 0 or axis[r] != axis[prev] or nv[r] != nv[prev] or c[r] - sc[prev] > tol:
-            sc[r] = c[r]
-        else:
-            sc[r] = sc[prev]
-    for q in range(1, n):  # by (axis, not vis, canonical c, lo), stable
-        r = o[q]
-        k = q
-        while k > 0 and _before(axis[r], nv[r], sc[r], lo[r], axis[o[k - 1]], nv[o[k - 1]],
-                                sc[o[k - 1]], lo[o[k - 1]]):
-            o[k] = o[k - 1]
-            k -= 1
-        o[k] = r
-    ax_m = np.empty(n, dtype=np.int64)
-    nv_m = np.empty(n, dtype=np.int64)
-    c_m, lo_m, hi_m = np.empty(n), np.empty(n), np.empty(n)
-    m = 0
-    for q in range(n):
-        r = o[q]
-        if (m > 0 and ax_m[m - 1] == axis[r] and nv_m[m - 1] == nv[r] and c_m[m - 1] == sc[r]
-                and lo[r] <= hi_m[m - 1] + tol):
-            hi_m[m - 1] = max(hi_m[m - 1], hi[r])
-            continue
-        ax_m[m], nv_m[m], c_m[m], lo_m[m], hi_m[m] = axis[r], nv[r], sc[r], lo[r], hi[r]
-        m += 1
-    return ax_m[:m], nv_m[:m], c_m[:m], lo_m[:m], hi_m[:m]
-
-
-try:  # numba is a project dependency; the numpy path runs without it
-    import numba as _numba
-
-    _face_pieces_nb = _numba.njit(cache=True)(_face_pieces_impl)
-    _before = _numba.njit(cache=True, inline="always")(_before)
-    _merge_nb = _numba.njit(cache=True)(_merge_impl)
-except ImportError:  # pragma: no cover
-    _face_pieces_nb = _merge_nb = None
 
 
 def _block_boxes(blocks) -> np.ndarray:

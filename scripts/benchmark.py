@@ -152,7 +152,7 @@ def _single_breakdown(env: Any, seconds: float, seed: int) -> dict[str, float]:
     """Microseconds per step of a raw env running random actions (as ``_single_env_rate``):
     the whole step, its ``SimCore.step`` calls (the fused kernel, with numba's dispatch), the
     resets (per step), and the env's own code (the rest), each timed inside the running env."""
-    from omni_env.core import SimCore
+    from omni_env.engine.core import SimCore
 
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (4096, 3)).astype(np.float32)
@@ -186,7 +186,7 @@ def _vector_breakdown(venv: Any, seconds: float, seed: int) -> dict[str, float]:
     """Milliseconds per step of the running vector env (random actions): the whole step, its
     ``SimCore.step`` calls (the fused kernel), and its own code (the rest: actions, info and the
     resets of finished envs)."""
-    from omni_env.core import SimCore
+    from omni_env.engine.core import SimCore
 
     spent = dict.fromkeys(("core",), 0.0)
     with ExitStack() as stack:
@@ -212,12 +212,12 @@ def _vector_breakdown(venv: Any, seconds: float, seed: int) -> dict[str, float]:
 def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, float]:
     """Robot-steps/s of the batched functions the vector env calls, at N robots (one call = N
     robots, one period), on inputs from a plant step at poses near the start."""
-    from omni_env.core import SimCore
+    from omni_env.engine.core import SimCore
     from omni_env.env import task_route
     from omni_env.localization import LocalizerModel, kernels, localize_step
-    from omni_env.raycast import cast_rays, sensor_rays
+    from omni_env.model.geometry import cast_rays, sensor_rays
     from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows, sense
-    from omni_env.task import TaskParams
+    from omni_env.model.task import TaskParams
 
     rng = np.random.default_rng(seed)
     robot = world.robot

@@ -3,7 +3,7 @@
     omni-nav calibration-sweep -o out/ir_sweep.csv                 # simulated sensors
     omni-nav calibration-sweep --port /dev/ttyUSB0 --sensors 0     # a real robot, guided
 
-Without ``--port`` the simulator's sensor model (``omni_env.ir_sensor.adc_sums``, seeded) reads an
+Without ``--port`` the simulator's sensor model (``omni_env.model.ir_sensor.adc_sums``, seeded) reads an
 obstacle at each distance (default 7 to 100 cm, every 1 cm) for 256 robot periods, as the paper
 did with its industrial robot (section III), for every sensor of the robot file.
 

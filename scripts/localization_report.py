@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from omni_env.kinematics import clip_wheels, motion_model, wheel_speeds, wrap_angle
+from omni_env.model.kinematics import clip_wheels, motion_model, wheel_speeds, wrap_angle
 from omni_env.localization import LocalizerConfig, LocalizerModel, localize_step, odometry
 from omni_env.robot import RobotParams
-from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows
+from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows
 from omni_env.world import World
 
 __all__ = [
@@ -151,7 +151,7 @@ def run_monte_carlo(
     collisions = 0
     for k in it:
         refs, index = route_controller(state.pose, route, index, robot, ctrl)
-        po = plant_step_batch(state, refs, world.walls, params, slip_rng, sensor_rng)
+        po = plant_step(state, refs, world.walls, params, slip_rng, sensor_rng)
         collisions += int(po.collision.sum())
         x, P, fix = localize_step(x, P, po.encoders, po.ir, world.walls, model)
         odo = motion_model(odo, odometry(po.encoders, model)[0])

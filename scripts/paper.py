@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import tyro
 
-from omni_env.kinematics import body_velocity_robot, motion_model, wrap_angle
+from omni_env.model.kinematics import body_velocity_robot, motion_model, wrap_angle
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -31,7 +31,7 @@ import numpy as np
 import tyro
 
 from omni_env.frames import RobotFrame
-from omni_env.kinematics import wrap_angle
+from omni_env.model.kinematics import wrap_angle
 from omni_env.recorder import RunLog, list_logs, load_log, to_json_data
 from omni_env.robot import RobotParams
 
@@ -106,7 +106,7 @@ def replay(
             (eq. 1-2); default True when ``robot`` is given, else False.
         config: a ``LocalizerConfig`` (default: the localizer's defaults, as in the env).
     """
-    from omni_env.ir_sensor import IRModel, adc_to_distance
+    from omni_env.model.ir_sensor import IRModel, adc_to_distance
     from omni_env.localization import Localizer
 
     own = robot is None

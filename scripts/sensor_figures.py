@@ -2,7 +2,7 @@
 
     omni-nav sensor-figures -o out/sensor
 
-Writes, from ``omni_env.ir_sensor`` with the default robot's sensor constants (or a robot file's):
+Writes, from ``omni_env.model.ir_sensor`` with the default robot's sensor constants (or a robot file's):
 
 - ``fig09_voltage.png``: voltage characteristic v(d) (eq. 2 inverted, fold-back below 7 cm) and the
   mean of simulated readings;

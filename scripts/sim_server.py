@@ -33,7 +33,7 @@ import numpy as np
 import tyro
 
 from omni_env.frames import RobotFrame
-from omni_env.kinematics import wrap_angle
+from omni_env.model.kinematics import wrap_angle
 from omni_env.protocol import simtwo
 
 __all__ = ["Args", "SimServer", "main", "state_from_frame"]

@@ -2,13 +2,15 @@
 
 Expected readings from the prior (eq. 6-8), absolute pose from IR pairs (eq. 9, 10, 12), fusion
 (eq. 11) and the pose EKF (eq. 14-21), for one robot (:class:`Localizer`, on filterpy) and for a
-batch (:func:`localize_step`, fused numba kernels; :func:`localize_step_numpy` is its numpy
-reference). See ``docs/localization.md``.
+batch (:func:`localize_step`, the batched numpy EKF). The equations live in the model tier
+(``omni_env.model.ekf``, ``.pairs``, ``.fusion``, ``.expected``), re-exported here as the
+localization API; the fused engine runs the same equations in ``omni_env.engine.localizer``.
+See ``docs/localization.md``.
 """
 
-from .ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, odometry_covariance, process_noise
-from .expected import expected_readings
-from .fusion import fuse
+from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, odometry_covariance, process_noise
+from ..model.expected import expected_readings
+from ..model.fusion import fuse
 from .localizer import (
     AbsoluteFix,
     Estimate,
@@ -17,10 +19,9 @@ from .localizer import (
     LocalizerModel,
     absolute_pose,
     localize_step,
-    localize_step_numpy,
     odometry,
 )
-from .pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
+from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 
 __all__ = [
     "AbsoluteFix",
@@ -39,7 +40,6 @@ __all__ = [
     "expected_readings",
     "fuse",
     "localize_step",
-    "localize_step_numpy",
     "odometry",
     "odometry_covariance",
     "pair_estimates",

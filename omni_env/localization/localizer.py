@@ -11,32 +11,28 @@ Per control period (40 ms), from the frame's encoder increments and IR distances
 5. fusion of the pairs (eq. 11);
 6. EKF update with the finite components of the fused pose (eq. 19-21).
 
-:class:`Localizer` runs this for one robot on filterpy (:class:`PoseEKF`); :func:`localize_step`
-is the same pipeline over a batch of robots (the vector env's hot path) in two fused numba kernels
-(:mod:`.kernels`) around the ray cast, with :func:`localize_step_numpy` (:func:`odometry`,
-:func:`absolute_pose` and the batched EKF) as its numpy reference. The Localizer runs the same
-kernels at N = 1 for odometry, Q, the expected readings, pairs and fusion, and filterpy for the
-EKF's predict and update. All are tested equal.
+:class:`Localizer` runs this for one robot on filterpy (:class:`PoseEKF`, the hardware env, the
+UDP plant, log replay); :func:`localize_step` is the same pipeline over a batch of robots with the
+batched numpy EKF (:func:`odometry`, :func:`absolute_pose`, ``model.ekf``). Both are the
+numba-free model tier (``omni_env.model``); the envs run the same equations in the fused engine
+(``omni_env.engine``), tested equal to these.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
 from ..frames import RobotFrame
-from ..ir_sensor import IRModel, distance_variance
-from ..kinematics import motion_model, wheel_matrix_robot, wrap_angle
-from ..raycast import WallBatch, Walls, cast_rays
+from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, process_noise
+from ..model.expected import expected_readings
+from ..model.fusion import fuse, fused_covariance
+from ..model.geometry import Walls
+from ..model.ir_sensor import IRModel, distance_variance
+from ..model.kinematics import motion_model, wheel_matrix_robot, wrap_angle
+from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from ..robot import RobotParams
-from . import kernels
-from .ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, process_noise
-from .expected import expected_readings
-from .fusion import fuse, fused_covariance
-from .pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 
 __all__ = [
     "AbsoluteFix",
@@ -46,7 +42,6 @@ __all__ = [
     "LocalizerModel",
     "absolute_pose",
     "localize_step",
-    "localize_step_numpy",
     "odometry",
 ]
 
@@ -59,7 +54,7 @@ class LocalizerConfig:
     derives it from the robot file: ``wheels.slip_std`` is the simulator's independent slip per
     speed-loop tick, so over the period's ``period / loop_dt`` ticks (4) it is
     ``slip_std / sqrt(4)``. q_xy, q_theta are the small process noise per period (see
-    :mod:`omni_env.localization.ekf` for the Q model).
+    :mod:`omni_env.model.ekf` for the Q model).
     ``init_std`` is the default initial standard deviation of (x, y, theta) [m, m, rad].
     """
 
@@ -111,11 +106,6 @@ class LocalizerModel:
             cross_terms=cfg.cross_terms,
             init_cov=np.diag(np.square(cfg.init_std)),
         )
-
-    @cached_property
-    def kernel_consts(self) -> kernels.KernelConsts:
-        """The constants packed once for the numba kernels."""
-        return kernels.KernelConsts.from_model(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +192,6 @@ def localize_step(
     ir: np.ndarray,
     walls: Walls,
     model: LocalizerModel,
-    backend: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray, AbsoluteFix]:
     """One period for a batch of robots: ``(x (N, 3), P (N, 3, 3), fix)``.
 
@@ -210,61 +199,7 @@ def localize_step(
         x, P: (N, 3), (N, 3, 3) posterior of the previous period.
         encoders: (N, 3) encoder increments [counts]; ir: (N, n) IR distances [m] (NaN invalid).
         walls: one WallMap for all, or a WallBatch (one map per robot).
-        backend: "auto" (the fused numba kernels of :mod:`.kernels` when numba is importable
-            and x is (N, 3)), "numba", or "numpy" (:func:`localize_step_numpy`, the reference;
-            the two agree to rounding, tested to 1e-12).
     """
-    if backend == "numpy" or (backend == "auto" and (not kernels.HAVE_NUMBA or np.ndim(x) != 2)):
-        return localize_step_numpy(x, P, encoders, ir, walls, model)  # (also other batch shapes)
-    if backend not in ("auto", "numba"):
-        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
-    if not kernels.HAVE_NUMBA:
-        raise RuntimeError("backend='numba' but numba is not importable")
-    f64 = np.float64
-    x = np.ascontiguousarray(x, dtype=f64)
-    P = np.ascontiguousarray(P, dtype=f64)
-    enc = np.ascontiguousarray(encoders, dtype=f64)
-    ir = np.ascontiguousarray(ir, dtype=f64)
-    ns, npair = model.mounts.shape[0], model.geometry.n_pairs
-    if x.ndim != 2 or x.shape[1] != 3 or P.shape != x.shape + (3,):
-        raise ValueError(f"state must be (N, 3) with P (N, 3, 3), got {x.shape}, {P.shape}")
-    n = x.shape[0]
-    if enc.shape != (n, 3) or ir.shape != (n, ns):
-        raise ValueError(f"encoders must be ({n}, 3) and ir ({n}, {ns}), got {enc.shape}, "
-                         f"{ir.shape}")
-    if isinstance(walls, WallBatch):
-        wl, wv = walls.lines, walls.visible_from_low
-    else:
-        wl, wv = walls.lines[None], walls.visible_from_low[None]
-    k = model.kernel_consts
-    e = np.empty
-    xp, Pp, delta, Q = e((n, 3)), e((n, 3, 3)), e((n, 3)), e((n, 3, 3))
-    origins, angles = e((n, ns, 2)), e((n, ns))
-    kernels.predict_rays(x, P, enc, k, xp, Pp, delta, Q, _NO_F, origins, angles)  # eq. 13-18
-    expected, line = cast_rays(origins, angles, walls)  # eq. 6-8
-    pz, pvar, pacc = e((n, npair, 3)), e((n, npair, 3)), e((n, npair, 2), dtype=bool)
-    pline, pcross = e((n, npair), dtype=np.int64), e((n, npair))
-    fz, fvar, fcov = e((n, 3)), e((n, 3)), e((n, 3, 3))
-    xn, Pn = e((n, 3)), e((n, 3, 3))
-    kernels.absolute_update(xp, Pp, ir, expected, line, wl, wv, k, True, pz, pvar, pacc, pline,
-                            pcross, fz, fvar, fcov, xn, Pn)  # eq. 5, 9-12, 11, 19-21
-    pairs = PairEstimates(z=pz, var=pvar, accept=pacc, line=pline, cross=pcross)
-    fix = AbsoluteFix(z=fz, var=fvar, cov=fcov, pairs=pairs, expected=expected, line=line)
-    return xn, Pn, fix
-
-
-_NO_F = np.empty((0, 3, 3))  # predict_rays: do not store F
-
-
-def localize_step_numpy(
-    x: np.ndarray,
-    P: np.ndarray,
-    encoders: np.ndarray,
-    ir: np.ndarray,
-    walls: Walls,
-    model: LocalizerModel,
-) -> tuple[np.ndarray, np.ndarray, AbsoluteFix]:
-    """The numpy reference of :func:`localize_step` (same arguments and results)."""
     delta, travel = odometry(encoders, model)
     Q = process_noise(x, delta, travel, model.inv_wheel_matrix, model.noise)
     x, P = ekf_predict(x, P, delta, Q)  # eq. 14-18
@@ -291,15 +226,6 @@ class Localizer:
         self.model = LocalizerModel.from_robot(robot, config)
         self._ekf: PoseEKF | None = None
         self._odo = np.zeros(3)
-        # the fast path: the numba kernels at N = 1 with buffers and constants prepared once
-        self._fast = kernels.HAVE_NUMBA
-        if self._fast:
-            ns, npair = self.model.mounts.shape[0], self.model.geometry.n_pairs
-            e = np.empty
-            self._xp, self._delta, self._xn = e((1, 3)), e((1, 3)), e((1, 3))
-            self._F, self._Q, self._Pp, self._Pn = (e((1, 3, 3)) for _ in range(4))
-            self._origins, self._angles = e((1, ns, 2)), e((1, ns))
-            self._n_pairs = npair
 
     def reset(self, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
         """Start from a known pose (the paper gives the robot a correct initial estimate)."""
@@ -335,52 +261,11 @@ class Localizer:
             raise ValueError(
                 f"frame needs encoders (3,) and ir ({n},), got {enc.shape}, {ir.shape}"
             )
-        if not self._fast:
-            return self._update_numpy(ekf, enc, ir)
-        k = self.model.kernel_consts
-        walls = self.walls
-        if isinstance(walls, WallBatch):
-            return self._update_numpy(ekf, enc, ir)
-        f = ekf.filter
-        xp, delta, F, Q = self._xp, self._delta, self._F, self._Q
-        # odometry, Q, F and the predicted state (eq. 13-17) and the rays at it, one kernel
-        kernels.predict_ser(0, 1, f.x[None], f.P[None], enc[None], k.odo, k.inv_wheel,
-                            k.mounts, xp, self._Pp, delta, Q, F, self._origins, self._angles)
-        ekf.predict_prepared(F[0], Q[0], delta[0], xp[0].copy())  # filterpy: eq. 14-18
-        expected, line = cast_rays(self._origins, self._angles, walls)  # eq. 6-8
-        npair = self._n_pairs
-        e = np.empty
-        pz, pvar, pacc = e((1, npair, 3)), e((1, npair, 3)), e((1, npair, 2), dtype=bool)
-        pline, pcross = e((1, npair), dtype=np.int64), e((1, npair))
-        fz, fvar, fcov = e((1, 3)), e((1, 3)), e((1, 3, 3))
-        if kernels.absolute_ser(0, 1, xp, self._Pp, ir[None], expected, line, walls.lines[None],
-                                walls.visible_from_low[None],
-                                k.sens, k.pidx, k.geo, k.par, False, pz, pvar, pacc, pline,
-                                pcross, fz, fvar, fcov, self._xn, self._Pn):  # eq. 5, 9-12, 11
-            raise ValueError(
-                "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
-            )
-        ekf.update_cov(fz[0], fcov[0])  # filterpy: eq. 19-21
-        # dead reckoning alone (kinematics.motion_model, the same float operations)
-        d0, d1, d2 = delta[0].tolist()
-        ox, oy, oth = self._odo.tolist()
-        mid = oth + 0.5 * d2
-        c, s = math.cos(mid), math.sin(mid)
-        self._odo = np.array([ox + c * d0 - s * d1, oy + s * d0 + c * d1, wrap_angle(oth + d2)])
-        return Estimate(
-            pose=f.x.copy(),
-            cov=f.P.copy(),
-            abs_pose=fz[0],
-            abs_var=fvar[0],
-            pair_accept=pacc[0],
-            odometry=self._odo.copy(),
-            pair_pose=pz[0],
-            pair_var=pvar[0],
-            expected=expected[0],
-        )
+        return self._update_numpy(ekf, enc, ir)
 
     def _update_numpy(self, ekf: PoseEKF, enc: np.ndarray, ir: np.ndarray) -> Estimate:
-        """:meth:`update` through the numpy reference (no numba, or one map per robot)."""
+        """:meth:`update` on the model tier: odometry, filterpy's predict, the absolute fix,
+        filterpy's update."""
         delta, travel = odometry(enc, self.model)
         self._odo = motion_model(self._odo, delta)
         Q = process_noise(ekf.x, delta, travel, self.model.inv_wheel_matrix, self.model.noise)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..frames import RobotFrame
-from ..ir_sensor import IRModel, adc_to_distance
+from ..model.ir_sensor import IRModel, adc_to_distance
 from ..protocol import serial_link as sl
 from ..robot import RobotParams, default_robot
 from .errors import LinkError, LinkLost, RobotStalled

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..frames import RobotFrame
-from ..ir_sensor import IRModel, adc_to_distance, voltage
+from ..model.ir_sensor import IRModel, adc_to_distance, voltage
 from ..protocol import simtwo
 from ..robot import RobotParams, default_robot
 from .errors import LinkLost

@@ -12,9 +12,7 @@ docs/benchmarks.md):
   Python) to a compiled function that numba does not inline counts references on it, an atomic
   operation; in a ``prange`` loop both threads then fight over the same cache line. :func:`bare`
   returns the same array without a reference count, so nothing is counted inside the loop
-  (the parallel fused kernel went from 13.6 to 7.9 ms at N = 4096 with it). :func:`uncounted`
-  does the same for a C-contiguous array and returns any other array as it is (the component
-  kernels, whose callers may pass strided arrays).
+  (figures in docs/benchmarks.md).
 
 - **Memory locality.** Per-robot fields laid out one after the other (an (N, 3) pose array, then
   an (N, 3, 3) covariance array, ...) make a kernel that walks the robots read ~30 separate
@@ -129,26 +127,10 @@ def bare(a):  # pragma: no cover - numba: the same (C-contiguous) array, no refe
     return _numba.carray(_ptr_at(a, 0), a.shape)
 
 
-def uncounted(a):
-    """The array without a reference count if it is C-contiguous (:func:`bare`), else itself
-    (numba; chosen by the array's type when the kernel compiles)."""
-    return a
-
-
-try:
+if True:
     import numba as _numba
     from numba.core import types as _types
     from numba.extending import intrinsic as _intrinsic
-    from numba.extending import overload as _overload
-except ImportError:  # pragma: no cover - the kernels have numpy twins
-    _numba = None
-else:
-
-    @_overload(uncounted, jit_options={"cache": True})
-    def _uncounted(a):  # pragma: no cover - compile-time
-        if isinstance(a, _types.Array) and a.layout == "C":
-            return lambda a: _numba.carray(_ptr_at(a, 0), a.shape)
-        return lambda a: a
 
     @_intrinsic
     def _ptr_at(typingctx, arr, offset):  # pragma: no cover - compile-time

@@ -1,14 +1,13 @@
-"""Threads for the numba kernels: one range of rows per core, each in a serial kernel.
+"""Threads for the fused core: one range of robots per core, each in the serial kernel.
 
-Every batched kernel (the fused core, the plant, the ray cast and sweep, the localizer's
-predict and update) is one serial loop over rows ``range(r0, r1)`` compiled with
-``nogil=True``. From a threshold of rows, :func:`run_ranges` cuts the rows into one range per
-core and runs the ranges in a thread pool (the first in the calling thread). Rows are
-independent and every random number is indexed by its row, so the results do not depend on the
-number of threads. numba's ``prange`` twins of the same loops were dropped: the fused core's ran
-a robot 1.6x slower on one thread, the components' no faster per thread than these, and each
-twin compiled for as long again (~75 s for the plant's). The kernels work on reference-count-free
-views of their arrays (``arena.uncounted``), or two threads contend on the counts.
+The core's kernel is one serial loop over robots ``range(r0, r1)`` compiled with
+``nogil=True``. From a threshold of robots (``core.PARALLEL_MIN_ROBOTS``) the core cuts the
+robots into one range per core (:func:`split`) and runs the ranges in a shared thread pool
+(:func:`pool`, the first range in the calling thread). Robots are independent and every random
+number is indexed by its robot, so the results do not depend on the number of threads. numba's
+``prange`` is not used: its outlined loop body ran a robot 1.6x slower than the serial kernel on
+one thread, and it compiled for as long again (docs/benchmarks.md). The kernel works on
+reference-count-free views of its arrays (``arena.bare``), or two threads contend on the counts.
 
 ``set_parallel(False)`` or the environment variable OMNI_NAV_NUMBA_PARALLEL=0 keeps every kernel
 in the calling thread (on a machine whose cores are busy with other work that can be faster).
@@ -19,15 +18,10 @@ from __future__ import annotations
 import concurrent.futures
 import itertools
 import os
-from collections.abc import Callable
-from typing import Any
 
-try:
-    import numba as _numba
-except ImportError:  # pragma: no cover - numba is a project dependency
-    _numba = None
+import numba as _numba
 
-__all__ = ["parallel_enabled", "pool", "run_ranges", "set_parallel", "split", "workers"]
+__all__ = ["parallel_enabled", "pool", "set_parallel", "split", "workers"]
 
 _PARALLEL = os.environ.get("OMNI_NAV_NUMBA_PARALLEL", "1") != "0"
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
@@ -46,7 +40,7 @@ def parallel_enabled() -> bool:
 
 def workers() -> int:
     """Threads per parallel call: the cores numba may use (NUMBA_NUM_THREADS), at least 1."""
-    return max(1, int(_numba.get_num_threads())) if _numba is not None else 1
+    return max(1, int(_numba.get_num_threads()))
 
 
 def split(n: int, threshold: int, limit: int | None = None) -> list[tuple[int, int]]:
@@ -75,13 +69,3 @@ def _forget_pool() -> None:
 
 
 os.register_at_fork(after_in_child=_forget_pool)
-
-
-def run_ranges(kernel: Callable[..., Any], ranges: list[tuple[int, int]],
-               *args: Any) -> list[Any]:
-    """``kernel(r0, r1, *args)`` for every range, the first in this thread and the others in
-    the pool at the same time; returns the kernel's results in range order. The kernel must
-    release the GIL (``nogil=True``) and write only its own rows."""
-    futures = [pool().submit(kernel, r0, r1, *args) for r0, r1 in ranges[1:]]
-    first = kernel(ranges[0][0], ranges[0][1], *args)
-    return [first, *(f.result() for f in futures)]

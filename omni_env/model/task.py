@@ -27,9 +27,8 @@ waypoint per step at most). The episode terminates when the last waypoint is rea
 collision when ``terminate_on_collision``; truncation by the step limit is the TimeLimit wrapper's
 (or the vector env's) job. All functions are batched: leading dimensions of the arrays broadcast;
 routes of a batch are padded to a common length with ``count`` giving each one's real length.
-``task_row`` is the fused kernel's twin for one robot (numba; the same float operations in the
-same order: tests/test_core.py checks it equal to the batched functions). A term whose weight is
-0 is not computed; it is reported as 0.0.
+The fused engine's twin for one robot is ``omni_env.engine.task.task_row``. A term whose weight
+is 0 is not computed; it is reported as 0.0.
 """
 
 from __future__ import annotations
@@ -45,7 +44,6 @@ __all__ = [
     "current_waypoint",
     "reward_terms",
     "route_fraction",
-    "task_row",
     "terminated",
 ]
 
@@ -192,51 +190,3 @@ def terminated(
     if params.terminate_on_collision:
         done = done | np.asarray(collision, dtype=bool)
     return done
-
-
-# --- the fused kernel's twin (omni_env.core): one robot, numba-compiled ------------------------
-
-
-def task_row(r, prev_x, prev_y, pose, route, count, index, tolerance, collision, ir_true,
-             weights, near_distance, terminate_on_collision, terms, reward, done):
-    """Robot r of ``advance_route`` + ``reward_terms`` + ``terminated`` (the same float
-    operations in the same order): advances ``index[r]`` and writes ``terms[r]`` (weighted, in
-    ``TERMS`` order), ``reward[r]`` and ``done[r]``. ``prev_x``, ``prev_y``: the true position
-    before the step [m]; ``pose`` (N, 3) after it; ``weights`` (5,) in ``TERMS`` order."""
-    n = count[r]
-    i = index[r]
-    reached = False
-    progress = 0.0
-    if i < n:
-        tx = route[r, i, 0]
-        ty = route[r, i, 1]
-        d_prev = np.hypot(tx - prev_x, ty - prev_y)
-        d_now = np.hypot(tx - pose[r, 0], ty - pose[r, 1])
-        reached = d_now <= tolerance
-        progress = d_prev - d_now
-        if reached:
-            i += 1
-            index[r] = i
-    hit = collision[r]
-    terms[r, 0] = weights[0] * progress if weights[0] != 0.0 else 0.0
-    terms[r, 1] = weights[1] * (1.0 if reached else 0.0) if weights[1] != 0.0 else 0.0
-    terms[r, 2] = weights[2] * (1.0 if hit else 0.0) if weights[2] != 0.0 else 0.0
-    terms[r, 3] = weights[3] * 1.0 if weights[3] != 0.0 else 0.0
-    near = 0.0
-    if weights[4] != 0.0:  # near_wall: NaN (unknown) distances never compare, so are skipped
-        nearest = np.inf
-        for j in range(ir_true.shape[1]):
-            nearest = min(nearest, ir_true[r, j])
-        depth = (near_distance - nearest) / near_distance
-        near = weights[4] * min(max(depth, 0.0), 1.0)
-    terms[r, 4] = near
-    reward[r] = (((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]
-    done[r] = i >= n or (terminate_on_collision and hit)
-
-
-try:
-    import numba as _numba
-
-    task_row = _numba.njit(cache=True, inline="always")(task_row)  # inlined in the core
-except ImportError:  # pragma: no cover - numba is a project dependency
-    pass

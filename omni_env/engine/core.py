@@ -39,7 +39,19 @@ from typing import Any
 
 import numpy as np
 
-from . import observation as obs_lib
+import numba as _numba
+
+from ..frames import RobotFrame
+from ..localization.localizer import Estimate, LocalizerModel
+from ..model import observation as obs_lib
+from ..model.geometry import WallBatch
+from ..model.kinematics import wheel_matrix_robot
+from ..model.noise import draw_key
+from ..model.plant import PlantParams, PlantState
+from ..model.task import TERMS, TaskParams
+from ..robot import RobotParams
+from ..wallmap import WallMap
+from . import localizer as lk
 from .arena import arena as _arena
 from .arena import bare as _bare
 from .arena import record_arena, record_views
@@ -48,35 +60,16 @@ from .arena import rview2 as _r2
 from .arena import rview3 as _r3
 from .arena import view1 as _v1
 from .arena import view2 as _v2
-from .frames import RobotFrame
-from .kinematics import wheel_matrix_robot
-from .localization import Estimate, Localizer, LocalizerModel
-from .localization import kernels as lk
-from .raycast import (
-    HAVE_NUMBA,
-    WallBatch,
-    _cast_one,
-    _line_selection,
-    _prepared,
-    readonly,
-)
-from .robot import RobotParams
-from .sim_plant import (
-    PlantParams,
-    PlantState,
-    _plant_consts,
-    _plant_row,
-    _readings_row,
-    draw_key,
-)
-from .task import TERMS, TaskParams, task_row
+from .geometry import _cast_one, line_selection, prepared, readonly
+from .observation import observation_row
+from .plant import _plant_row, _readings_row, plant_consts
+from .task import task_row
 from .threads import pool, split, workers
-from .wallmap import WallMap
 
-__all__ = ["PARALLEL_MIN_ROBOTS", "PlantCore", "SimCore"]
+__all__ = ["PARALLEL_MIN_ROBOTS", "SimCore"]
 
 # From this many robots a step runs as one chunk of robots per core, in threads (the kernel
-# releases the GIL; omni_env.threads). numba's prange twin of the same loop ran a robot 1.6x
+# releases the GIL; omni_env.engine.threads). numba's prange twin of the same loop ran a robot 1.6x
 # slower than the serial kernel on one thread (its outlined loop body optimizes worse), so the
 # chunks are the serial kernel itself.
 PARALLEL_MIN_ROBOTS = 256
@@ -85,7 +78,7 @@ PARALLEL_MIN_ROBOTS = 256
 _MODE_WHEELS, _MODE_BODY = 0, 1
 
 
-# The core's ~70 arrays live in four arenas (omni_env.arena: one kernel argument each, numba's
+# The core's ~70 arrays live in four arenas (omni_env.engine.arena: one kernel argument each, numba's
 # dispatch costs ~0.15 us per array argument): mutable float64 state, in this order (the kernel
 # unpacks by position)
 _F_STATE = ("pose", "wheel", "enc_rem", "t", "ir_delay", "refs", "ir", "ir_true", "x", "P", "odo",
@@ -230,7 +223,7 @@ def _period_impl(r0, r1, actions, skip, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, 
             odo[r, 2] = lk._wrap(odo[r, 2] + delta[r, 2])
         task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, weights,
                  near_distance, term_on_collision, terms, reward, done)
-        obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
+        observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
         if gather:  # the info's fresh copies while the robot's records are in cache
             _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
     return bad
@@ -292,24 +285,7 @@ def _reset_impl(rows, poses, F, FL, FW, L, LL, LW, I, IL, IW, J, JL, JW, C, CL, 
         for q in range(terms.shape[1]):
             terms[r, q] = 0.0
         done[r] = False
-        obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
-
-
-def _observe_impl(rows, x, P, ir, d_max, route, count, index, low, high, obs):
-    # the observations of robots ``rows`` (after a reset)
-    for k in range(rows.shape[0]):
-        obs_lib.observation_row(rows[k], x, P, ir, d_max, route, count, index, low, high, obs)
-
-
-def _task_obs_impl(prev_xy, pose, collision, ir_true, route, count, index, tolerance, weights,
-                   near_distance, term_on_collision, terms, reward, done, x, P, ir, d_max, low,
-                   high, obs):
-    # the task and observation stages alone (PlantCore: the plant and localizer ran outside)
-    for r in range(pose.shape[0]):
-        task_row(r, prev_xy[r, 0], prev_xy[r, 1], pose, route, count, index, tolerance,
-                 collision, ir_true, weights, near_distance, term_on_collision, terms, reward,
-                 done)
-        obs_lib.observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
+        observation_row(r, x, P, ir, d_max, route, count, index, low, high, obs)
 
 
 def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
@@ -340,20 +316,12 @@ def _gather_impl(r0, r1, pose, x, P, ir_true, ir, terms, index, collision, o_pos
         _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
 
 
-if HAVE_NUMBA:
-    import numba as _numba
-
-    _f_state = _numba.njit(cache=True, inline="always")(_f_state_impl)
-    _i_state = _numba.njit(cache=True, inline="always")(_i_state_impl)
-    _gather_row = _numba.njit(cache=True, inline="always")(_gather_row_impl)
-    _period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
-    _gather = _numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
-    _reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
-    _observe = _numba.njit(cache=True, error_model="numpy")(_observe_impl)
-    _task_obs = _numba.njit(cache=True, error_model="numpy")(_task_obs_impl)
-else:  # pragma: no cover - the envs need numba for the fused step
-    _f_state = _i_state = _gather_row = None
-    _period = _observe = _task_obs = _gather = _reset = None
+_f_state = _numba.njit(cache=True, inline="always")(_f_state_impl)
+_i_state = _numba.njit(cache=True, inline="always")(_i_state_impl)
+_gather_row = _numba.njit(cache=True, inline="always")(_gather_row_impl)
+_period = _numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
+_gather = _numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
+_reset = _numba.njit(cache=True, error_model="numpy")(_reset_impl)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -376,7 +344,7 @@ class _Walls:
         else:
             wl, wv = walls.lines[None], walls.visible_from_low[None]
             groups = np.zeros(n, dtype=np.int64)
-        return cls(walls, _line_selection(walls), _prepared(walls),
+        return cls(walls, line_selection(walls), prepared(walls),
                    readonly(np.ascontiguousarray(wl)), readonly(np.ascontiguousarray(wv)), groups)
 
 
@@ -408,8 +376,6 @@ class SimCore:
         slip: bool = True,
         diagnostics: bool | None = None,
     ) -> None:
-        if not HAVE_NUMBA:  # pragma: no cover
-            raise RuntimeError("the simulated envs need numba (pip install numba)")
         if action_mode not in ("wheels", "body"):
             raise ValueError(f"action_mode must be 'wheels' or 'body', got {action_mode!r}")
         self.n = n = int(n)
@@ -420,7 +386,7 @@ class SimCore:
         self.params = p = PlantParams.from_robot(robot)
         self.slipping = bool(slip) and p.slip_std > 0.0
         self.model = LocalizerModel.from_robot(robot)
-        self.kconsts = self.model.kernel_consts
+        self.kconsts = lk.KernelConsts.from_model(self.model)
         ns, npair = p.n_sensors, self.model.geometry.n_pairs
         w = robot.wheels
         if action_mode == "wheels":
@@ -471,7 +437,7 @@ class SimCore:
         self.done = z(n, dtype=bool)
         self.obs = z((n, obs_lib.OBS_DIM), dtype=np.float32)
         self.route = np.full((n, 1, 2), np.nan)
-        vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = _plant_consts(p)
+        vmax, dv_max, gain, dt, inv_s, mounts, irc, s_max = plant_consts(p)
         k = self.kconsts
         mode_code, scale, matrix = self._act
         t = self.task
@@ -720,106 +686,3 @@ class SimCore:
 
 
 _NO_F = np.empty((0, 3, 3))  # _predict_row: do not store F
-
-
-class PlantCore:
-    """The arrays of ``SimCore(1)`` filled by an external plant and the filterpy ``Localizer``.
-
-    The component path: ``plant.reset(pose) / plant.step(refs) -> RobotFrame`` (the simulator's
-    ``SimPlant``, the UDP link, the serial gate of the hardware env), ``Localizer.update`` on
-    filterpy's EKF, then the task and observation stages of the fused kernel. A plant without
-    ground truth (``frame.true_pose`` None) is judged on the estimate; ``ir_true`` is the plant's
-    ``ir_true`` attribute, NaN when it has none.
-    """
-
-    n = 1
-
-    def __init__(self, plant: Any, robot: RobotParams, task: TaskParams,
-                 action_mode: str = "wheels") -> None:
-        from .env import action_to_wheels  # (env imports this module)
-
-        self._to_wheels = action_to_wheels
-        self.plant = plant
-        self.robot = robot
-        self.task = task
-        self.action_mode = action_mode
-        self.localizer: Localizer | None = None
-        self._walls: Any = None
-        ns = robot.n_sensors
-        self.d_max = np.array([sn.d_max for sn in robot.sensors], dtype=np.float64)
-        low, high = obs_lib.observation_bounds(self.d_max)
-        self._low, self._high = low.astype(np.float64), high.astype(np.float64)
-        self._weights = np.array([task.weights[k] for k in TERMS])
-        z = np.zeros
-        self.pose, self.x, self.P = z((1, 3)), z((1, 3)), np.eye(3)[None].copy()
-        self.refs = z((1, 3))
-        self.ir, self.ir_true = np.full((1, ns), np.nan), np.full((1, ns), np.nan)
-        self.collision = z(1, dtype=bool)
-        self.route = np.full((1, 1, 2), np.nan)
-        self.count, self.index = np.ones(1, dtype=np.int64), z(1, dtype=np.int64)
-        self.obs = z((1, obs_lib.OBS_DIM), dtype=np.float32)
-        self.reward, self.terms, self.done = z(1), z((1, len(TERMS))), z(1, dtype=bool)
-        self.last_frame: RobotFrame | None = None
-        self.last_estimate: Estimate | None = None
-
-    @property
-    def walls(self) -> Any:
-        return self._walls
-
-    def set_walls(self, walls: WallMap) -> None:
-        """The map the localizer matches readings against (builds the Localizer)."""
-        if self.localizer is None or walls is not self._walls:
-            self.localizer = Localizer(walls, self.robot)
-            self._walls = walls
-
-    set_routes = SimCore.set_routes
-
-    def reset_rows(self, rows: np.ndarray, poses: np.ndarray, sensor_rng: Any = None) -> None:
-        """Reset the plant and the localizer at ``poses[0]`` (the plant owns its noise)."""
-        pose = np.asarray(poses, dtype=np.float64).reshape(3)
-        frame = self.plant.reset(pose)
-        self.localizer.reset(pose)
-        npair, ns = self.localizer.model.geometry.n_pairs, self.robot.n_sensors
-        est = Estimate(pose=self.localizer.pose.copy(), cov=self.localizer.cov.copy(),
-                       abs_pose=np.full(3, np.nan), abs_var=np.full(3, np.inf),
-                       pair_accept=np.zeros((npair, 2), dtype=bool), odometry=pose.copy(),
-                       pair_pose=np.full((npair, 3), np.nan),
-                       pair_var=np.full((npair, 3), np.inf), expected=np.full(ns, np.inf))
-        self.index[0] = 0
-        self.reward[0], self.terms[0], self.done[0] = 0.0, 0.0, False
-        self._store(frame, est, pose)
-        _observe(np.zeros(1, dtype=np.int64), self.x, self.P, self.ir, self.d_max, self.route,
-                 self.count, self.index, self._low, self._high, self.obs)
-
-    def step(self, actions: np.ndarray, slip_rng: Any = None, sensor_rng: Any = None) -> None:
-        """One period: references to the plant, its frame through the localizer, the task."""
-        refs = self._to_wheels(np.clip(actions[0], -1.0, 1.0), self.action_mode, self.robot)
-        frame = self.plant.step(refs)
-        self.refs[0] = refs
-        est = self.localizer.update(frame)
-        prev = self.pose.copy()
-        self._store(frame, est, est.pose)
-        _task_obs(prev, self.pose, self.collision, self.ir_true, self.route, self.count,
-                  self.index, self.task.waypoint_tolerance, self._weights,
-                  self.task.near_distance, self.task.terminate_on_collision, self.terms,
-                  self.reward, self.done, self.x, self.P, self.ir, self.d_max, self._low,
-                  self._high, self.obs)
-
-    def _store(self, frame: RobotFrame, est: Estimate, fallback: np.ndarray) -> None:
-        self.last_frame, self.last_estimate = frame, est
-        self.pose[0] = fallback if frame.true_pose is None else frame.true_pose
-        self.x[0], self.P[0] = est.pose, est.cov
-        self.ir[0] = frame.ir
-        self.collision[0] = bool(frame.collision)
-        ir_true = getattr(self.plant, "ir_true", None)
-        self.ir_true[0] = np.nan if ir_true is None else ir_true
-
-    def frame(self, i: int = 0) -> RobotFrame | None:
-        return self.last_frame
-
-    def estimate(self, i: int = 0) -> Estimate | None:
-        return self.last_estimate
-
-    def close(self) -> None:
-        if hasattr(self.plant, "close"):
-            self.plant.close()

@@ -1,18 +1,16 @@
-"""Fused numba kernels of the localization pipeline (the batched hot path, also used at N = 1).
+"""The localizer's row functions: one robot's odometry, EKF, pair estimates and fusion (numba).
 
-Two kernels per period, one robot per loop iteration (from ``PARALLEL_MIN_ROBOTS`` robots one
-range of robots per core in threads, ``omni_env.threads``):
+Inlined into the fused core (``omni_env.engine.core``), around the ray cast of the expected
+readings:
 
-- :func:`predict_rays`: odometry (inverse of eq. 13), Q (see :mod:`.ekf`), the EKF predict
-  (eq. 14-18) and the sensor rays at the predicted pose (section IV.C).
-- then the caller casts the rays with :func:`omni_env.raycast.cast_rays` (eq. 6-8);
-- :func:`absolute_update`: var(d) (eq. 5), the pair estimates with their gates (eq. 9, 10, 12),
-  fusion (eq. 11) with the fused covariance, and optionally the EKF update (eq. 19-21, the 3 x 3
-  embedded form of :func:`.ekf.ekf_update`, closed-form inverse).
+- :func:`_predict_row`: odometry (inverse of eq. 13), Q (``model.ekf.process_noise``), the EKF
+  predict (eq. 14-18) and the sensor rays at the predicted pose (section IV.C);
+- :func:`_absolute_row`: var(d) (eq. 5), the pair estimates with their gates (eq. 9, 10, 12),
+  fusion (eq. 11) with the fused covariance, and the EKF update (eq. 19-21, the 3 x 3 embedded
+  form of ``model.ekf.ekf_update`` with a closed-form inverse, :func:`_update_one`).
 
-They evaluate the same formulas in the same order as the numpy reference (``pairs``, ``fusion``,
-``ekf``, ``localize_step(..., backend="numpy")``), so results agree to rounding (tested to
-1e-12). Constants are packed once per :class:`~.localizer.LocalizerModel` (:class:`KernelConsts`).
+The numba-free reference is ``model.ekf``, ``model.pairs``, ``model.fusion`` and
+``localization.localize_step``; tests/test_engine_equality.py holds the fused core to it.
 """
 
 from __future__ import annotations
@@ -22,33 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arena import uncounted as _nc
-from ..kinematics import wrap_angle_scalar
-from ..threads import run_ranges, split
+import numba as _numba
+
+from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL
 
-try:  # numba is a project dependency; the numpy reference runs without it
-    import numba as _numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    _numba = None
-    HAVE_NUMBA = False
-
-__all__ = [
-    "HAVE_NUMBA",
-    "PARALLEL_MIN_ROBOTS",
-    "KernelConsts",
-    "absolute_ser",
-    "absolute_update",
-    "predict_rays",
-    "predict_ser",
-]
-
-# Threads pay from a few thousand robots when a core is free (these kernels are the component
-# path; the envs run the fused core). omni_env.threads.set_parallel(False) or
-# OMNI_NAV_NUMBA_PARALLEL=0 keeps them in the calling thread.
-PARALLEL_MIN_ROBOTS = 2048
+__all__ = ["KernelConsts"]
 
 # indices into KernelConsts.par
 _P_ANGLE, _P_POS, _P_NEEDS_ANGLE, _P_QUANT, _P_CROSS, _P_VERTICAL = range(6)
@@ -180,19 +157,6 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
-def _predict_impl(r0, r1, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                  origins, angles):
-    # robots r0..r1-1 on views without a reference count (arena.uncounted: uncontended threads)
-    x, P, enc, odo, Minv, mounts = _nc(x), _nc(P), _nc(enc), _nc(odo), _nc(Minv), \
-        _nc(mounts)
-    x_out, P_out, delta_out, Q_out, F_out = _nc(x_out), _nc(P_out), _nc(delta_out), \
-        _nc(Q_out), _nc(F_out)
-    origins, angles = _nc(origins), _nc(angles)
-    for i in range(r0, r1):
-        _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                     origins, angles)
-
-
 def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
                  origins, angles):
     """Robot i of :func:`predict_rays` (F stored only when F_out has N rows); returns the
@@ -262,24 +226,6 @@ def _wsum(pvar, i, c):
         if math.isfinite(v):
             ws += 1.0 / v
     return ws
-
-
-def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
-                   do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    # robots r0..r1-1 on views without a reference count (as _predict_impl)
-    x, P, ir, expected, eline, wl = _nc(x), _nc(P), _nc(ir), _nc(expected), \
-        _nc(eline), _nc(wl)
-    wvis, sens, pidx, geo, par = _nc(wvis), _nc(sens), _nc(pidx), _nc(geo), _nc(par)
-    pz, pvar, pacc, pline, pcross = _nc(pz), _nc(pvar), _nc(pacc), _nc(pline), \
-        _nc(pcross)
-    fz, fvar, fcov, x_out, P_out = _nc(fz), _nc(fvar), _nc(fcov), _nc(x_out), \
-        _nc(P_out)
-    bad = 0
-    for i in range(r0, r1):
-        bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
-                             do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                             P_out)
-    return bad
 
 
 def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
@@ -415,51 +361,13 @@ def _neg(A):
     return (-A[0], -A[1], -A[2], -A[3], -A[4], -A[5], -A[6], -A[7], -A[8])
 
 
-if HAVE_NUMBA:
-    # kinematics.wrap_angle_scalar, compiled once here (the plant's motion uses it too)
-    _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-    for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _odo_cov, _var_d,
-               _exp_gated, _wsum, _neg):
-        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
-    # the row functions are inlined into their callers (the fused core among them): as calls
-    # they re-read their array arguments and count references on them (~16 % of the core)
-    for _f in (_update_one, _predict_row, _absolute_row):
-        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy",
-                                             inline="always")(_f)
-    del _f
-    _predict_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_predict_impl)
-    _absolute_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_absolute_impl)
-else:  # pragma: no cover - the numpy reference path is used instead
-    _wrap = wrap_angle_scalar
-    _predict_nb = _absolute_nb = None
-# the kernels, called directly at N = 1 (Localizer): arguments (0, N, then as in predict_rays /
-# absolute_update with the KernelConsts fields spelled out); absolute_ser returns the count of
-# non-positive variances
-predict_ser, absolute_ser = _predict_nb, _absolute_nb
-
-
-def predict_rays(x, P, enc, k: KernelConsts, x_out, P_out, delta_out, Q_out, F_out, origins,
-                 angles) -> None:
-    """Odometry, Q and the EKF predict (eq. 13-18) for robots (N,), then the sensor rays at the
-    predicted pose, into the given (C-contiguous float64) outputs: x_out (N, 3), P_out, Q_out
-    (N, 3, 3), delta_out (N, 3) [m, m, rad], F_out (N, 3, 3) or (0, 3, 3) to skip it,
-    origins (N, n, 2) [m], angles (N, n) [rad]. ``enc`` (N, 3) float64 [counts]."""
-    run_ranges(_predict_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, enc, k.odo,
-               k.inv_wheel, k.mounts, x_out, P_out, delta_out, Q_out, F_out, origins, angles)
-
-
-def absolute_update(x, P, ir, expected, line, wall_lines, wall_vis, k: KernelConsts,
-                    do_update: bool, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                    P_out) -> None:
-    """Eq. 5, 9-12 and 11 (and with ``do_update`` eq. 19-21) for robots (N,) at the prior x
-    (N, 3) [m, m, rad], P (N, 3, 3), readings ir (N, n) [m], expected (N, n) [m] and line (N, n)
-    from the ray cast; wall_lines (B, L, 4) and wall_vis (B, L) (B = 1: one map for all, else
-    B = N). Outputs as in :class:`.pairs.PairEstimates` and :class:`.localizer.AbsoluteFix`."""
-    bad = sum(run_ranges(_absolute_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, ir,
-                         expected, line, wall_lines, wall_vis, k.sens, k.pidx, k.geo, k.par,
-                         do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                         P_out))
-    if bad:
-        raise ValueError(
-            "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
-        )
+# the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
+_wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
+for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _odo_cov, _var_d,
+           _exp_gated, _wsum, _neg):
+    globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
+# the row functions are inlined into their callers: as calls they re-read their array arguments
+# and count references on them (docs/benchmarks.md)
+for _f in (_update_one, _predict_row, _absolute_row):
+    globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy", inline="always")(_f)
+del _f

@@ -20,8 +20,7 @@ index   Dict key [slot]        meaning                                          
 Values are clipped to the bounds, which a working filter never reaches (they are there so that the
 observation stays inside its space even if an estimate diverges). When the route is done the "next"
 waypoint is the last one. ``build_observation`` works on one robot or a batch (leading dimensions
-broadcast); ``observation_row`` is the fused kernel's twin for one robot (numba, the same float
-operations: tests/test_core.py checks it equal to ``build_observation``).
+broadcast); the fused engine's twin is ``omni_env.engine.observation.observation_row``.
 """
 
 from __future__ import annotations
@@ -40,7 +39,6 @@ __all__ = [
     "build_observation",
     "dict_space",
     "observation_bounds",
-    "observation_row",
     "to_dict",
     "vector_space",
 ]
@@ -157,51 +155,3 @@ def build_observation(
     low, high = _bounds(tuple(d_max.tolist()))
     np.clip(out, low, high, out=out)
     return out.astype(np.float32)
-
-
-# --- the fused kernel's twin (omni_env.core): one robot, numba-compiled ------------------------
-
-
-def _clip(e, lo, hi):
-    """np.clip of one float (NaN stays NaN)."""
-    return lo if e < lo else (min(e, hi))
-
-
-def observation_row(r, x, P, ir, d_max, route, count, index, low, high, out):
-    """Robot r of ``build_observation`` (the same float operations) into ``out[r]`` (float32):
-    EKF pose ``x`` (N, 3) and covariance ``P`` (N, 3, 3), measured ``ir`` (N, 6) [m] (NaN
-    invalid), per-sensor ``d_max`` (6,), the padded ``route`` (N, M, 2) with ``count`` /
-    ``index`` (N,), and the float64 bounds ``low`` / ``high`` (17,) (NaN stays NaN)."""
-    px = x[r, 0]
-    py = x[r, 1]
-    c = np.cos(x[r, 2])
-    s = np.sin(x[r, 2])
-    n = count[r]
-    k = min(index[r], n - 1)
-    dx = route[r, k, 0] - px
-    dy = route[r, k, 1] - py
-    out[r, 0] = _clip(px, low[0], high[0])
-    out[r, 1] = _clip(py, low[1], high[1])
-    out[r, 2] = _clip(c, low[2], high[2])
-    out[r, 3] = _clip(s, low[3], high[3])
-    for j in range(3):
-        var = P[r, j, j]
-        std = np.sqrt(var if not var < 0.0 else 0.0)  # np.maximum(var, 0): NaN stays NaN
-        out[r, 4 + j] = _clip(std, low[4 + j], high[4 + j])
-    for j in range(6):
-        d = ir[r, j]
-        e = min(d, d_max[j]) if np.isfinite(d) else d_max[j]
-        out[r, 7 + j] = _clip(e, low[7 + j], high[7 + j])
-    out[r, 13] = _clip(c * dx + s * dy, low[13], high[13])  # world -> robot frame
-    out[r, 14] = _clip(-s * dx + c * dy, low[14], high[14])
-    out[r, 15] = _clip(np.hypot(dx, dy), low[15], high[15])
-    out[r, 16] = _clip(index[r] / n, low[16], high[16])
-
-
-try:
-    import numba as _numba
-
-    _clip = _numba.njit(cache=True)(_clip)
-    observation_row = _numba.njit(cache=True, inline="always")(observation_row)  # inlined
-except ImportError:  # pragma: no cover - numba is a project dependency
-    pass

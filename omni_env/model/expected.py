@@ -2,7 +2,7 @@
 
 Each sensor is put into the world frame from the pose estimate (mount offset rotated by the heading,
 plus the position; beam angle = mount angle + heading) and cast against the map with the simulator's
-own ray caster (:mod:`omni_env.raycast`, one copy): the lowest positive distance over the visible
+own ray caster (:mod:`omni_env.model.geometry`, one copy): the lowest positive distance over the visible
 lines gives the expected distance and the expected wall.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..raycast import Walls, cast_rays, sensor_rays
+from .geometry import Walls, cast_rays, sensor_rays
 
 __all__ = ["expected_readings"]
 

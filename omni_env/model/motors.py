@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .robot import WheelParams
+from ..robot import WheelParams
 
 __all__ = ["encoder_counts", "lag_gain", "motor_step", "slip_factors"]
 

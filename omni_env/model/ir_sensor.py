@@ -37,7 +37,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .robot import IRParams
+from ..robot import IRParams
 
 __all__ = [
     "FOLD_PEAK",

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics import wrap_angle
+from .kinematics import wrap_angle
 
 __all__ = ["fuse", "fused_covariance"]
 

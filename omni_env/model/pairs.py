@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import wrap_angle
-from ..raycast import WallBatch, Walls
+from .kinematics import wrap_angle
+from .geometry import WallBatch, Walls
 from ..robot import RobotParams
 from ..wallmap import VERTICAL
 

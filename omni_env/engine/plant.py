@@ -1,0 +1,306 @@
+"""The plant's row functions: one robot's period of motors, motion, encoders and IR readings.
+
+numba code, inlined into the fused core (``omni_env.engine.core``). The numba-free reference is
+``omni_env.model.plant`` (with ``model.motors``, ``model.geometry``, ``model.ir_sensor``); the
+two are held equal by tests/test_engine_equality.py. One period, per robot:
+
+1. motors (``_wheel_tick``, ``model.motors.motor_step``): lag, acceleration limit, saturation;
+2. rim travel of the tick, what the encoders count; ground travel = rim travel times the slip
+   factor (``_slip_row``);
+3. the robot-frame displacement by the inverse of eq. 13, integrated with the midpoint heading
+   in ``pose_substeps`` substeps, each swept against the walls (``_motion_row``);
+4. encoder increments with the remainder carried, ``seq += 1``, ``t = seq * period``;
+5. the sensor rays, the ray cast (eq. 6-8) and the ADC chain (eq. 1-2, ``_adc_one``).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..model.geometry import CONTACT_SKIN
+from ..model.kinematics import wrap_angle_scalar
+from ..model.motors import lag_gain
+from ..model.noise import STREAM_ADC, STREAM_SLIP
+from .geometry import _cast_one, _sweep_sel
+from .noise import normal as _normal
+
+__all__ = ["plant_consts"]
+
+
+def plant_consts(params) -> tuple:
+    """The kernel's constants of ``params`` (a ``model.plant.PlantParams``)."""
+    if True:
+        w, m = params.wheels, params.ir
+        irc = np.column_stack([m.k1, m.k2, m.var_k, m.var_d, m.vref, m.adc_max, m.samples,
+                               m.d_min, m.d_max, m.d_peak, m.fold_v, m.fold_w]).astype(np.float64)
+        k = (float(w.max_speed), float(w.max_accel * w.loop_dt),
+             float(lag_gain(w.loop_dt, w.motor_tau)), float(w.loop_dt),
+             np.ascontiguousarray(params.wheel_inv / params.pose_substeps),
+             _mounts_with_directions(params.mounts), np.ascontiguousarray(irc),
+             int(m.samples.max()))
+    return k
+
+
+def _mounts_with_directions(mounts: np.ndarray) -> np.ndarray:
+    """(n, 5) sensor mounts x, y, angle [m, m, rad] (robot frame) with cos and sin of the angle
+    (the kernel turns beams by the angle-sum formula instead of a cos and a sin per beam)."""
+    m = np.asarray(mounts, dtype=np.float64)
+    return np.ascontiguousarray(np.column_stack([m, np.cos(m[:, 2]), np.sin(m[:, 2])]))
+
+
+
+def _wheel_tick_impl(wheel, refs, r, j, vmax, dv_max, gain):  # pragma: no cover
+    # numba twin of motors.motor_step for one wheel; updates wheel[r, j], returns the new speed
+    target = min(max(refs[r, j], -vmax), vmax)
+    dv = (target - wheel[r, j]) * gain
+    dv = min(max(dv, -dv_max), dv_max)
+    v = min(max(wheel[r, j] + dv, -vmax), vmax)
+    wheel[r, j] = v
+    return v
+
+
+def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt,
+                     inv_s, substeps, radius, slide, lines, sel, nsel, cand):  # pragma: no cover
+    # numba twin of the numpy loop in advance_motion for robot r against wall group g (same
+    # arithmetic); updates pose[r] and wheel[r], returns the rim travel and the contact flag
+    x = pose[r, 0]
+    y = pose[r, 1]
+    th = pose[r, 2]
+    # broad phase once per period: the lines this robot can reach in the whole period. The
+    # lag approaches the target without overshoot, so |speed| <= max(|now|, |target|); with
+    # the largest slip factor that bounds the substep's |dx_r| + |dy_r|; the world-frame
+    # |dx| + |dy| is at most sqrt 2 times that (1.5 here).
+    smax = 1.0
+    if has_slip:
+        for k in range(ticks):
+            for j in range(3):
+                smax = max(smax, abs(slip[k, r, j]))
+    step = 0.0
+    for j in range(3):
+        vj = max(abs(wheel[r, j]), min(abs(refs[r, j]), vmax))
+        step += vj * dt * smax * (abs(inv_s[0, j]) + abs(inv_s[1, j]))
+    reach = radius + 2.0 * CONTACT_SKIN + 1.5 * ticks * substeps * step
+    ncand = 0
+    for m in range(nsel[g]):
+        k = sel[g, m]
+        if lines[g, k, 0] == 0.0:
+            pn, pa = y, x
+        else:
+            pn, pa = x, y
+        if abs(pn - lines[g, k, 1]) <= reach and lines[g, k, 2] - reach <= pa <= \
+                lines[g, k, 3] + reach:
+            cand[ncand] = k
+            ncand += 1
+    tr0 = 0.0  # scalars: no allocation inside the loop
+    tr1 = 0.0
+    tr2 = 0.0
+    hit = False
+    for k in range(ticks):
+        u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
+        u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
+        u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
+        tr0 += u0
+        tr1 += u1
+        tr2 += u2
+        if has_slip:
+            u0 *= slip[k, r, 0]
+            u1 *= slip[k, r, 1]
+            u2 *= slip[k, r, 2]
+        d0 = u0 * inv_s[0, 0] + u1 * inv_s[0, 1] + u2 * inv_s[0, 2]
+        d1 = u0 * inv_s[1, 0] + u1 * inv_s[1, 1] + u2 * inv_s[1, 2]
+        d2 = u0 * inv_s[2, 0] + u1 * inv_s[2, 1] + u2 * inv_s[2, 2]
+        for _sub in range(substeps):
+            mid = th + 0.5 * d2  # motion_model: midpoint heading
+            c = np.cos(mid)
+            s = np.sin(mid)
+            dpx = (x + c * d0 - s * d1) - x
+            dpy = (y + s * d0 + c * d1) - y
+            t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
+            if t < 1.0:
+                hit = True
+            x += t * dpx
+            y += t * dpy
+            if slide and t < 1.0:
+                rx = (1.0 - t) * dpx
+                ry = (1.0 - t) * dpy
+                into = min(rx * nx + ry * ny, 0.0)
+                rx -= into * nx
+                ry -= into * ny
+                t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
+                x += t2 * rx
+                y += t2 * ry
+            a = th + d2
+            th = _wrap(a)  # wrap_angle, bit for bit, without fmod on (-3 pi, 3 pi)
+    pose[r, 0] = x
+    pose[r, 1] = y
+    pose[r, 2] = th
+    return tr0, tr1, tr2, hit
+
+
+
+
+def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
+    # numba twin of the slip factors of robot r: slip[k, r, j] = 1 + slip_std z, z = normal
+    # (r * ticks + k) * 3 + j of the slip stream (motors.slip_factors with those normals)
+    base = r * ticks * 3
+    for k in range(ticks):
+        for j in range(3):
+            slip[k, r, j] = 1.0 + slip_std * _normal(key, STREAM_SLIP, base + 3 * k + j)
+
+
+# columns of the packed sensor constants (_plant_consts)
+_K1, _K2, _VK, _VD, _VREF, _AMAX, _NS, _DMIN, _DMAX, _DPEAK, _FV, _FW = range(12)
+
+
+def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
+    """numba twin of ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
+    normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
+    (mode 0) for one reading of sensor j at true distance d [m]; returns (sum, distance [m] or
+    NaN). The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
+    arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
+    may differ by an ulp, which moves a sum only on an exact rounding tie."""
+    k1 = irc[j, _K1]
+    k2 = irc[j, _K2]
+    amax = irc[j, _AMAX]
+    ns = irc[j, _NS]
+    # voltage(): negative -> 0, NaN -> inf (no wall)
+    if d >= 0.0:
+        dd = d
+    elif np.isnan(d):
+        dd = np.inf
+    else:
+        dd = 0.0
+    if dd < irc[j, _DMIN]:
+        z = (dd - irc[j, _DPEAK]) / irc[j, _FW]
+        v = irc[j, _FV] * np.exp(-0.5 * z * z)  # fold-back
+    else:
+        v = 1.0 / (k2 * dd + k1)  # eq. 2 inverted
+    scale = amax / irc[j, _VREF]  # counts per volt
+    if mode == 0:
+        cnt = min(max(np.rint(v * scale), 0.0), amax)
+        total = cnt * ns
+    else:
+        df = d if np.isfinite(d) else 0.0
+        var_v = irc[j, _VD] * df + irc[j, _VK]  # voltage_variance
+        if mode == 1:
+            sd = np.sqrt(ns * var_v) * scale
+            vs = v * scale
+            # two running sums of whole counts (exact in any order below 2^53): half the chain
+            # of dependent additions
+            total = 0.0
+            odd = 0.0
+            for k in range(0, int(ns) - 1, 2):
+                x = _normal(key, STREAM_ADC, base + k) * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+                x = _normal(key, STREAM_ADC, base + k + 1) * sd + vs
+                odd += min(max(np.rint(x), 0.0), amax)
+            if int(ns) % 2:
+                x = _normal(key, STREAM_ADC, base + int(ns) - 1) * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+            total += odd
+        else:
+            var_s = ns * var_v * scale ** 2
+            x = _normal(key, STREAM_ADC, base) * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
+            total = min(max(np.rint(x), 0.0), ns * amax)
+    # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]. Selects, not branches:
+    # whether a reading is valid is data (~80 % are), and the mispredicted branches cost a
+    # robot-step ~60 ns (measured alone, 217 vs 159 ns for six readings; the whole step 1.8 %)
+    volts = irc[j, _VREF] * total / (ns * amax)  # eq. 1
+    nz = volts != 0.0
+    dist = (1.0 / (volts if nz else 1.0) - k1) / k2  # eq. 2
+    ok = nz & (dist >= irc[j, _DMIN]) & (dist <= irc[j, _DMAX])
+    return total, dist if ok else np.nan
+
+
+
+
+def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts, irc,
+                    out):  # pragma: no cover
+    """The whole plant step of robot r: motion (steps 1-5), encoders, sensor rays, ray cast
+    (eq. 6-8) and the ADC chain (eq. 1-2). The arguments come in groups (a call of more than 30
+    arguments compiles to a ``*args`` call, which numba cannot inline):
+
+    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)``, updated; refs (N, 3) [m/s];
+    - flags ``(do_motion, do_cast, latency, has_slip, mode)``: with do_motion False only the
+      readings at the current pose (sense); with do_cast False ir_true holds the distances;
+      mode as in _adc_one (-1: distances only);
+    - noise ``(slip, slip_key, slip_std, adc_key, stride)``: with has_slip the slip factors of
+      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
+      comes from adc_key (stride normals per reading, _readings_row);
+    - motor ``(ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)``;
+    - walls ``(lines, sel, nsel, grp, c, lo, hi, idx, off)`` (sweep selection, cast sets);
+    - scratch (N, L) int64 candidate lines; mounts (n, 5), irc: the sensor constants;
+    - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
+    """
+    pose, wheel, enc_rem, seq, t, ir_delay = state
+    do_motion, do_cast, latency, has_slip, mode = flags
+    slip, slip_key, slip_std, adc_key, stride = noise
+    ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period = motor
+    lines, sel, nsel, grp, c, lo, hi, idx, off = walls
+    counts, ir_true, ir_adc, ir, collision = out
+    g = grp[r]
+    if do_motion:
+        if has_slip:
+            _slip_row(slip, r, ticks, slip_key, slip_std)
+        tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
+                                         vmax, dv_max, gain, dt, inv_s, substeps, radius,
+                                         slide, lines, sel, nsel, scratch[r])
+        collision[r] = hit
+        for j in range(3):  # motors.encoder_counts
+            tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
+            acc = tr / mpc + enc_rem[r, j]
+            whole = np.floor(acc)
+            counts[r, j] = np.int64(whole)
+            enc_rem[r, j] = acc - whole
+        seq[r] += 1
+        t[r] = seq[r] * period  # after seq += 1: no drift from summing T
+    _readings_row(r, g, pose, mounts, irc, (c, lo, hi, idx, off), do_cast, latency, mode,
+                  adc_key, stride, 0, ir_true, ir_delay, ir_adc, ir)
+
+
+def _readings_row_impl(r, g, pose, mounts, irc, cast, do_cast, latency, mode, adc_key, stride,
+                       shift, ir_true, ir_delay, ir_adc, ir):  # pragma: no cover
+    """Robot r's IR readings at its pose: the ray cast (eq. 6-8, with do_cast; else ir_true
+    holds the distances) against cast sets ``(c, lo, hi, idx, off)`` of group g, then the ADC
+    chain (eq. 1-2; mode as in _adc_one, -1: distances only) on them, or with latency on the
+    previous period's distances (ir_delay, then set to these). Reading j takes the ADC-stream
+    normals from ``(r n + j) stride + shift`` on (shift != 0: robot r numbered as another row)."""
+    c, lo, hi, idx, off = cast
+    ns = mounts.shape[0]
+    if do_cast:  # raycast.sensor_rays + cast_rays
+        x = pose[r, 0]
+        y = pose[r, 1]
+        th = pose[r, 2]
+        ct = np.cos(th)
+        st = np.sin(th)
+        for j in range(ns):
+            ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
+            oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
+            # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's
+            # precomputed cos and sin (columns 3, 4): no trigonometry per beam
+            ux = ct * mounts[j, 3] - st * mounts[j, 4]
+            uy = st * mounts[j, 3] + ct * mounts[j, 4]
+            best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
+            ir_true[r, j] = best
+    for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
+        d = ir_true[r, j]
+        if latency:
+            d = ir_delay[r, j]
+            ir_delay[r, j] = ir_true[r, j]
+        total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride + shift, mode)
+        ir_adc[r, j] = np.int64(total)
+        ir[r, j] = dist
+
+
+
+# the row functions are inlined into their callers (numba IR inlining): as calls, each one
+# re-read its ~40 array arguments and counted references on them (docs/benchmarks.md)
+_inline = numba.njit(cache=True, inline="always")
+_wrap = numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)  # the one angle wrap
+_wheel_tick = _inline(_wheel_tick_impl)
+_motion_row = _inline(_motion_row_impl)
+_adc_one = _inline(_adc_one_impl)
+_slip_row = _inline(_slip_row_impl)
+_readings_row = _inline(_readings_row_impl)
+_plant_row = _inline(_plant_row_impl)

@@ -1,0 +1,52 @@
+"""The task's row function: route progress, reward terms and termination of one robot.
+
+numba twin of ``omni_env.model.task`` (``advance_route``, ``reward_terms``, ``terminated``),
+inlined into the fused core; the same float operations in the same order.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["task_row"]
+
+
+def _task_row_impl(r, prev_x, prev_y, pose, route, count, index, tolerance, collision, ir_true,
+             weights, near_distance, terminate_on_collision, terms, reward, done):
+    """Robot r of ``advance_route`` + ``reward_terms`` + ``terminated`` (the same float
+    operations in the same order): advances ``index[r]`` and writes ``terms[r]`` (weighted, in
+    ``TERMS`` order), ``reward[r]`` and ``done[r]``. ``prev_x``, ``prev_y``: the true position
+    before the step [m]; ``pose`` (N, 3) after it; ``weights`` (5,) in ``TERMS`` order."""
+    n = count[r]
+    i = index[r]
+    reached = False
+    progress = 0.0
+    if i < n:
+        tx = route[r, i, 0]
+        ty = route[r, i, 1]
+        d_prev = np.hypot(tx - prev_x, ty - prev_y)
+        d_now = np.hypot(tx - pose[r, 0], ty - pose[r, 1])
+        reached = d_now <= tolerance
+        progress = d_prev - d_now
+        if reached:
+            i += 1
+            index[r] = i
+    hit = collision[r]
+    terms[r, 0] = weights[0] * progress if weights[0] != 0.0 else 0.0
+    terms[r, 1] = weights[1] * (1.0 if reached else 0.0) if weights[1] != 0.0 else 0.0
+    terms[r, 2] = weights[2] * (1.0 if hit else 0.0) if weights[2] != 0.0 else 0.0
+    terms[r, 3] = weights[3] * 1.0 if weights[3] != 0.0 else 0.0
+    near = 0.0
+    if weights[4] != 0.0:  # near_wall: NaN (unknown) distances never compare, so are skipped
+        nearest = np.inf
+        for j in range(ir_true.shape[1]):
+            nearest = min(nearest, ir_true[r, j])
+        depth = (near_distance - nearest) / near_distance
+        near = weights[4] * min(max(depth, 0.0), 1.0)
+    terms[r, 4] = near
+    reward[r] = (((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]
+    done[r] = i >= n or (terminate_on_collision and hit)
+
+
+task_row = numba.njit(cache=True, inline="always")(_task_row_impl)
