@@ -63,7 +63,7 @@ class PlantCore:
         self.collision = z(1, dtype=bool)
         self.route = np.full((1, 1, 2), np.nan)
         self.count, self.index = np.ones(1, dtype=np.int64), z(1, dtype=np.int64)
-        self.obs = z((1, obs_lib.OBS_DIM), dtype=np.float32)
+        self.obs = z((1, obs_lib.obs_dim(ns)), dtype=np.float32)
         self.reward, self.terms, self.done = z(1), z((1, len(TERMS))), z(1, dtype=bool)
         self.last_frame: RobotFrame | None = None
         self.last_estimate: Estimate | None = None

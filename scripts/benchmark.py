@@ -8,11 +8,12 @@ Measures, on the paper's maze with uniformly random actions (episodes reset when
   (the rest: action check, outputs, info);
 - the native vector env at each N of ``--sizes`` (env-steps/s = N * steps/s), and at the
   largest N with the sensor noise and slip off (no random draws: the ceiling of the pipeline);
-- the components at the largest N: ``SimCore.step`` (the fused kernel the envs call), and the
-  stages' own batched entry points, ``plant_step_batch`` (the simulator alone),
-  ``localize_step`` (the localizer alone) and the ray cast alone (``sensor_rays`` +
-  ``cast_rays``, N x 6 beams); and, timed inside the running vector env, its ``SimCore.step`` and
-  its own code (actions, info, resets: vector step minus the core);
+- the components at the largest N: ``SimCore.step`` (the fused engine kernel the envs call), the
+  numba-free model tier's batched stages for scale (``model.plant.plant_step``, the simulator
+  alone; ``localization.localize_step``, the localizer alone; the ray cast alone,
+  ``sensor_rays`` + ``cast_rays``, N x 6 beams; the ADC chain); and, timed inside the running
+  vector env, its ``SimCore.step`` and its own code (actions, info, resets: vector step minus
+  the core);
 - peak memory: tracemalloc's peak while building and stepping the vector env at the largest N,
   and the process's peak resident set size;
 - with ``--peers``: Gymnasium-Robotics ``PointMaze_UMaze-v3`` (if installed), and the ratios.
@@ -214,9 +215,9 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     robots, one period), on inputs from a plant step at poses near the start."""
     from omni_env.engine.core import SimCore
     from omni_env.env import task_route
-    from omni_env.localization import LocalizerModel, kernels, localize_step
+    from omni_env.localization import LocalizerModel, localize_step
     from omni_env.model.geometry import cast_rays, sensor_rays
-    from omni_env.sim_plant import PlantParams, PlantState, plant_step_batch, reset_rows, sense
+    from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows, sense
     from omni_env.model.task import TaskParams
 
     rng = np.random.default_rng(seed)
@@ -229,14 +230,14 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     state = PlantState.zeros(n, params.n_sensors)
     reset_rows(state, slice(None), pose, walls, params)
     refs = rng.uniform(-0.3, 0.3, (n, 3))
-    out = plant_step_batch(state, refs, walls, params, slip_rng=rng, sensor_rng=rng)
+    out = plant_step(state, refs, walls, params, slip_rng=rng, sensor_rng=rng)
     x = pose.copy()
     P = np.tile(model.init_cov, (n, 1, 1))
     sign = [1.0]
 
     def plant() -> None:  # back and forth: the robots stay near their poses
         sign[0] = -sign[0]
-        plant_step_batch(state, sign[0] * refs, walls, params, slip_rng=rng, sensor_rng=rng)
+        plant_step(state, sign[0] * refs, walls, params, slip_rng=rng, sensor_rng=rng)
 
     def localizer() -> None:
         localize_step(x, P, out.encoders, out.ir, walls, model)
@@ -250,26 +251,6 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
     def sensor() -> None:  # the ADC chain with its noise on given distances (eq. 1-2)
         sense(state.pose, walls, params, rng, true_dist=d_true)
 
-    # the localizer's stages on one period's inputs (as localize_step runs them)
-    k, e, ns, npair = model.kernel_consts, np.empty, params.n_sensors, model.geometry.n_pairs
-    enc = np.ascontiguousarray(out.encoders, dtype=np.float64)
-    xp, Pp, delta, Q = e((n, 3)), e((n, 3, 3)), e((n, 3)), e((n, 3, 3))
-    origins, angles, no_f = e((n, ns, 2)), e((n, ns)), e((0, 3, 3))
-    kernels.predict_rays(x, P, enc, k, xp, Pp, delta, Q, no_f, origins, angles)
-    expected, line = cast_rays(origins, angles, walls)
-    wl, wv = walls.lines[None], walls.visible_from_low[None]
-    ir = np.ascontiguousarray(out.ir)
-    pair_out = (e((n, npair, 3)), e((n, npair, 3)), e((n, npair, 2), dtype=bool),
-                e((n, npair), dtype=np.int64), e((n, npair)), e((n, 3)), e((n, 3)),
-                e((n, 3, 3)), e((n, 3)), e((n, 3, 3)))
-
-    def predict() -> None:  # eq. 13-18 and the beams at the predicted pose
-        kernels.predict_rays(x, P, enc, k, xp, Pp, delta, Q, no_f, origins, angles)
-
-    def pairs(update: bool) -> Callable[[], None]:  # eq. 5, 9-12, 11 (and 19-21)
-        return lambda: kernels.absolute_update(xp, Pp, ir, expected, line, wl, wv, k, update,
-                                               *pair_out)
-
     core = SimCore(n, robot, TaskParams(terminate_on_collision=False))
     core.set_walls(walls)
     core.set_routes(np.arange(n), [task_route(world)] * n)
@@ -281,13 +262,10 @@ def _components(world: Any, n: int, seconds: float, seed: int) -> dict[str, floa
         core.step(sign[0] * acts, rng, rng)
 
     rows = (("SimCore.step (the fused kernel, noise on)", fused),
-            ("plant_step_batch (sensor noise + slip)", plant),
-            ("localize_step", localizer),
-            ("ray cast (sensor_rays + cast_rays)", raycast),
-            ("sensor model (ADC chain + noise)", sensor),
-            ("EKF predict (+ the beams)", predict),
-            ("pair estimates + fusion", pairs(False)),
-            ("pair estimates + fusion + EKF update", pairs(True)))
+            ("model tier: plant_step (noise + slip)", plant),
+            ("model tier: localize_step", localizer),
+            ("model tier: ray cast", raycast),
+            ("model tier: ADC chain + noise", sensor))
     return {name: n * _rate(fn, seconds)[0] for name, fn in rows}
 
 
@@ -343,15 +321,17 @@ def _machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    import numba
+    from importlib.metadata import version
+
+    from omni_env.engine.threads import workers
 
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "numba": numba.__version__,
-        "numba_threads": numba.get_num_threads(),
+        "numba": version("numba"),
+        "numba_threads": workers(),
         "load_average_1min": os.getloadavg()[0],  # other jobs on the machine skew the figures
     }
 

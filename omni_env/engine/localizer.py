@@ -16,7 +16,6 @@ The numba-free reference is ``model.ekf``, ``model.pairs``, ``model.fusion`` and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,51 +24,7 @@ import numba as _numba
 from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL
 
-__all__ = ["KernelConsts"]
-
-# indices into KernelConsts.par
-_P_ANGLE, _P_POS, _P_NEEDS_ANGLE, _P_QUANT, _P_CROSS, _P_VERTICAL = range(6)
-
-
-@dataclass(frozen=True, eq=False)
-class KernelConsts:
-    """A model's constants packed for the kernels (built once per LocalizerModel).
-
-    ``odo``: (5,) metres_per_count, count^2/12, slip, q_xy^2, q_theta^2; ``inv_wheel``: (3, 3);
-    ``mounts``: (n, 3); ``sens``: (7, n) k1, k2, var_k, var_d, quantization variance, d_min,
-    d_max; ``pidx``: (2, n_pairs) sensor indices; ``geo``: (6, n_pairs) axis, Ls, l_1, l_2, c_e,
-    c_w; ``par``: (6,) gate angle, gate position, position_needs_angle, quantization_in_r,
-    cross_terms, the VERTICAL code."""
-
-    odo: np.ndarray
-    inv_wheel: np.ndarray
-    mounts: np.ndarray
-    sens: np.ndarray
-    pidx: np.ndarray
-    geo: np.ndarray
-    par: np.ndarray
-
-    @classmethod
-    def from_model(cls, model) -> KernelConsts:  # model: LocalizerModel (no import cycle)
-        nz, ir, g, gt = model.noise, model.ir, model.geometry, model.gates
-        q = ir.count_volts
-        qvar = np.broadcast_to(q * q / (12.0 * ir.samples), q.shape)  # ir_sensor's formula
-        c = np.ascontiguousarray
-        return cls(
-            odo=np.array([model.metres_per_count, nz.count**2 / 12.0, nz.slip, nz.q_xy**2,
-                          nz.q_theta**2]),
-            inv_wheel=c(model.inv_wheel_matrix, dtype=np.float64),
-            mounts=c(model.mounts, dtype=np.float64),
-            sens=c(np.stack([ir.k1, ir.k2, ir.var_k, ir.var_d, qvar, ir.d_min, ir.d_max]),
-                   dtype=np.float64),
-            pidx=c(np.stack([g.first, g.second]), dtype=np.int64),
-            geo=c(np.stack([g.axis, g.half_spacing, g.along_first, g.along_second,
-                            g.centre_along, g.centre_lateral]), dtype=np.float64),
-            par=np.array([gt.angle, gt.position, float(gt.position_needs_angle),
-                          float(model.quantization_in_r), float(model.cross_terms),
-                          float(VERTICAL)]),
-        )
-
+__all__: list[str] = []  # row functions, used by engine.core
 
 # ---------------------------------------------------------------------------------------------
 # kernel bodies (plain Python, compiled by numba below)
@@ -157,13 +112,14 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
-def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                 origins, angles):
-    """Robot i of :func:`predict_rays` (F stored only when F_out has N rows); returns the
-    cosine and sine of the predicted heading (the fused kernel turns the beams with them)."""
-    ns = mounts.shape[0]
-    store_f = F_out.shape[0] == x.shape[0]
-    mpc, c0, slip, qxy2, qth2 = odo[0], odo[1], odo[2], odo[3], odo[4]
+def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles):
+    """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
+    with its NOMINAL record npp; returns the cosine and sine of the predicted heading (the core
+    turns the beams with them)."""
+    ns = origins.shape[1]
+    Minv = npp.wheel_inv
+    mpc, c0, slip, qxy2, qth2 = npp.metres_per_count, npp.count_var, npp.slip, npp.q_xy2, \
+        npp.q_theta2
     t0, t1, t2 = enc[i, 0] * mpc, enc[i, 1] * mpc, enc[i, 2] * mpc  # rim travel [m]
     d0 = t0 * Minv[0, 0] + t1 * Minv[0, 1] + t2 * Minv[0, 2]  # inverse of eq. 13
     d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
@@ -186,15 +142,14 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
     tn = _wrap(th + d2)
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
-    if store_f:
-        _store(F_out, i, F)
     _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
     # section IV.C: the sensors in the world frame at the predicted pose
     cn, sn = math.cos(tn), math.sin(tn)
     for k in range(ns):
-        origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
-        origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
-        angles[i, k] = tn + mounts[k, 2]
+        mx, my = npp.mount_x[k], npp.mount_y[k]
+        origins[i, k, 0] = xn + cn * mx - sn * my
+        origins[i, k, 1] = yn + sn * mx + cn * my
+        angles[i, k] = tn + npp.mount_angle[k]
     return cn, sn
 
 
@@ -204,18 +159,19 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
 # error model is numpy's: an invalid reading's arithmetic gives inf or NaN, then discarded).
 
 
-def _var_d(d, sens, k, use_q):
-    """Eq. 5 at the measured distance d [m] (ir_sensor.distance_variance); inf if invalid."""
-    vv = sens[3, k] * d + sens[2, k]
+def _var_d(d, npp, k, use_q):
+    """Eq. 5 at the measured distance d [m] (model.ir_sensor.distance_variance); inf if
+    invalid."""
+    vv = npp.var_d[k] * d + npp.var_k[k]
     if use_q:
-        vv = vv + sens[4, k]
-    m = -sens[1, k] / (d * sens[1, k] + sens[0, k]) ** 2  # eq. 4
+        vv = vv + npp.var_q[k]
+    m = -npp.k2[k] / (d * npp.k2[k] + npp.k1[k]) ** 2  # eq. 4
     return vv / m**2 if math.isfinite(d) else np.inf
 
 
-def _exp_gated(e, sens, k):
+def _exp_gated(e, npp, k):
     """An expectation outside [d_min, d_max] counts as none (inf)."""
-    return e if (e >= sens[5, k]) & (e <= sens[6, k]) else np.inf
+    return e if (e >= npp.d_min[k]) & (e <= npp.d_max[k]) else np.inf
 
 
 def _wsum(pvar, i, c):
@@ -228,24 +184,23 @@ def _wsum(pvar, i, c):
     return ws
 
 
-def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
-                  pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    """Robot i of :func:`absolute_update`; returns its count of non-positive variances."""
-    npair = pidx.shape[1]
-    g_last = wl.shape[0] - 1  # 0: one map for all robots, else one map per robot
-    g_angle, g_pos = par[_P_ANGLE], par[_P_POS]
-    needs_angle = par[_P_NEEDS_ANGLE] != 0.0
-    use_q = par[_P_QUANT] != 0.0
-    cross_terms = par[_P_CROSS] != 0.0
-    vertical_code = par[_P_VERTICAL]
+def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pacc, pline,
+                  pcross, fz, fvar, fcov, x_out, P_out):
+    """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
+    their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
+    (x, P) into (x_out, P_out); returns its count of non-positive variances."""
+    npair = npp.pair_first.shape[0]
+    g_angle, g_pos = npp.gate_angle, npp.gate_position
+    needs_angle = npp.position_needs_angle != 0
+    use_q = npp.quantization_in_r != 0
+    cross_terms = npp.cross_terms != 0
     bad = 0
-    gi = min(np.int64(i), g_last)
     ref = x[i, 2]
     for p in range(npair):
-        a, b = pidx[0, p], pidx[1, p]
+        a, b = npp.pair_first[p], npp.pair_second[p]
         d1, d2 = ir[i, a], ir[i, b]
-        v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
-        e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
+        v1, v2 = _var_d(d1, npp, a, use_q), _var_d(d2, npp, b, use_q)
+        e1, e2 = _exp_gated(expected[i, a], npp, a), _exp_gated(expected[i, b], npp, b)
         l1, l2 = eline[i, a], eline[i, b]
         same = (l1 == l2) & (l1 >= 0)
         valid = (same & math.isfinite(d1) & math.isfinite(d2) & math.isfinite(v1)
@@ -264,15 +219,15 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
         if not (acc_a or acc_p):
             continue
         # the wall's normal (pairs.wall_normal)
-        vertical = wl[gi, l1, 0] == vertical_code
+        vertical = wl[gi, l1, 0] == VERTICAL
         s = 1.0 if wvis[gi, l1] else -1.0
         if vertical:
             psi = 0.0 if s > 0 else np.pi
         else:
             psi = (0.5 if s > 0 else -0.5) * np.pi
         c_wall = wl[gi, l1, 1]
-        hs, ce, cl = geo[1, p], geo[4, p], geo[5, p]
-        d1p, d2p = d1 + geo[2, p], d2 + geo[3, p]
+        hs, ce, cl = npp.half_spacing[p], npp.centre_along[p], npp.centre_lateral[p]
+        d1p, d2p = d1 + npp.along_first[p], d2 + npp.along_second[p]
         beta = math.atan((d1p - d2p) / (2.0 * hs))  # eq. 9
         mean = 0.5 * (d1p + d2p)
         cb, sb = math.cos(beta), math.sin(beta)
@@ -287,7 +242,7 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
             pz[i, p, cq] = q
             pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
         if acc_a:
-            pz[i, p, 2] = _wrap(psi - geo[0, p] + beta)
+            pz[i, p, 2] = _wrap(psi - npp.pair_axis[p] + beta)
             pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
         if acc_p and acc_a:
             pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
@@ -329,8 +284,7 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
                     cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
         R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
     _store(fcov, i, R)
-    if do_update:
-        _update_one(x, P, i, fz, R, x_out, P_out)
+    _update_one(x, P, i, fz, R, x_out, P_out)
     return bad
 
 

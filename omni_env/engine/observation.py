@@ -19,9 +19,9 @@ def _clip(e, lo, hi):
 
 def _observation_row_impl(r, x, P, ir, d_max, route, count, index, low, high, out):
     """Robot r of ``build_observation`` (the same float operations) into ``out[r]`` (float32):
-    EKF pose ``x`` (N, 3) and covariance ``P`` (N, 3, 3), measured ``ir`` (N, 6) [m] (NaN
-    invalid), per-sensor ``d_max`` (6,), the padded ``route`` (N, M, 2) with ``count`` /
-    ``index`` (N,), and the float64 bounds ``low`` / ``high`` (17,) (NaN stays NaN)."""
+    EKF pose ``x`` (N, 3) and covariance ``P`` (N, 3, 3), measured ``ir`` (N, n) [m] (NaN
+    invalid), per-sensor ``d_max`` (n,), the padded ``route`` (N, M, 2) with ``count`` /
+    ``index`` (N,), and the float64 bounds ``low`` / ``high`` (11 + n,) (NaN stays NaN)."""
     px = x[r, 0]
     py = x[r, 1]
     c = np.cos(x[r, 2])
@@ -38,14 +38,16 @@ def _observation_row_impl(r, x, P, ir, d_max, route, count, index, low, high, ou
         var = P[r, j, j]
         std = np.sqrt(var if not var < 0.0 else 0.0)  # np.maximum(var, 0): NaN stays NaN
         out[r, 4 + j] = _clip(std, low[4 + j], high[4 + j])
-    for j in range(6):
+    ns = ir.shape[1]
+    for j in range(ns):
         d = ir[r, j]
         e = min(d, d_max[j]) if np.isfinite(d) else d_max[j]
         out[r, 7 + j] = _clip(e, low[7 + j], high[7 + j])
-    out[r, 13] = _clip(c * dx + s * dy, low[13], high[13])  # world -> robot frame
-    out[r, 14] = _clip(-s * dx + c * dy, low[14], high[14])
-    out[r, 15] = _clip(np.hypot(dx, dy), low[15], high[15])
-    out[r, 16] = _clip(index[r] / n, low[16], high[16])
+    w = 7 + ns  # the waypoint entries follow the IR distances
+    out[r, w] = _clip(c * dx + s * dy, low[w], high[w])  # world -> robot frame
+    out[r, w + 1] = _clip(-s * dx + c * dy, low[w + 1], high[w + 1])
+    out[r, w + 2] = _clip(np.hypot(dx, dy), low[w + 2], high[w + 2])
+    out[r, w + 3] = _clip(index[r] / n, low[w + 3], high[w + 3])
 
 
 _clip = numba.njit(cache=True)(_clip)

@@ -20,38 +20,15 @@ import numpy as np
 
 from ..model.geometry import CONTACT_SKIN
 from ..model.kinematics import wrap_angle_scalar
-from ..model.motors import lag_gain
 from ..model.noise import STREAM_ADC, STREAM_SLIP
 from .geometry import _cast_one, _sweep_sel
 from .noise import normal as _normal
 
-__all__ = ["plant_consts"]
-
-
-def plant_consts(params) -> tuple:
-    """The kernel's constants of ``params`` (a ``model.plant.PlantParams``)."""
-    if True:
-        w, m = params.wheels, params.ir
-        irc = np.column_stack([m.k1, m.k2, m.var_k, m.var_d, m.vref, m.adc_max, m.samples,
-                               m.d_min, m.d_max, m.d_peak, m.fold_v, m.fold_w]).astype(np.float64)
-        k = (float(w.max_speed), float(w.max_accel * w.loop_dt),
-             float(lag_gain(w.loop_dt, w.motor_tau)), float(w.loop_dt),
-             np.ascontiguousarray(params.wheel_inv / params.pose_substeps),
-             _mounts_with_directions(params.mounts), np.ascontiguousarray(irc),
-             int(m.samples.max()))
-    return k
-
-
-def _mounts_with_directions(mounts: np.ndarray) -> np.ndarray:
-    """(n, 5) sensor mounts x, y, angle [m, m, rad] (robot frame) with cos and sin of the angle
-    (the kernel turns beams by the angle-sum formula instead of a cos and a sin per beam)."""
-    m = np.asarray(mounts, dtype=np.float64)
-    return np.ascontiguousarray(np.column_stack([m, np.cos(m[:, 2]), np.sin(m[:, 2])]))
-
+__all__: list[str] = []  # row functions, used by engine.core
 
 
 def _wheel_tick_impl(wheel, refs, r, j, vmax, dv_max, gain):  # pragma: no cover
-    # numba twin of motors.motor_step for one wheel; updates wheel[r, j], returns the new speed
+    # numba twin of model.motors.motor_step for one wheel; updates wheel[r, j], returns the new speed
     target = min(max(refs[r, j], -vmax), vmax)
     dv = (target - wheel[r, j]) * gain
     dv = min(max(dv, -dv_max), dv_max)
@@ -60,10 +37,13 @@ def _wheel_tick_impl(wheel, refs, r, j, vmax, dv_max, gain):  # pragma: no cover
     return v
 
 
-def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, ticks, vmax, dv_max, gain, dt,
-                     inv_s, substeps, radius, slide, lines, sel, nsel, cand):  # pragma: no cover
-    # numba twin of the numpy loop in advance_motion for robot r against wall group g (same
-    # arithmetic); updates pose[r] and wheel[r], returns the rim travel and the contact flag
+def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, nsel,
+                     cand):  # pragma: no cover
+    # numba twin of model.plant.advance_motion for robot r against wall group g (same
+    # arithmetic) with its PLANT record pp; updates pose[r] and wheel[r], returns the rim
+    # travel and the contact flag
+    ticks, vmax, dv_max, gain, dt = pp.ticks, pp.max_speed, pp.dv_max, pp.motor_gain, pp.loop_dt
+    inv_s, substeps, radius, slide = pp.wheel_inv, pp.substeps, pp.body_radius, pp.slide != 0
     x = pose[r, 0]
     y = pose[r, 1]
     th = pose[r, 2]
@@ -149,21 +129,17 @@ def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
             slip[k, r, j] = 1.0 + slip_std * _normal(key, STREAM_SLIP, base + 3 * k + j)
 
 
-# columns of the packed sensor constants (_plant_consts)
-_K1, _K2, _VK, _VD, _VREF, _AMAX, _NS, _DMIN, _DMAX, _DPEAK, _FV, _FW = range(12)
-
-
-def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
-    """numba twin of ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
+def _adc_one_impl(d, pp, j, key, base, mode):  # pragma: no cover
+    """numba twin of model.ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
     normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
-    (mode 0) for one reading of sensor j at true distance d [m]; returns (sum, distance [m] or
+    (mode 0) for one reading of sensor j (PLANT record pp) at true distance d [m]; returns (sum, distance [m] or
     NaN). The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
     arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
     may differ by an ulp, which moves a sum only on an exact rounding tie."""
-    k1 = irc[j, _K1]
-    k2 = irc[j, _K2]
-    amax = irc[j, _AMAX]
-    ns = irc[j, _NS]
+    k1 = pp.k1[j]
+    k2 = pp.k2[j]
+    amax = pp.adc_max[j]
+    ns = pp.samples[j]
     # voltage(): negative -> 0, NaN -> inf (no wall)
     if d >= 0.0:
         dd = d
@@ -171,18 +147,18 @@ def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
         dd = np.inf
     else:
         dd = 0.0
-    if dd < irc[j, _DMIN]:
-        z = (dd - irc[j, _DPEAK]) / irc[j, _FW]
-        v = irc[j, _FV] * np.exp(-0.5 * z * z)  # fold-back
+    if dd < pp.d_min[j]:
+        z = (dd - pp.d_peak[j]) / pp.fold_w[j]
+        v = pp.fold_v[j] * np.exp(-0.5 * z * z)  # fold-back
     else:
         v = 1.0 / (k2 * dd + k1)  # eq. 2 inverted
-    scale = amax / irc[j, _VREF]  # counts per volt
+    scale = amax / pp.vref[j]  # counts per volt
     if mode == 0:
         cnt = min(max(np.rint(v * scale), 0.0), amax)
         total = cnt * ns
     else:
         df = d if np.isfinite(d) else 0.0
-        var_v = irc[j, _VD] * df + irc[j, _VK]  # voltage_variance
+        var_v = pp.var_d[j] * df + pp.var_k[j]  # voltage_variance
         if mode == 1:
             sd = np.sqrt(ns * var_v) * scale
             vs = v * scale
@@ -206,92 +182,86 @@ def _adc_one_impl(d, irc, j, key, base, mode):  # pragma: no cover
     # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]. Selects, not branches:
     # whether a reading is valid is data (~80 % are), and the mispredicted branches cost a
     # robot-step ~60 ns (measured alone, 217 vs 159 ns for six readings; the whole step 1.8 %)
-    volts = irc[j, _VREF] * total / (ns * amax)  # eq. 1
+    volts = pp.vref[j] * total / (ns * amax)  # eq. 1
     nz = volts != 0.0
     dist = (1.0 / (volts if nz else 1.0) - k1) / k2  # eq. 2
-    ok = nz & (dist >= irc[j, _DMIN]) & (dist <= irc[j, _DMAX])
+    ok = nz & (dist >= pp.d_min[j]) & (dist <= pp.d_max[j])
     return total, dist if ok else np.nan
 
 
 
 
-def _plant_row_impl(r, state, refs, flags, noise, motor, walls, scratch, mounts, irc,
+def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
                     out):  # pragma: no cover
-    """The whole plant step of robot r: motion (steps 1-5), encoders, sensor rays, ray cast
-    (eq. 6-8) and the ADC chain (eq. 1-2). The arguments come in groups (a call of more than 30
-    arguments compiles to a ``*args`` call, which numba cannot inline):
+    """The whole plant step of robot r in wall group g with its PLANT record pp: motion (steps
+    1-3 of the module docstring), encoders (step 4), sensor rays, ray cast (eq. 6-8) and the ADC
+    chain (eq. 1-2). The arguments come in groups (a call of more than 30 arguments compiles to
+    a ``*args`` call, which numba cannot inline):
 
-    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)``, updated; refs (N, 3) [m/s];
-    - flags ``(do_motion, do_cast, latency, has_slip, mode)``: with do_motion False only the
-      readings at the current pose (sense); with do_cast False ir_true holds the distances;
-      mode as in _adc_one (-1: distances only);
-    - noise ``(slip, slip_key, slip_std, adc_key, stride)``: with has_slip the slip factors of
-      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
-      comes from adc_key (stride normals per reading, _readings_row);
-    - motor ``(ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period)``;
-    - walls ``(lines, sel, nsel, grp, c, lo, hi, idx, off)`` (sweep selection, cast sets);
-    - scratch (N, L) int64 candidate lines; mounts (n, 5), irc: the sensor constants;
+    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)`` (N, ...) views, updated; refs (N, 3)
+      [m/s]; has_slip: slip on this period; mode: ADC noise as in _adc_one;
+    - noise ``(slip, slip_key, adc_key)``: with has_slip the slip factors of robot r are written
+      into slip[:, r] (its own slice) from slip_key first; the ADC noise comes from adc_key;
+    - walls ``(lines, sel, nsel, c, lo, hi, idx, off)`` (sweep selection, cast sets);
+    - cand: (L,) int64 scratch for the candidate lines;
     - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
     """
     pose, wheel, enc_rem, seq, t, ir_delay = state
-    do_motion, do_cast, latency, has_slip, mode = flags
-    slip, slip_key, slip_std, adc_key, stride = noise
-    ticks, vmax, dv_max, gain, dt, inv_s, substeps, radius, slide, mpc, period = motor
-    lines, sel, nsel, grp, c, lo, hi, idx, off = walls
+    slip, slip_key, adc_key = noise
+    lines, sel, nsel, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
-    g = grp[r]
-    if do_motion:
-        if has_slip:
-            _slip_row(slip, r, ticks, slip_key, slip_std)
-        tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, ticks,
-                                         vmax, dv_max, gain, dt, inv_s, substeps, radius,
-                                         slide, lines, sel, nsel, scratch[r])
-        collision[r] = hit
-        for j in range(3):  # motors.encoder_counts
-            tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
-            acc = tr / mpc + enc_rem[r, j]
-            whole = np.floor(acc)
-            counts[r, j] = np.int64(whole)
-            enc_rem[r, j] = acc - whole
-        seq[r] += 1
-        t[r] = seq[r] * period  # after seq += 1: no drift from summing T
-    _readings_row(r, g, pose, mounts, irc, (c, lo, hi, idx, off), do_cast, latency, mode,
-                  adc_key, stride, 0, ir_true, ir_delay, ir_adc, ir)
+    if has_slip:
+        _slip_row(slip, r, pp.ticks, slip_key, pp.slip_std)
+    tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel,
+                                     nsel, cand)
+    collision[r] = hit
+    mpc = pp.metres_per_count
+    for j in range(3):  # model.motors.encoder_counts
+        tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
+        acc = tr / mpc + enc_rem[r, j]
+        whole = np.floor(acc)
+        counts[r, j] = np.int64(whole)
+        enc_rem[r, j] = acc - whole
+    seq[r] += 1
+    t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
+    _readings_row(r, g, pose, pp, (c, lo, hi, idx, off), mode, adc_key, 0, ir_true, ir_delay,
+                  ir_adc, ir)
 
 
-def _readings_row_impl(r, g, pose, mounts, irc, cast, do_cast, latency, mode, adc_key, stride,
-                       shift, ir_true, ir_delay, ir_adc, ir):  # pragma: no cover
-    """Robot r's IR readings at its pose: the ray cast (eq. 6-8, with do_cast; else ir_true
-    holds the distances) against cast sets ``(c, lo, hi, idx, off)`` of group g, then the ADC
-    chain (eq. 1-2; mode as in _adc_one, -1: distances only) on them, or with latency on the
-    previous period's distances (ir_delay, then set to these). Reading j takes the ADC-stream
-    normals from ``(r n + j) stride + shift`` on (shift != 0: robot r numbered as another row)."""
+def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_delay, ir_adc,
+                       ir):  # pragma: no cover
+    """Robot r's IR readings at its pose: the ray cast (eq. 6-8) against cast sets
+    ``(c, lo, hi, idx, off)`` of group g, then the ADC chain (eq. 1-2; mode as in _adc_one) on
+    those distances, or with ``pp.ir_latency`` on the previous period's (ir_delay, then set to
+    these). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
+    (shift != 0: robot r numbered as another row)."""
     c, lo, hi, idx, off = cast
-    ns = mounts.shape[0]
-    if do_cast:  # raycast.sensor_rays + cast_rays
-        x = pose[r, 0]
-        y = pose[r, 1]
-        th = pose[r, 2]
-        ct = np.cos(th)
-        st = np.sin(th)
-        for j in range(ns):
-            ox = x + ct * mounts[j, 0] - st * mounts[j, 1]
-            oy = y + st * mounts[j, 0] + ct * mounts[j, 1]
-            # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's
-            # precomputed cos and sin (columns 3, 4): no trigonometry per beam
-            ux = ct * mounts[j, 3] - st * mounts[j, 4]
-            uy = st * mounts[j, 3] + ct * mounts[j, 4]
-            best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
-            ir_true[r, j] = best
-    for j in range(ns if mode >= 0 else 0):  # mode -1: distances only
+    ns = ir_true.shape[1]
+    stride = pp.adc_stride
+    latency = pp.ir_latency != 0
+    x = pose[r, 0]  # model.geometry.sensor_rays + cast_rays
+    y = pose[r, 1]
+    th = pose[r, 2]
+    ct = np.cos(th)
+    st = np.sin(th)
+    for j in range(ns):
+        mx, my = pp.mount_x[j], pp.mount_y[j]
+        ox = x + ct * mx - st * my
+        oy = y + st * mx + ct * my
+        # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's cos and
+        # sin: no trigonometry per beam
+        ux = ct * pp.mount_cos[j] - st * pp.mount_sin[j]
+        uy = st * pp.mount_cos[j] + ct * pp.mount_sin[j]
+        best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
+        ir_true[r, j] = best
+    for j in range(ns):
         d = ir_true[r, j]
         if latency:
             d = ir_delay[r, j]
             ir_delay[r, j] = ir_true[r, j]
-        total, dist = _adc_one(d, irc, j, adc_key, (r * ns + j) * stride + shift, mode)
+        total, dist = _adc_one(d, pp, j, adc_key, (r * ns + j) * stride + shift, mode)
         ir_adc[r, j] = np.int64(total)
         ir[r, j] = dist
-
 
 
 # the row functions are inlined into their callers (numba IR inlining): as calls, each one

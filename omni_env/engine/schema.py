@@ -31,9 +31,9 @@ A new physical parameter is one new field here, its value where the table is fil
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..model.motors import lag_gain
@@ -175,6 +175,7 @@ PLANT = _rec(
     ("fold_w", F8, ("sensors",), "fold-back width [m]"),
     ("adc_stride", I8, (), "ADC-stream normals per reading (samples; 1 with fast_adc)"),
     ("adc_mode", I8, (), "noise model when noise is on: 1 exact chain, 2 one normal (fast_adc)"),
+    ("ir_latency", I8, (), "1: a frame reports the previous period's distances"),
 )
 
 NOMINAL = _rec(
@@ -191,7 +192,7 @@ NOMINAL = _rec(
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),
     ("mount_angle", F8, ("sensors",), "beam angle [rad]"),
-    ("mount_cos", F8, ("sensors",), "cos of the beam angle"),
+    ("mount_cos", F8, ("sensors",), "cos of the beam angle (the kernels' libm cos)"),
     ("mount_sin", F8, ("sensors",), "sin of the beam angle"),
     ("k1", F8, ("sensors",), "eq. 2 offset [1/V]"),
     ("k2", F8, ("sensors",), "eq. 2 gain [1/(V m)]"),
@@ -231,6 +232,16 @@ TASK = _rec(
     ("obs_low", F8, ("obs",), "observation lower bounds"),
     ("obs_high", F8, ("obs",), "observation upper bounds"),
 )
+
+@numba.njit(cache=True)
+def _directions(angles):  # pragma: no cover - numba
+    # (cos, sin) of beam angles [rad] by the kernels' own libm calls (numpy's vectorized cos
+    # may differ in the last bit)
+    out = np.empty((angles.shape[0], 2))
+    for j in range(angles.shape[0]):
+        out[j, 0], out[j, 1] = np.cos(angles[j]), np.sin(angles[j])
+    return out
+
 
 ACTION_MODES = ("wheels", "body")  # codes 0, 1 of TASK.action_mode
 
@@ -282,7 +293,7 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["init_cov"] = model.init_cov
     mounts = np.asarray(model.mounts, dtype=np.float64).reshape(-1, 3)
     r["mount_x"], r["mount_y"], r["mount_angle"] = mounts[:, 0], mounts[:, 1], mounts[:, 2]
-    r["mount_cos"], r["mount_sin"] = np.cos(mounts[:, 2]), np.sin(mounts[:, 2])
+    r["mount_cos"], r["mount_sin"] = _directions(np.ascontiguousarray(mounts[:, 2])).T
     for name in ("k1", "k2", "var_k", "var_d", "d_min", "d_max"):
         r[name] = getattr(ir, name)
     if sensors:
@@ -322,5 +333,3 @@ def task_table(task, action_mode: str, low: np.ndarray, high: np.ndarray, sensor
     r["obs_low"], r["obs_high"] = low, high
     return t
 
-
-assert math.isfinite(0.0)  # (math is used by callers' type checks; keep the import honest)

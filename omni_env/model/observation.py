@@ -38,6 +38,8 @@ __all__ = [
     "Field",
     "build_observation",
     "dict_space",
+    "fields",
+    "obs_dim",
     "observation_bounds",
     "to_dict",
     "vector_space",
@@ -60,39 +62,61 @@ class Field:
         return slice(self.start, self.start + self.size)
 
 
-# The layout, declared once (see the module docstring for the per-index table).
-FIELDS: tuple[Field, ...] = (
-    Field("pose", 0, 4, "EKF x, y [m], cos theta, sin theta"),
-    Field("pose_std", 4, 3, "EKF std of x, y [m] and theta [rad]"),
-    Field("ir", 7, 6, "IR distances as measured [m], invalid = d_max"),
-    Field("waypoint", 13, 3, "next waypoint in the robot frame (x, y) [m] and its distance [m]"),
-    Field("progress", 16, 1, "fraction of the route done"),
-)
-OBS_DIM = 17
+def fields(n_sensors: int = 6) -> tuple[Field, ...]:
+    """The layout for a robot with ``n_sensors`` IR sensors (the table above is n = 6): the IR
+    slots follow the pose entries, the waypoint and progress entries follow them."""
+    n = int(n_sensors)
+    return (
+        Field("pose", 0, 4, "EKF x, y [m], cos theta, sin theta"),
+        Field("pose_std", 4, 3, "EKF std of x, y [m] and theta [rad]"),
+        Field("ir", 7, n, "IR distances as measured [m], invalid = d_max"),
+        Field("waypoint", 7 + n, 3,
+              "next waypoint in the robot frame (x, y) [m] and its distance [m]"),
+        Field("progress", 10 + n, 1, "fraction of the route done"),
+    )
+
+
+def obs_dim(n_sensors: int = 6) -> int:
+    """Length of the flat observation: 11 + the robot's IR sensor count."""
+    return 11 + int(n_sensors)
+
+
+# The layout of the default robot (six sensors), declared once in ``fields``.
+FIELDS: tuple[Field, ...] = fields(6)
+OBS_DIM = obs_dim(6)
+
+
+def _per_sensor(d_max: np.ndarray | float) -> tuple[float, ...]:
+    """Per-sensor maximum ranges: an (n,) array as it is, a scalar for the six default sensors."""
+    d = np.asarray(d_max, dtype=np.float64)
+    return tuple(np.broadcast_to(d, (6,)) if d.ndim == 0 else d.reshape(-1))
 
 
 def observation_bounds(d_max: np.ndarray | float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) float32 arrays of shape (17,); ``d_max`` is the per-sensor maximum range [m]."""
-    low, high = _bounds(tuple(np.broadcast_to(np.asarray(d_max, dtype=np.float64), (6,))))
+    """(low, high) float32 arrays of shape (11 + n,); ``d_max`` is the (n,) per-sensor maximum
+    range [m] (a scalar: six sensors)."""
+    low, high = _bounds(_per_sensor(d_max))
     return low.copy(), high.copy()
 
 
 @functools.lru_cache(maxsize=16)
 def _bounds(d: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
-    low = np.empty(OBS_DIM, dtype=np.float64)
-    high = np.empty(OBS_DIM, dtype=np.float64)
+    n = len(d)
+    dim, w = obs_dim(n), 7 + n
+    low = np.empty(dim, dtype=np.float64)
+    high = np.empty(dim, dtype=np.float64)
     low[0:2], high[0:2] = -POSE_BOUND, POSE_BOUND
     low[2:4], high[2:4] = -1.0, 1.0
     low[4:7], high[4:7] = 0.0, POSE_BOUND
-    low[7:13], high[7:13] = 0.0, d
-    low[13:15], high[13:15] = -2.0 * POSE_BOUND, 2.0 * POSE_BOUND
-    low[15], high[15] = 0.0, 3.0 * POSE_BOUND
-    low[16], high[16] = 0.0, 1.0
+    low[7:w], high[7:w] = 0.0, d
+    low[w:w + 2], high[w:w + 2] = -2.0 * POSE_BOUND, 2.0 * POSE_BOUND
+    low[w + 2], high[w + 2] = 0.0, 3.0 * POSE_BOUND
+    low[w + 3], high[w + 3] = 0.0, 1.0
     return low.astype(np.float32), high.astype(np.float32)  # cached: callers get copies
 
 
 def vector_space(d_max: np.ndarray | float = 1.0) -> spaces.Box:
-    """The flat observation space: ``Box(low, high, (17,), float32)``."""
+    """The flat observation space: ``Box(low, high, (11 + n,), float32)``."""
     low, high = observation_bounds(d_max)
     return spaces.Box(low, high, dtype=np.float32)
 
@@ -100,15 +124,14 @@ def vector_space(d_max: np.ndarray | float = 1.0) -> spaces.Box:
 def dict_space(d_max: np.ndarray | float = 1.0) -> spaces.Dict:
     """The same entries as a flat ``Dict`` of Boxes (for SB3's ``MultiInputPolicy``)."""
     low, high = observation_bounds(d_max)
-    return spaces.Dict(
-        {f.key: spaces.Box(low[f.slice], high[f.slice], dtype=np.float32) for f in FIELDS}
-    )
+    return spaces.Dict({f.key: spaces.Box(low[f.slice], high[f.slice], dtype=np.float32)
+                        for f in fields(len(low) - 11)})
 
 
 def to_dict(obs: np.ndarray) -> dict[str, np.ndarray]:
-    """Split flat observation(s) (..., 17) into the ``Dict`` layout (fresh arrays)."""
+    """Split flat observation(s) (..., 11 + n) into the ``Dict`` layout (fresh arrays)."""
     obs = np.asarray(obs)
-    return {f.key: obs[..., f.slice].copy() for f in FIELDS}
+    return {f.key: obs[..., f.slice].copy() for f in fields(obs.shape[-1] - 11)}
 
 
 def build_observation(
@@ -119,13 +142,13 @@ def build_observation(
     waypoint: np.ndarray,
     route_fraction: np.ndarray | float,
 ) -> np.ndarray:
-    """The flat observation (..., 17) float32 (a fresh array).
+    """The flat observation (..., 11 + n) float32 (a fresh array).
 
     Args:
         pose: (..., 3) EKF pose (x, y, theta) [m, m, rad], world frame.
         cov: (..., 3, 3) EKF covariance.
-        ir_measured: (..., 6) measured IR distances [m]; NaN = invalid reading.
-        d_max: (6,) per-sensor maximum range [m]; invalid readings are reported as d_max.
+        ir_measured: (..., n) measured IR distances [m]; NaN = invalid reading.
+        d_max: (n,) per-sensor maximum range [m]; invalid readings are reported as d_max.
         waypoint: (..., 2) next waypoint, world frame [m].
         route_fraction: (...,) fraction of the route done, in [0, 1].
     """
@@ -134,7 +157,9 @@ def build_observation(
     ir = np.asarray(ir_measured, dtype=np.float64)
     wp = np.asarray(waypoint, dtype=np.float64)
     lead = pose.shape[:-1]
-    out = np.empty(lead + (OBS_DIM,), dtype=np.float64)
+    n = ir.shape[-1]
+    w = 7 + n  # the waypoint entries follow the IR distances
+    out = np.empty(lead + (obs_dim(n),), dtype=np.float64)
     x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
     c, s = np.cos(th), np.sin(th)
     out[..., 0] = x
@@ -143,15 +168,13 @@ def build_observation(
     out[..., 3] = s
     var = np.diagonal(cov, axis1=-2, axis2=-1)
     out[..., 4:7] = np.sqrt(np.maximum(var, 0.0))
-    d_max = np.asarray(d_max, dtype=np.float64)
-    if d_max.shape != (6,):
-        d_max = np.broadcast_to(d_max, (6,))
-    out[..., 7:13] = np.where(np.isfinite(ir), np.minimum(ir, d_max), d_max)
+    d_max = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (n,))
+    out[..., 7:w] = np.where(np.isfinite(ir), np.minimum(ir, d_max), d_max)
     dx, dy = wp[..., 0] - x, wp[..., 1] - y
-    out[..., 13] = c * dx + s * dy  # world -> robot frame (x forward, y left)
-    out[..., 14] = -s * dx + c * dy
-    out[..., 15] = np.hypot(dx, dy)
-    out[..., 16] = route_fraction
+    out[..., w] = c * dx + s * dy  # world -> robot frame (x forward, y left)
+    out[..., w + 1] = -s * dx + c * dy
+    out[..., w + 2] = np.hypot(dx, dy)
+    out[..., w + 3] = route_fraction
     low, high = _bounds(tuple(d_max.tolist()))
     np.clip(out, low, high, out=out)
     return out.astype(np.float32)
