@@ -16,7 +16,7 @@ the EKF heading and the six IR distances. Each control period (T = 0.04 s) it
    wall is closer than ``body_radius + clearance + slow_range`` is scaled down (to zero at
    ``body_radius + clearance``), and a wall inside ``body_radius + clearance`` pushes the robot
    back along that axis;
-4. maps the body velocity (robot frame) to rim speeds by eq. 13 (``omni_env.kinematics``), limits
+4. maps the body velocity (robot frame) to rim speeds by eq. 13 (``omni_env.model.kinematics``), limits
    the change of rim speed per period to ``max_accel * T`` and the rim speeds to ``max_speed``
    (one factor for all three wheels, so the direction of motion is kept).
 
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omni_env.kinematics import (
+from omni_env.model.kinematics import (
     body_velocity_robot,
     clip_wheels,
     wheel_speeds_robot,

@@ -99,7 +99,8 @@ class RobotParams:
 
     def sensor_array(self) -> np.ndarray:
         """Sensor mounts as an (n, 3) array of (x, y, angle) in the robot frame [m, m, rad]."""
-        return np.array([(s.x, s.y, s.angle) for s in self.sensors], dtype=np.float64)
+        return np.array([(s.x, s.y, s.angle) for s in self.sensors],
+                        dtype=np.float64).reshape(-1, 3)
 
 
 def default_robot() -> RobotParams:

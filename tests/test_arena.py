@@ -1,4 +1,4 @@
-"""omni_env.arena: the views of an arena, and arrays without reference counts."""
+"""omni_env.engine.arena: the views of an arena, and arrays without reference counts."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from omni_env.arena import (
+from omni_env.engine.arena import (
     arena,
     bare,
     record_arena,

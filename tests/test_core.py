@@ -1,5 +1,12 @@
-"""The fused core: each stage equals its numpy reference, the fused step equals the component
-path (SimPlant + the filterpy Localizer + the batched task and observation functions)."""
+"""The fused engine against the numba-free model tier.
+
+Each row function equals its numpy reference, and the fused step equals the component path step
+by step: ``SimPlant`` (``model.plant``: numpy motors, motion, sweep, cast, ADC chain),
+``Localizer`` (filterpy's EKF with ``model.ekf``, ``model.pairs``, ``model.fusion``), and the
+batched ``model.task`` and ``model.observation`` functions. No code is shared with the engine:
+the model tier imports no numba and the engine's kernels are written again in
+``omni_env.engine`` (only constants such as the ziggurat tables and the one angle wrap are
+common). Robots with 0, 1, 4 and 8 IR sensors run the same comparison."""
 
 from __future__ import annotations
 
@@ -8,14 +15,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from omni_env import observation as ob
-from omni_env import task as tk
-from omni_env.core import PlantCore, SimCore
+from omni_env.engine.core import SimCore
+from omni_env.engine.observation import observation_row
+from omni_env.engine.task import task_row
+from omni_env.engine.threads import workers
 from omni_env.env import OmniNavEnv, action_to_wheels, task_route
 from omni_env.localization import Localizer
 from omni_env.maze import generate_maze
+from omni_env.model import observation as ob
+from omni_env.model import task as tk
+from omni_env.plant_core import PlantCore
+from omni_env.robot import IRParams, RobotParams
 from omni_env.sim_plant import SimPlant
-from omni_env.threads import workers
 from omni_env.vector_env import OmniNavVectorEnv
 
 D_MAX = np.array([0.3, 0.3, 0.3, 0.3, 0.25, 0.35])
@@ -28,7 +39,7 @@ def _obs_row(pose, var, ir, wp, frac_num, frac_den):
     route = np.full((1, frac_den, 2), np.nan)
     k = min(frac_num, frac_den - 1)
     route[0, k] = wp
-    ob.observation_row(0, pose[None], np.diag(var)[None], ir[None], D_MAX, route,
+    observation_row(0, pose[None], np.diag(var)[None], ir[None], D_MAX, route,
                        np.array([frac_den]), np.array([frac_num]), low.astype(float),
                        high.astype(float), out)
     return out[0]
@@ -87,7 +98,7 @@ def test_task_row_equals_batched(params):
 
         idx = np.array([index])
         terms, reward, done = np.zeros((1, 5)), np.zeros(1), np.zeros(1, dtype=bool)
-        tk.task_row(0, prev[0], prev[1], np.array([[xy[0], xy[1], 0.0]]), route[None],
+        task_row(0, prev[0], prev[1], np.array([[xy[0], xy[1], 0.0]]), route[None],
                     np.array([n]), idx, 0.1, np.array([collision]), ir_true[None], weights,
                     params.near_distance, params.terminate_on_collision, terms, reward, done)
         assert idx[0] == int(want_index)
@@ -110,9 +121,9 @@ def test_core_action_scaling_equals_action_to_wheels(mode, tmp_path):
     np.testing.assert_allclose(core.refs, want, rtol=0, atol=1e-15)
 
 
-def _component_run(world, task, mode, steps, seed, slip_std=None):
+def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None):
     """The fused SimCore(1) and the component path on the same seed, step by step."""
-    robot = world.robot
+    robot = world.robot if robot is None else robot
     if slip_std is not None:
         robot = dataclasses.replace(robot, wheels=dataclasses.replace(robot.wheels,
                                                                       slip_std=slip_std))
@@ -179,6 +190,113 @@ def test_fused_core_equals_component_path_with_slip_on_a_random_maze():
     assert _component_run(world, task, "wheels", 400, seed=8, slip_std=0.05) == 400
 
 
+def pairs_robot(axes_deg: tuple[float, ...]) -> RobotParams:
+    """A robot with one pair of parallel sensors facing each of ``axes_deg`` [deg]."""
+    sensors = []
+    for axis in axes_deg:
+        a = np.radians(axis)
+        cx, cy = 0.08 * np.cos(a), 0.08 * np.sin(a)
+        for side in (1.0, -1.0):
+            sensors.append(IRParams(x=cx - side * 0.03 * np.sin(a), y=cy + side * 0.03 * np.cos(a),
+                                    angle=float(a)))
+    return RobotParams(name=f"pairs{len(axes_deg)}", sensors=tuple(sensors),
+                       pairs=tuple((2 * k, 2 * k + 1) for k in range(len(axes_deg))))
+
+
+SENSOR_ROBOTS = {
+    0: RobotParams(name="blind", sensors=(), pairs=()),
+    1: RobotParams(name="one", sensors=(IRParams(0.08, 0.0, 0.0),), pairs=()),
+    4: pairs_robot((0.0, 180.0)),
+    8: pairs_robot((0.0, 90.0, 180.0, -90.0)),
+}
+
+
+@pytest.mark.parametrize("n_sensors", sorted(SENSOR_ROBOTS))
+def test_fused_core_equals_component_path_for_any_sensor_count(n_sensors):
+    """Sizes come from the robot: the kernel's records and the observation (11 + n) follow the
+    sensor count, and the fused step equals the model tier (a read past an array would not)."""
+    from omni_env import WORLDS_DIR
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    robot = SENSOR_ROBOTS[n_sensors]
+    assert robot.n_sensors == n_sensors
+    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05)
+    assert _component_run(world, task, "body", 200, seed=21, slip_std=0.05, robot=robot) == 200
+
+
+@pytest.mark.parametrize("n_sensors", sorted(SENSOR_ROBOTS))
+def test_envs_take_any_sensor_count(n_sensors):
+    """The single env and the vector env with 0, 1, 4, 8 sensors: spaces, observations and info
+    sized by the robot, every observation inside its space, the two envs equal on one seed
+    with the noise off."""
+    import gymnasium as gym
+
+    robot = SENSOR_ROBOTS[n_sensors]
+    env = gym.make("OmniEnv/PaperMaze-v0", robot=robot, sensor_noise=False, slip=False)
+    venv = gym.make_vec("OmniEnv/PaperMaze-v0", num_envs=2, robot=robot, sensor_noise=False,
+                        slip=False, vectorization_mode="vector_entry_point")
+    dim = 11 + n_sensors
+    assert env.observation_space.shape == (dim,)
+    assert venv.single_observation_space.shape == (dim,)
+    obs, info = env.reset(seed=4)
+    vobs, vinfo = venv.reset(seed=4)
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        a = rng.uniform(-1, 1, 3).astype(np.float32)
+        obs, _, term, trunc, info = env.step(a)
+        vobs, *_, vinfo = venv.step(np.stack([a, a]))
+        assert env.observation_space.contains(obs)
+        assert info["ir_measured"].shape == info["ir_true"].shape == (n_sensors,)
+        assert vinfo["ir_measured"].shape == (2, n_sensors)
+        np.testing.assert_allclose(vobs[0], obs, rtol=0, atol=1e-6)
+        if term or trunc:
+            break
+    d = ob.to_dict(obs)
+    assert d["ir"].shape == (n_sensors,) and d["progress"].shape == (1,)
+    assert ob.dict_space(np.ones(n_sensors)).contains(d)
+    env.close()
+    venv.close()
+
+
+def test_each_robot_may_have_its_own_plant_parameters():
+    """The PLANT table can hold several robots: robots pointed at another row move with its
+    parameters (a larger wheel, a slower motor, a lower speed limit), with no new kernel
+    argument, and equal the model tier's plant with those parameters; the localizer and the
+    controller keep the NOMINAL robot."""
+    from omni_env import WORLDS_DIR
+    from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows
+    from omni_env.world_xml import load_world
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    nominal = world.robot
+    true = dataclasses.replace(nominal, wheels=dataclasses.replace(
+        nominal.wheels, radius=0.042, motor_tau=0.06, max_speed=0.8))
+    n = 4
+    core = SimCore(n, nominal, tk.TaskParams(terminate_on_collision=False), slip=False)
+    core.set_walls(world.walls)
+    core.set_routes(np.arange(n), [task_route(world)] * n)
+    core.set_plant(np.array([1, 3]), true)
+    assert core.plant.tolist() == [0, 1, 0, 1] and core.nominal.tolist() == [0, 0, 0, 0]
+    start = np.tile(world.start, (n, 1))
+    core.reset_rows(np.arange(n), start, None)
+    actions = np.random.default_rng(3).uniform(-1, 1, (40, 3))
+    for a in actions:
+        core.step(np.tile(a, (n, 1)), None, None)
+    for robot, rows in ((nominal, [0, 2]), (true, [1, 3])):
+        params = PlantParams.from_robot(robot)
+        state = PlantState.zeros(len(rows), params.n_sensors)
+        reset_rows(state, slice(None), start[rows], world.walls, params)
+        for a in actions:  # the references come from the nominal robot (the controller)
+            plant_step(state, np.tile(action_to_wheels(a, "wheels", nominal), (2, 1)),
+                       world.walls, params)
+        np.testing.assert_allclose(core.pose[rows], state.pose, rtol=0, atol=1e-12)
+    assert np.abs(core.pose[1] - core.pose[0]).max() > 1e-3  # the true robot moved otherwise
+    assert core._PP["metres_per_count"][1] == true.wheels.metres_per_count
+    assert core._NP.shape == (1,)  # one believed robot for all
+    assert core._NP["metres_per_count"][0] == nominal.wheels.metres_per_count
+
+
 def test_single_env_on_a_plant_equals_the_fused_env():
     """OmniNavEnv(plant=SimPlant) runs PlantCore (filterpy); without a plant, SimCore(1): the
     two envs agree step by step on the same seed."""
@@ -213,13 +331,13 @@ def test_single_env_on_a_plant_equals_the_fused_env():
 
 @pytest.mark.parametrize("n", [3, 300])  # 300: one chunk per thread, local records per thread
 def test_pickled_vector_env_continues_identically(n):
-    """The core's arrays are views into arenas and its kernel arguments are cached: a copy must
+    """The core's arrays are views into its records and its kernel arguments are cached: a copy must
     rebind both to its own buffers (a stale view would step the original's robots), and hand
     the kernel the same array types (read-only maps: else the kernel compiles again, ~70 s)."""
     import copy
     import pickle
 
-    from omni_env import core as core_mod
+    from omni_env.engine import core as core_mod
 
     venv = OmniNavVectorEnv(n, terminate_on_collision=False)
     rng = np.random.default_rng(9)
@@ -244,7 +362,7 @@ def test_threads_and_local_records_do_not_change_a_single_number(monkeypatch):
     """Chunks in threads (N >= PARALLEL_MIN_ROBOTS), one chunk, and per-robot diagnostics all
     give identical steps: every robot's noise is indexed by the robot, not by its chunk."""
     from omni_env import WORLDS_DIR
-    from omni_env import core as core_mod
+    from omni_env.engine import core as core_mod
     from omni_env.world_xml import load_world
 
     world = load_world(WORLDS_DIR / "paper_maze.xml")
@@ -289,8 +407,7 @@ def test_skipped_robots_are_left_as_they_are_and_the_others_as_without_skip():
         core.set_routes(np.arange(n), [route] * n)
         sensor_rng, slip_rng = np.random.default_rng(3).spawn(2)
         core.reset_rows(np.arange(n), np.tile(world.start, (n, 1)), sensor_rng)
-        before = (core._F.reshape(n, -1).copy(), core._I.reshape(n, -1).copy(),
-                  core.obs.copy(), core.collision.copy(), core.done.copy())
+        before = (core._S.copy(), core.obs.copy(), core.collision.copy(), core.done.copy())
         for a in np.random.default_rng(4).uniform(-1, 1, (6, n, 3)):
             core.step(a, slip_rng, sensor_rng, skip=mask)
         cores.append(core)
@@ -301,9 +418,10 @@ def test_skipped_robots_are_left_as_they_are_and_the_others_as_without_skip():
         np.testing.assert_array_equal(getattr(masked, name)[keep], getattr(full, name)[keep])
     np.testing.assert_array_equal(masked.obs[keep], full.obs[keep])
     assert not np.array_equal(masked.pose[keep], world.start)  # the others did move
-    after = (masked._F.reshape(n, -1), masked._I.reshape(n, -1), masked.obs, masked.collision,
-             masked.done)
-    for a, b in zip(before, after):
+    after = (masked._S, masked.obs, masked.collision, masked.done)
+    for name in before[0].dtype.names:  # every field of the skipped robots' records
+        np.testing.assert_array_equal(before[0][name][skip], after[0][name][skip], err_msg=name)
+    for a, b in zip(before[1:], after[1:]):
         np.testing.assert_array_equal(a[skip], b[skip])
     with pytest.raises(ValueError, match="skip must be a bool array"):
         masked.step(np.zeros((n, 3)), None, None, skip=np.zeros(n, dtype=int))
@@ -375,8 +493,8 @@ def test_reset_rows_equals_the_stage_functions(diagnostics):
     """The fused reset of a few rows: the plant's reset_rows + sense (the same ADC key), the EKF
     at the wrapped pose with the initial covariance, build_observation; other rows untouched."""
     from omni_env import WORLDS_DIR
-    from omni_env.kinematics import wrap_angle
-    from omni_env.sim_plant import PlantState, reset_rows, sense
+    from omni_env.model.kinematics import wrap_angle
+    from omni_env.model.plant import PlantState, reset_rows, sense
     from omni_env.world_xml import load_world
 
     world = load_world(WORLDS_DIR / "paper_maze.xml")
@@ -401,10 +519,11 @@ def test_reset_rows_equals_the_stage_functions(diagnostics):
     start = poses.copy()
     start[:, 2] = wrap_angle(start[:, 2])
     np.testing.assert_array_equal(core.pose[rows], poses)
-    np.testing.assert_array_equal(core.ir_true[rows], d)
+    # the model's vectorized cast agrees with the engine's per-beam cast to rounding
+    np.testing.assert_allclose(core.ir_true[rows], d, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(core.ir_adc[rows], sums)
     np.testing.assert_array_equal(core.ir[rows], dist)
-    np.testing.assert_array_equal(core.state.ir_delay[rows], state.ir_delay)
+    np.testing.assert_allclose(core.state.ir_delay[rows], state.ir_delay, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(core.x[rows], start)
     np.testing.assert_array_equal(core.P[rows], np.broadcast_to(core.model.init_cov, (3, 3, 3)))
     assert not core.encoders[rows].any() and not core.wheel[rows].any()

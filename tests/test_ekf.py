@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from omni_env.kinematics import motion_jacobian, motion_jacobian_delta, motion_model
-from omni_env.localization.ekf import (
+from omni_env.model.kinematics import motion_jacobian, motion_jacobian_delta, motion_model
+from omni_env.model.ekf import (
     OdometryNoise,
     PoseEKF,
     ekf_predict,
@@ -60,7 +60,7 @@ def test_motion_jacobians_vs_finite_differences():
 
 
 def test_printed_eq15_vs_the_true_jacobian():
-    from omni_env.kinematics import body_velocity, body_velocity_robot
+    from omni_env.model.kinematics import body_velocity, body_velocity_robot
 
     # the paper's layout of eq. 13: b = (0, 120, 240) deg
     b = np.radians([0.0, 120.0, 240.0])
@@ -156,7 +156,7 @@ def test_covariance_spd_over_many_steps():
     rng = np.random.default_rng(5)
     robot = default_robot()
     noise = OdometryNoise.for_wheels(robot.wheels)
-    from omni_env.kinematics import wheel_matrix_robot
+    from omni_env.model.kinematics import wheel_matrix_robot
 
     Minv = np.linalg.inv(wheel_matrix_robot(robot.wheels.angles_array, robot.wheels.center_dist))
     ekf = PoseEKF(np.zeros(3), P0)
@@ -227,7 +227,7 @@ def test_batched_equals_pose_ekf():
 
 def test_q_model():
     robot = default_robot()
-    from omni_env.kinematics import wheel_matrix_robot
+    from omni_env.model.kinematics import wheel_matrix_robot
 
     M = wheel_matrix_robot(robot.wheels.angles_array, robot.wheels.center_dist)
     Minv = np.linalg.inv(M)
@@ -275,7 +275,7 @@ def test_prepared_predict_and_cov_update_equal_the_plain_calls():
 
 
 def test_closed_form_inverse():
-    from omni_env.localization.ekf import inv3
+    from omni_env.model.ekf import inv3
 
     rng = np.random.default_rng(13)
     A = rng.normal(size=(2, 50, 3, 3))

@@ -19,7 +19,7 @@ import omni_env
 from omni_env import observation as ob
 from omni_env import task as tk
 from omni_env.env import OmniNavEnv, action_to_wheels
-from omni_env.kinematics import wheel_speeds_robot
+from omni_env.model.kinematics import wheel_speeds_robot
 from omni_env.robot import default_robot
 
 PAPER = str(WORLDS / "paper_maze.xml")

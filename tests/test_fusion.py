@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.localization.fusion import fuse
+from omni_env.model.fusion import fuse
 
 INF = np.inf
 NAN = np.nan
@@ -71,7 +71,7 @@ def test_bad_input():
 
 
 def test_fused_covariance_by_hand():
-    from omni_env.localization.fusion import fused_covariance
+    from omni_env.model.fusion import fused_covariance
 
     # pair A: y (var 1e-4) and theta (var 1e-3), cross 2e-4; pair B: y (var 4e-4) only
     C = np.zeros((2, 3, 3))

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from omni_env.ir_sensor import (
+from omni_env.model.ir_sensor import (
     FOLD_PEAK,
     IRModel,
     adc_sums,

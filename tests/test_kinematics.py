@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.kinematics import (
+from omni_env.model.kinematics import (
     body_velocity,
     body_velocity_robot,
     clip_wheels,

@@ -9,7 +9,7 @@ import pytest
 from conftest import WORLDS
 
 from omni_env.frames import RobotFrame
-from omni_env.kinematics import wrap_angle
+from omni_env.model.kinematics import wrap_angle
 from omni_env.localization import Localizer
 from omni_env.sim_plant import SimPlant
 from omni_env.world_xml import load_world
@@ -177,7 +177,7 @@ def test_numba_kernels_equal_numpy_reference(world, mc, cfg):
     """localize_step's fused kernels vs the numpy reference from the same inputs, every step of
     all 50 runs (one map for all, and one map per robot), every output to 1e-12."""
     from omni_env.localization import LocalizerConfig, LocalizerModel, PairGates, localize_step
-    from omni_env.raycast import WallBatch
+    from omni_env.model.geometry import WallBatch
 
     kw = dict(cfg)
     if "gates" in kw:

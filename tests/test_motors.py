@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.motors import encoder_counts, lag_gain, motor_step, slip_factors
+from omni_env.model.motors import encoder_counts, lag_gain, motor_step, slip_factors
 from omni_env.robot import WheelParams
 
 W = WheelParams()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from omni_env.calibration import fit_odometry, fit_odometry_log, robot_displacements
-from omni_env.kinematics import wheel_speeds_robot
+from omni_env.model.kinematics import wheel_speeds_robot
 from omni_env.robot import default_robot
 
 ARENA = """<scene name="hall">

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.localization.pairs import (
+from omni_env.model.pairs import (
     PairGates,
     PairGeometry,
     pair_derivatives,
@@ -284,7 +284,7 @@ def test_expected_readings_and_a_real_corner_in_paper_maze():
 
 
 def test_wall_batch_one_map_per_robot():
-    from omni_env.raycast import WallBatch
+    from omni_env.model.geometry import WallBatch
 
     maps = [
         ROTATED_WALLS[1],
@@ -346,9 +346,9 @@ def test_eq12_cross_term_vs_numerical_jacobian():
 def test_numba_kernel_equals_numpy_pairs_and_fusion(needs_angle):
     """kernels.absolute_update (eq. 5, 9-12, 11) vs pair_estimates + fuse + fused_covariance on
     random readings: invalid readings, corners, expectations out of range, all four walls."""
-    from omni_env.ir_sensor import distance_variance
+    from omni_env.model.ir_sensor import distance_variance
     from omni_env.localization import LocalizerConfig, LocalizerModel, kernels
-    from omni_env.localization.fusion import fuse, fused_covariance
+    from omni_env.model.fusion import fuse, fused_covariance
 
     robot = default_robot()
     model = LocalizerModel.from_robot(

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omni_env.raycast import (
+from omni_env.model.geometry import (
     HAVE_NUMBA,
     WallBatch,
     cast_rays,
@@ -17,7 +17,7 @@ from omni_env.raycast import (
     sensor_rays,
     sweep_circle,
 )
-from omni_env.threads import parallel_enabled, set_parallel, split
+from omni_env.engine.threads import parallel_enabled, set_parallel, split
 from omni_env.wallmap import WallMap
 
 BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])

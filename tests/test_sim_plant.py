@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.ir_sensor import adc_sums
-from omni_env.kinematics import (
+from omni_env.model.ir_sensor import adc_sums
+from omni_env.model.kinematics import (
     body_velocity_robot,
     clip_wheels,
     motion_model,
     wheel_speeds_robot,
 )
-from omni_env.raycast import HAVE_NUMBA, WallBatch, cast_rays, circle_clearance, sensor_rays
+from omni_env.model.geometry import HAVE_NUMBA, WallBatch, cast_rays, circle_clearance, sensor_rays
 from omni_env.robot import default_robot
 from omni_env.sim_plant import (
     PlantParams,
@@ -279,8 +279,8 @@ def test_bad_inputs() -> None:
 
 def _numpy_chain(state, refs, walls, params, slip_rng, sensor_rng, ir_latency):
     """The plant step composed from the numpy reference functions (module docstring order)."""
-    from omni_env.ir_sensor import adc_sums_fast, adc_to_distance
-    from omni_env.motors import encoder_counts, slip_factors
+    from omni_env.model.ir_sensor import adc_sums_fast, adc_to_distance
+    from omni_env.model.motors import encoder_counts, slip_factors
     from omni_env.sim_plant import STREAM_ADC, STREAM_SLIP, advance_motion, counter_normals
 
     n = state.n_envs
@@ -445,7 +445,7 @@ def test_counter_normals_kernel_equals_numpy() -> None:
 def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
     import numba
 
-    from omni_env.threads import set_parallel
+    from omni_env.engine.threads import set_parallel
 
     n = 300
     params = PlantParams.from_robot(ROBOT, slip_std=0.05)
@@ -485,7 +485,7 @@ def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
 @pytest.mark.parametrize("d", [0.2, 0.5, 0.9])
 def test_plant_sensor_noise_matches_eq5_plus_quantization(backend, d) -> None:
     # the simulator's own noise (counter-based): variance of 10,000 readings vs eq. 5 + q^2/12n
-    from omni_env.ir_sensor import distance_variance, sums_to_voltage, voltage_to_distance
+    from omni_env.model.ir_sensor import distance_variance, sums_to_voltage, voltage_to_distance
 
     params = PlantParams.from_robot(ROBOT)
     m = params.ir

@@ -1,4 +1,4 @@
-"""omni_env.threads: row ranges per thread, and kernels in threads equal one range."""
+"""omni_env.engine.threads: row ranges per thread, and kernels in threads equal one range."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from omni_env import threads
-from omni_env.raycast import HAVE_NUMBA, sweep_circle
+from omni_env.model.geometry import HAVE_NUMBA, sweep_circle
 from omni_env.wallmap import WallMap
 
 

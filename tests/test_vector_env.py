@@ -17,7 +17,7 @@ from conftest import WORLDS
 from gymnasium.vector import AutoresetMode
 
 import omni_env  # noqa: F401
-from omni_env.raycast import WallBatch
+from omni_env.model.geometry import WallBatch
 from omni_env.vector_env import OmniNavVectorEnv, RandomMazeVectorEnv
 
 PAPER = str(WORLDS / "paper_maze.xml")

@@ -9,7 +9,7 @@ import pytest
 from conftest import WORLDS
 
 from baselines.waypoint import NavigatorParams, WaypointNavigator
-from omni_env.kinematics import body_velocity_robot, wheel_speeds_robot
+from omni_env.model.kinematics import body_velocity_robot, wheel_speeds_robot
 from omni_env.robot import default_robot
 
 ROBOT = default_robot()

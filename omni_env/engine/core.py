@@ -400,6 +400,21 @@ class SimCore:
         if self._scratch.shape[1] < n_lines:
             self._scratch = np.zeros((self.n, n_lines), dtype=np.int64)
 
+    def set_plant(self, rows: np.ndarray, robot: RobotParams) -> None:
+        """Robots ``rows`` move as ``robot`` from now on (its motors, wheels, slip, sensor
+        constants and mounts: a new row of the PLANT table); the localizer and the action
+        scaling keep the core's robot (NOMINAL). ``robot`` must have the same sensors count and
+        pairs."""
+        p = PlantParams.from_robot(robot)
+        if p.n_sensors != self.params.n_sensors or p.loop_steps != self.params.loop_steps:
+            raise ValueError(f"set_plant needs {self.params.n_sensors} sensors and "
+                             f"{self.params.loop_steps} speed-loop ticks per period, got "
+                             f"{p.n_sensors} and {p.loop_steps}")
+        row = schema.plant_table(p, p.n_sensors, self.model.geometry.n_pairs)
+        self._PP = np.concatenate([self._PP, row])
+        self.plant[np.asarray(rows, dtype=np.int64)] = len(self._PP) - 1
+        self._chunk_cache = None  # the kernel's arguments hold the table
+
     def set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
         """Routes (k_i, 2) [m] of robots ``rows``; the padding grows and shrinks as needed."""
         lens = [len(r) for r in routes]

@@ -103,12 +103,11 @@ class IRModel:
     def from_params(
         cls, sensors: Sequence[IRParams] | IRParams, d_peak: float = FOLD_PEAK
     ) -> IRModel:
-        """Pack the sensors' constants (``robot.sensors``) into arrays."""
+        """Pack the sensors' constants (``robot.sensors``) into arrays (empty for a robot
+        without IR sensors)."""
         if isinstance(sensors, IRParams):
             sensors = [sensors]
         sensors = list(sensors)
-        if not sensors:
-            raise ValueError("IRModel.from_params needs at least one sensor")
 
         def col(name: str) -> np.ndarray:
             return np.array([getattr(s, name) for s in sensors], dtype=np.float64)
@@ -127,8 +126,8 @@ class IRModel:
             var_k=col("var_k"),
             var_d=col("var_d"),
             vref=col("vref"),
-            adc_max=np.array([s.adc_max for s in sensors]),
-            samples=np.array([s.samples for s in sensors]),
+            adc_max=np.array([s.adc_max for s in sensors], dtype=np.int64),
+            samples=np.array([s.samples for s in sensors], dtype=np.int64),
             d_min=d_min,
             d_max=col("d_max"),
             d_peak=np.full(len(sensors), d_peak),
@@ -211,7 +210,7 @@ def adc_sums(
         raise ValueError(f"adc_sums: last dimension must be the {model.n} sensors, got {d.shape}")
     v = voltage(d, model)
     scale = model.adc_max / model.vref  # counts per volt
-    s_max = int(model.samples.max())
+    s_max = int(model.samples.max(initial=1))
     x = _noise(rng, normals, d.shape + (s_max,), "adc_sums")
     if x is None:
         counts = np.clip(np.rint(v * scale), 0, model.adc_max)

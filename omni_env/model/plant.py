@@ -214,7 +214,7 @@ def sense(
     d = _true_distances(pose, walls, params) if true_dist is None else true_dist
     z = None
     if rng is not None:  # the kernel's normals: (N, n, samples), (N, n) with fast_adc
-        shape = d.shape if params.fast_adc else d.shape + (int(params.ir.samples.max()),)
+        shape = d.shape if params.fast_adc else d.shape + (int(params.ir.samples.max(initial=1)),)
         z = counter_normals(draw_key(rng), shape, STREAM_ADC)
     sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, None, normals=z)
     return d, sums, adc_to_distance(sums, params.ir)

@@ -146,7 +146,7 @@ def near_wall(ir_true: np.ndarray | None, near_distance: float) -> np.ndarray | 
     if ir_true is None:
         return 0.0
     d = np.asarray(ir_true, dtype=np.float64)
-    nearest = np.min(np.where(np.isnan(d), np.inf, d), axis=-1)
+    nearest = np.min(np.where(np.isnan(d), np.inf, d), axis=-1, initial=np.inf)
     return np.clip((near_distance - nearest) / near_distance, 0.0, 1.0)
 
 
