@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ir_sensor
+from .model import ir_sensor
 from .model.kinematics import wrap_angle
 from .robot import IRParams, RobotParams
 

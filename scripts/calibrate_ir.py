@@ -137,7 +137,7 @@ def draw_figures(data: SweepData, fits: dict[int | None, IRCalibration], out: Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from omni_env import ir_sensor
+    from omni_env.model import ir_sensor
     from omni_env.robot import IRParams
 
     out.mkdir(parents=True, exist_ok=True)

@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             log = _make_log(args.log, robot, f"simulated, seed {args.seed}")
             per = data.distance.reshape(len(distances), args.periods, len(sensors))
             sums = data.adc_sum.reshape(per.shape)
-            from omni_env import ir_sensor
+            from omni_env.model import ir_sensor
 
             model = ir_sensor.IRModel.from_params(robot.sensors)
             for a in range(len(distances)):

@@ -62,7 +62,7 @@ def make_figures(out: Path, sensor=None, seed: int = 0, periods: int = 256,
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from omni_env import ir_sensor as irs
+    from omni_env.model import ir_sensor as irs
     from omni_env.robot import default_robot
 
     sensor = default_robot().sensors[0] if sensor is None else sensor

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from omni_env import ir_sensor
+from omni_env.model import ir_sensor
 from omni_env.calibration import (
     SweepData,
     calibrate_ir,

@@ -121,7 +121,7 @@ def test_core_action_scaling_equals_action_to_wheels(mode, tmp_path):
     np.testing.assert_allclose(core.refs, want, rtol=0, atol=1e-15)
 
 
-def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None):
+def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None, config=None):
     """The fused SimCore(1) and the component path on the same seed, step by step."""
     robot = world.robot if robot is None else robot
     if slip_std is not None:
@@ -130,13 +130,13 @@ def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None):
     route = task_route(world)
     root = np.random.default_rng(seed)
     sensor_rng, slip_rng = root.spawn(2)
-    core = SimCore(1, robot, task, mode)
+    core = SimCore(1, robot, task, mode, localizer=config)
     core.set_walls(world.walls)
     core.set_routes(np.zeros(1, np.int64), [route])
     core.reset_rows(np.zeros(1, np.int64), world.start[None], sensor_rng)
     plant = SimPlant(world, np.random.default_rng(seed), robot=robot)  # the same two streams
     frame = plant.reset(world.start)
-    loc = Localizer(world.walls, robot)
+    loc = Localizer(world.walls, robot, config)
     loc.reset(world.start)
     np.testing.assert_array_equal(core.ir[0], frame.ir)
     actions = np.random.default_rng(seed + 1).uniform(-1, 1, (steps, 3))
@@ -188,6 +188,23 @@ def test_fused_core_equals_component_path_with_slip_on_a_random_maze():
     world = generate_maze(np.random.default_rng(11), 4, 5)
     task = tk.TaskParams(terminate_on_collision=False)
     assert _component_run(world, task, "wheels", 400, seed=8, slip_std=0.05) == 400
+
+
+@pytest.mark.parametrize("config", [
+    {"cross_terms": False, "gates": {"position_needs_angle": False}},
+    {"quantization_in_r": False, "slip": 0.01, "gates": {"angle": 0.02, "position": 0.03}},
+])
+def test_fused_core_equals_component_path_for_each_localizer_option(config):
+    """The options of the estimator (NOMINAL fields: R's cross terms, the literal gates, the
+    quantization in eq. 5, Q's slip) reach the engine as they reach the filterpy Localizer."""
+    from omni_env.localization import LocalizerConfig, PairGates
+
+    kw = dict(config)
+    kw["gates"] = PairGates(**kw["gates"])
+    world = generate_maze(np.random.default_rng(12), 3, 4)
+    task = tk.TaskParams(terminate_on_collision=False)
+    assert _component_run(world, task, "wheels", 250, seed=9, slip_std=0.05,
+                          config=LocalizerConfig(**kw)) == 250
 
 
 def pairs_robot(axes_deg: tuple[float, ...]) -> RobotParams:

@@ -165,63 +165,8 @@ def _assert_fields_close(a, b, tol=1e-12):
         np.testing.assert_allclose(u[ok], v[ok], rtol=tol, atol=tol * 1e-3, err_msg=name)
 
 
-@pytest.mark.parametrize(
-    "cfg",
-    [
-        {},
-        {"cross_terms": False, "gates": {"position_needs_angle": False}},
-        {"quantization_in_r": False, "slip": 0.0},
-    ],
-)
-def test_numba_kernels_equal_numpy_reference(world, mc, cfg):
-    """localize_step's fused kernels vs the numpy reference from the same inputs, every step of
-    all 50 runs (one map for all, and one map per robot), every output to 1e-12."""
-    from omni_env.localization import LocalizerConfig, LocalizerModel, PairGates, localize_step
-    from omni_env.model.geometry import WallBatch
-
-    kw = dict(cfg)
-    if "gates" in kw:
-        kw["gates"] = PairGates(**kw["gates"])
-    model = LocalizerModel.from_robot(_slipping(world.robot), LocalizerConfig(**kw))
-    batch = WallBatch.stack([world.walls] * RUNS)
-    x, P = mc.start_est.copy(), np.tile(model.init_cov, (RUNS, 1, 1))
-    patterns = set()
-    for k in range(300):
-        enc, ir = mc.encoders[:, k], mc.ir[:, k]
-        ref = _fix_fields(*localize_step(x, P, enc, ir, world.walls, model, backend="numpy"))
-        fast = _fix_fields(*localize_step(x, P, enc, ir, world.walls, model, backend="numba"))
-        _assert_fields_close(fast, ref)
-        if k % 50 == 0:
-            per_env = _fix_fields(*localize_step(x, P, enc, ir, batch, model, backend="numba"))
-            _assert_fields_close(per_env, ref)
-        patterns |= set(map(tuple, np.isfinite(ref["var"]).tolist()))
-        x, P = ref["x"], ref["P"]
-    # the update saw x and theta, y and theta, all three, and nothing
-    assert {(1, 0, 1), (0, 1, 1), (1, 1, 1), (0, 0, 0)} <= patterns, patterns
-
-
-def test_fast_localizer_equals_its_numpy_path(world, mc):
-    """Localizer.update through the kernels (N = 1) vs through the numpy functions."""
-    robot = _slipping(world.robot)
-    fast, slow = Localizer(world.walls, robot), Localizer(world.walls, robot)
-    slow._fast = False
-    fast.reset(mc.start_est[5])
-    slow.reset(mc.start_est[5])
-    for k in range(300):
-        frame = _frame(mc, 5, k, None)
-        a, b = fast.update(frame), slow.update(frame)
-        for name in ("pose", "cov", "abs_pose", "abs_var", "odometry", "pair_pose", "pair_var",
-                     "expected"):
-            u, v = getattr(a, name), getattr(b, name)
-            assert u.shape == v.shape, name
-            assert np.array_equal(np.isfinite(u), np.isfinite(v)), name
-            ok = np.isfinite(v)
-            np.testing.assert_allclose(u[ok], v[ok], rtol=1e-12, atol=1e-15, err_msg=name)
-        np.testing.assert_array_equal(a.pair_accept, b.pair_accept)
-
-
-def test_kernels_reject_non_positive_variances(world):
-    """With a noise-free sensor model eq. 12 gives zero variances: both paths refuse them."""
+def test_localize_step_rejects_non_positive_variances(world):
+    """With a noise-free sensor model eq. 12 gives zero variances: they are refused."""
     from omni_env.localization import (
         LocalizerConfig,
         LocalizerModel,
@@ -235,25 +180,5 @@ def test_kernels_reject_non_positive_variances(world):
     x = np.array([[0.5, 0.25, 0.0]])  # square to the south wall, pair 2 sees it
     d, _ = expected_readings(x, model.mounts, world.walls)
     P = model.init_cov[None]
-    for backend in ("numpy", "numba"):
-        with pytest.raises(ValueError, match="positive"):
-            localize_step(x, P, np.zeros((1, 3)), d, world.walls, model, backend=backend)
-
-
-def test_kernels_in_threads_equal_one_range(world, mc, monkeypatch):
-    """From PARALLEL_MIN_ROBOTS robots the kernels run one range per thread: the same numbers."""
-    from omni_env import threads
-    from omni_env.localization import LocalizerModel, kernels, localize_step
-
-    model = LocalizerModel.from_robot(_slipping(world.robot))
-    x, P = mc.start_est.copy(), np.tile(model.init_cov, (RUNS, 1, 1))
-    for k in range(0, 200, 20):
-        args = (x, P, mc.encoders[:, k], mc.ir[:, k], world.walls, model)
-        serial = _fix_fields(*localize_step(*args))
-        with monkeypatch.context() as m:
-            m.setattr(kernels, "PARALLEL_MIN_ROBOTS", 2)
-            m.setattr(threads, "workers", lambda: 3)  # three ranges, whatever the machine
-            par = _fix_fields(*localize_step(*args))
-        for name in serial:
-            np.testing.assert_array_equal(par[name], serial[name], err_msg=name)
-        x, P = serial["x"], serial["P"]
+    with pytest.raises(ValueError, match="positive"):
+        localize_step(x, P, np.zeros((1, 3)), d, world.walls, model)

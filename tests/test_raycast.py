@@ -1,4 +1,7 @@
-"""Ray casting (eq. 6-8) and swept-circle collisions against wall lines."""
+"""Ray casting (eq. 6-8) and swept-circle collisions against wall lines: the model tier
+(``model.geometry``, numpy) and the engine's per-beam and per-circle rows
+(``engine.geometry._cast_one`` / ``_sweep_sel``, driven here by small compiled loops), each
+against hand-computed values, a brute force written independently, and each other."""
 
 from __future__ import annotations
 
@@ -9,18 +12,70 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omni_env.model.geometry import (
-    HAVE_NUMBA,
-    WallBatch,
-    cast_rays,
-    circle_clearance,
-    sensor_rays,
-    sweep_circle,
-)
-from omni_env.engine.threads import parallel_enabled, set_parallel, split
+import numba
+
+from omni_env.engine.geometry import _cast_one, _sweep_sel, line_selection, prepared
+from omni_env.model import geometry
+from omni_env.model.geometry import WallBatch, circle_clearance, sensor_rays
 from omni_env.wallmap import WallMap
 
-BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
+BACKENDS = ["model", "engine"]
+
+
+@numba.njit
+def _engine_casts(ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist, line):
+    for g in range(ox.shape[0]):
+        for r in range(ox.shape[1]):
+            best, bi = _cast_one(ox[g, r], oy[g, r], ux[g, r], uy[g, r], c, lo, hi, idx, off, g)
+            ok = best <= max_range and bi >= 0
+            dist[g, r] = best if ok else np.inf
+            line[g, r] = bi if ok else -1
+
+
+@numba.njit
+def _engine_sweeps(px, py, qx, qy, radius, lines, sel, nsel, t, nrm):
+    for g in range(px.shape[0]):
+        for r in range(px.shape[1]):
+            t[g, r], nrm[g, r, 0], nrm[g, r, 1] = _sweep_sel(px[g, r], py[g, r], qx[g, r],
+                                                             qy[g, r], radius, lines, g, sel[g],
+                                                             nsel[g])
+
+
+def _groups(shape: tuple[int, ...], walls) -> tuple[int, int]:
+    if isinstance(walls, WallBatch):
+        if not shape or shape[0] != walls.n_envs:
+            raise ValueError("a WallBatch needs a leading dimension of its size")
+        return walls.n_envs, int(np.prod(shape[1:], dtype=np.int64))
+    if not isinstance(walls, WallMap):
+        raise TypeError("walls must be a WallMap or WallBatch")
+    return 1, int(np.prod(shape, dtype=np.int64))
+
+
+def cast_rays(origins, angles, walls, max_range=np.inf, backend="model"):
+    """The model's cast_rays, or the same rays through the engine's _cast_one."""
+    if backend == "model":
+        return geometry.cast_rays(origins, angles, walls, max_range)
+    o, a = np.asarray(origins, dtype=float), np.asarray(angles, dtype=float)
+    if o.shape[:-1] != a.shape:
+        raise ValueError("origins (..., 2) and angles (...)")
+    b, r = _groups(a.shape, walls)
+    dist, line = np.empty((b, r)), np.empty((b, r), dtype=np.int64)
+    _engine_casts(o[..., 0].reshape(b, r), o[..., 1].reshape(b, r), np.cos(a).reshape(b, r),
+                  np.sin(a).reshape(b, r), *prepared(walls), float(max_range), dist, line)
+    return dist.reshape(a.shape), line.reshape(a.shape)
+
+
+def sweep_circle(centres, deltas, radius, walls, backend="model"):
+    """The model's sweep_circle, or the same circles through the engine's _sweep_sel."""
+    if backend == "model":
+        return geometry.sweep_circle(centres, deltas, radius, walls)
+    p, dp = np.asarray(centres, dtype=float), np.asarray(deltas, dtype=float)
+    shape = p.shape[:-1]
+    b, r = _groups(shape, walls)
+    t, nrm = np.empty((b, r)), np.empty((b, r, 2))
+    _engine_sweeps(p[..., 0].reshape(b, r), p[..., 1].reshape(b, r), dp[..., 0].reshape(b, r),
+                   dp[..., 1].reshape(b, r), float(radius), *line_selection(walls), t, nrm)
+    return t.reshape(shape), nrm.reshape(shape + (2,))
 
 
 def room_with_block() -> WallMap:
@@ -132,8 +187,6 @@ def test_bad_shapes_raise() -> None:
         cast_rays(np.zeros((3, 2)), np.zeros(4), WALLS)
     with pytest.raises(TypeError):
         cast_rays(np.zeros((3, 2)), np.zeros(3), "walls")  # type: ignore[arg-type]
-    with pytest.raises(ValueError):
-        cast_rays(np.zeros((3, 2)), np.zeros(3), WALLS, backend="cuda")
 
 
 # --- brute force, written independently: general 2-D ray/segment intersection by cross products
@@ -210,8 +263,8 @@ def test_property_vs_brute_force(walls, ox, oy, angle) -> None:
     oy=coord,
     angle=st.floats(-math.pi, math.pi),
 )
-def test_property_many_lines_numba_equals_numpy(walls, ox, oy, angle) -> None:
-    d_np, k_np = cast_rays(np.array([ox, oy]), np.array(angle), walls, backend="numpy")
+def test_property_many_lines_engine_equals_model(walls, ox, oy, angle) -> None:
+    d_np, k_np = cast_rays(np.array([ox, oy]), np.array(angle), walls, backend="model")
     for backend in BACKENDS:
         d, k = cast_rays(np.array([ox, oy]), np.array(angle), walls, backend=backend)
         assert int(k) == int(k_np) and float(d) == pytest.approx(float(d_np), abs=1e-12)
@@ -220,8 +273,7 @@ def test_property_many_lines_numba_equals_numpy(walls, ox, oy, angle) -> None:
         assert loose - 1e-9 <= float(d) <= strict + 1e-9
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_numba_equals_numpy_big_maze() -> None:
+def test_engine_equals_model_big_maze() -> None:
     # a 14 x 14 maze: ~70 lines per cast set, the binary search to the first line ahead
     from omni_env.maze import maze_to_world, random_maze
 
@@ -232,8 +284,8 @@ def test_numba_equals_numpy_big_maze() -> None:
     o[1000:1200, 0] = walls.lines[rng.integers(0, len(walls.lines), 200), 1]
     a = rng.uniform(-4, 4, 3000)
     a[:300] = rng.integers(-4, 5, 300) * (math.pi / 2)  # axis-parallel beams
-    d_np, k_np = cast_rays(o, a, walls, backend="numpy")
-    d_nb, k_nb = cast_rays(o, a, walls, backend="numba")
+    d_np, k_np = cast_rays(o, a, walls, backend="model")
+    d_nb, k_nb = cast_rays(o, a, walls, backend="engine")
     np.testing.assert_array_equal(k_np, k_nb)
     np.testing.assert_allclose(d_np, d_nb, rtol=0, atol=1e-12)
 
@@ -242,26 +294,15 @@ def random_rays(rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.nd
     return rng.uniform(-0.2, 2.2, shape + (2,)), rng.uniform(-4, 4, shape)
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_numba_equals_numpy_large_batch() -> None:
+def test_engine_equals_model_large_batch() -> None:
     rng = np.random.default_rng(5)
-    o, a = random_rays(rng, (700, 6))  # 4200 rays: ranges in threads
-    d_np, k_np = cast_rays(o, a, WALLS, backend="numpy")
-    d_nb, k_nb = cast_rays(o, a, WALLS, backend="numba")
+    o, a = random_rays(rng, (700, 6))
+    d_np, k_np = cast_rays(o, a, WALLS, backend="model")
+    d_nb, k_nb = cast_rays(o, a, WALLS, backend="engine")
     np.testing.assert_array_equal(k_np, k_nb)
     np.testing.assert_allclose(d_np, d_nb, rtol=0, atol=1e-12)
-    _, k_nb2 = cast_rays(o[:10], a[:10], WALLS, backend="numba")  # serial kernel
-    np.testing.assert_array_equal(k_nb2, k_np[:10])
-    d, _ = cast_rays(o, a, WALLS, max_range=0.5, backend="numba")
+    d, _ = cast_rays(o, a, WALLS, max_range=0.5, backend="engine")
     assert np.all((d <= 0.5) | np.isinf(d))
-    before = parallel_enabled()
-    set_parallel(False)  # the big batch in one range, in this thread: same answer
-    try:
-        assert split(10**6, 1) == [(0, 10**6)]
-        _, k_ser = cast_rays(o, a, WALLS, backend="numba")
-    finally:
-        set_parallel(before)
-    np.testing.assert_array_equal(k_ser, k_np)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -315,13 +356,12 @@ def test_sweep_corner_and_long_moves(backend) -> None:
     np.testing.assert_allclose(n, [-1.0, 0.0])
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_sweep_numba_equals_numpy() -> None:
+def test_sweep_engine_equals_model() -> None:
     rng = np.random.default_rng(7)
     p = rng.uniform(0.0, 2.0, (5000, 2))
     dp = rng.normal(scale=0.3, size=(5000, 2))
-    t_np, n_np = sweep_circle(p, dp, 0.09, WALLS, backend="numpy")
-    t_nb, n_nb = sweep_circle(p, dp, 0.09, WALLS, backend="numba")
+    t_np, n_np = sweep_circle(p, dp, 0.09, WALLS, backend="model")
+    t_nb, n_nb = sweep_circle(p, dp, 0.09, WALLS, backend="engine")
     assert 100 < np.sum(t_np < 1.0) < 5000
     np.testing.assert_allclose(t_np, t_nb, atol=1e-12)
     np.testing.assert_allclose(n_np, n_nb, atol=1e-12)

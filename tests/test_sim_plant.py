@@ -1,4 +1,5 @@
-"""SimPlant and its batched core: determinism, collisions, tunnelling, odometry, frames."""
+"""SimPlant and the model tier's plant (model.plant): determinism, collisions, tunnelling,
+odometry, frames, noise. The engine's plant rows are held to these in test_core."""
 
 from __future__ import annotations
 
@@ -15,16 +16,11 @@ from omni_env.model.kinematics import (
     motion_model,
     wheel_speeds_robot,
 )
-from omni_env.model.geometry import HAVE_NUMBA, WallBatch, cast_rays, circle_clearance, sensor_rays
+from omni_env.model.geometry import WallBatch, cast_rays, circle_clearance, sensor_rays
 from omni_env.robot import default_robot
-from omni_env.sim_plant import (
-    PlantParams,
-    PlantState,
-    SimPlant,
-    plant_step_batch,
-    reset_rows,
-    sense,
-)
+from omni_env.model.noise import STREAM_ADC, STREAM_SLIP, counter_normals
+from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows, sense
+from omni_env.sim_plant import SimPlant
 from omni_env.wallmap import walls_from_blocks
 from omni_env.world import Block, World
 
@@ -180,49 +176,6 @@ def test_ir_latency_reports_previous_frame() -> None:
         prev = p.ir_true
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_numpy_and_numba_backends_agree() -> None:
-    rng = np.random.default_rng(8)
-    base = np.repeat(rng.uniform(-1, 1, (6, 3)), 30, axis=0)  # 1.2 s per direction
-    refs = base + rng.normal(scale=0.05, size=base.shape)
-    runs = []
-    for backend in ("numpy", "numba"):
-        p = SimPlant(ROOM, np.random.default_rng(9), slip_std=0.05, slide=True, backend=backend)
-        runs.append([p.reset()] + [p.step(r) for r in refs])
-    assert sum(f.collision for f in runs[0]) > 5
-    for a, b in zip(*runs):
-        np.testing.assert_allclose(a.true_pose, b.true_pose, atol=1e-9)
-        np.testing.assert_array_equal(a.encoders, b.encoders)
-        assert a.collision == b.collision
-
-
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_parallel_batch_backends_agree_with_slip_and_wall_batch() -> None:
-    n = 300  # the parallel motion kernel (>= 256 robots)
-    rng = np.random.default_rng(13)
-    maps = [ROOM.walls, make_world(room(1.0)).walls]
-    walls = WallBatch.stack([maps[i % 2] for i in range(n)])
-    start = np.column_stack([rng.uniform(0.2, 0.8, n), rng.uniform(0.2, 0.8, n),
-                             rng.uniform(-3, 3, n)])
-    params = PlantParams.from_robot(ROBOT, slip_std=0.05, slide=True)
-    states = []
-    for _ in range(2):
-        s = PlantState.zeros(n, params.n_sensors)
-        reset_rows(s, slice(None), start, walls, params)
-        states.append(s)
-    refs = rng.uniform(-1, 1, (n, 3))
-    hits = 0
-    for k in range(40):
-        outs = [plant_step_batch(s, refs, walls, params, slip_rng=np.random.default_rng(k),
-                                 backend=b) for s, b in zip(states, ("numpy", "numba"))]
-        np.testing.assert_allclose(states[0].pose, states[1].pose, atol=1e-9)
-        np.testing.assert_array_equal(outs[0].encoders, outs[1].encoders)
-        np.testing.assert_array_equal(outs[0].collision, outs[1].collision)
-        hits += int(outs[0].collision.sum())
-    assert hits > 100
-    assert np.all(circle_clearance(states[1].pose[:, :2], walls) >= R - 1e-9)
-
-
 def test_batch_equals_single_plants_and_wall_batch() -> None:
     other = make_world(room(1.0), start=(0.5, 0.5, 1.0))
     worlds = [ROOM, other, ROOM]
@@ -238,7 +191,7 @@ def test_batch_equals_single_plants_and_wall_batch() -> None:
     rng = np.random.default_rng(10)
     for _ in range(60):
         refs = rng.uniform(-1, 1, (3, 3))
-        out = plant_step_batch(state, refs, walls, params)
+        out = plant_step(state, refs, walls, params)
         for i, s in enumerate(singles):
             f = s.step(refs[i])
             np.testing.assert_allclose(state.pose[i], f.true_pose, atol=1e-12)
@@ -252,7 +205,7 @@ def test_fast_adc_params() -> None:
     params = PlantParams.from_robot(ROBOT, fast_adc=True)
     state = PlantState.zeros(200, params.n_sensors)
     reset_rows(state, slice(None), np.tile([0.4, 0.5, 0.3], (200, 1)), ROOM.walls, params)
-    out = plant_step_batch(state, np.zeros((200, 3)), ROOM.walls, params,
+    out = plant_step(state, np.zeros((200, 3)), ROOM.walls, params,
                            sensor_rng=np.random.default_rng(12))
     near = out.ir_true < 0.9
     assert near.sum() > 400
@@ -277,104 +230,20 @@ def test_bad_inputs() -> None:
         SimPlant(ROOM, 5)  # type: ignore[arg-type]
 
 
-def _numpy_chain(state, refs, walls, params, slip_rng, sensor_rng, ir_latency):
-    """The plant step composed from the numpy reference functions (module docstring order)."""
-    from omni_env.model.ir_sensor import adc_sums_fast, adc_to_distance
-    from omni_env.model.motors import encoder_counts, slip_factors
-    from omni_env.sim_plant import STREAM_ADC, STREAM_SLIP, advance_motion, counter_normals
-
-    n = state.n_envs
-    z = counter_normals(slip_rng.integers(0, 2**64, dtype=np.uint64), (n, params.loop_steps, 3),
-                        STREAM_SLIP)  # slip[k, r, j] = normal (r * loop_steps + k) * 3 + j
-    slip = slip_factors(None, (params.loop_steps, n, 3), params.slip_std,
-                        normals=z.transpose(1, 0, 2))
-    travel, collision = advance_motion(state, refs, walls, params, slip, backend="numpy")
-    counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
-    state.seq += 1
-    state.t[:] = state.seq * params.period
-    o, a = sensor_rays(state.pose, params.mounts)
-    d_now = cast_rays(o, a, walls, backend="numpy")[0]
-    d_read = state.ir_delay.copy() if ir_latency else d_now
-    state.ir_delay[:] = d_now if ir_latency else state.ir_delay
-    shape = d_read.shape if params.fast_adc else d_read.shape + (int(params.ir.samples.max()),)
-    z = counter_normals(sensor_rng.integers(0, 2**64, dtype=np.uint64), shape, STREAM_ADC)
-    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d_read, params.ir, None, normals=z)
-    return counts, d_now, sums, adc_to_distance(sums, params.ir), collision
-
-
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-@pytest.mark.parametrize("fast_adc, ir_latency, per_env, n",
-                         [(False, False, False, 5), (True, True, True, 300),
-                          (False, True, True, 7), (True, False, False, 260)])
-def test_fused_kernel_equals_numpy_chain_with_noise(fast_adc, ir_latency, per_env, n) -> None:
-    # the fused numba step (motion, encoders, rays, cast, ADC chain) against the numpy functions,
-    # both from the same state and the same random streams every period: the same noise draws
-    rng = np.random.default_rng(21)
-    params = PlantParams.from_robot(ROBOT, slip_std=0.05, slide=True, fast_adc=fast_adc)
-    walls = (WallBatch.stack([[ROOM, make_world(room(1.0))][i % 2].walls for i in range(n)])
-             if per_env else ROOM.walls)
-    start = np.column_stack([rng.uniform(0.12, 0.4, n), rng.uniform(0.12, 0.4, n),
-                             rng.uniform(-3, 3, n)])
-    fused = PlantState.zeros(n, params.n_sensors)
-    drive = rng.uniform(-1, 1, (n, 3))
-    reset_rows(fused, slice(None), start, walls, params, backend="numba")
-    hits = valid = 0
-    for k in range(30):
-        ref = dataclasses.replace(fused, **{f.name: getattr(fused, f.name).copy()
-                                            for f in dataclasses.fields(PlantState)})
-        refs = drive + rng.normal(scale=0.1, size=(n, 3))
-        out = plant_step_batch(fused, refs, walls, params, np.random.default_rng(k),
-                               np.random.default_rng(100 + k), ir_latency, backend="numba")
-        counts, d_now, sums, dist, collision = _numpy_chain(
-            ref, refs, walls, params, np.random.default_rng(k), np.random.default_rng(100 + k),
-            ir_latency)
-        np.testing.assert_allclose(fused.pose, ref.pose, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(fused.ir_delay, ref.ir_delay, rtol=0, atol=1e-12)
-        for f in ("wheel", "enc_rem", "t", "seq"):
-            np.testing.assert_array_equal(getattr(fused, f), getattr(ref, f), err_msg=f)
-        np.testing.assert_array_equal(out.encoders, counts)
-        np.testing.assert_array_equal(out.collision, collision)
-        np.testing.assert_allclose(out.ir_true, d_now, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(out.ir_adc, sums)
-        np.testing.assert_array_equal(out.ir, dist)  # NaN where invalid
-        assert out.ir_adc.dtype == np.int64 and out.encoders.dtype == np.int64
-        hits += int(collision.sum())
-        valid += int(np.isfinite(dist).sum())
-    assert hits > 0 and valid > 0
-
-
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_sense_backends_agree_with_noise() -> None:
-    params = PlantParams.from_robot(ROBOT)
-    pose = np.array([[1.0, 1.0, 0.3], [0.1, 0.5, 2.0], [1.95, 1.0, -1.0]])  # two near walls
-    outs = [sense(pose, ROOM.walls, params, np.random.default_rng(4), backend=b)
-            for b in ("numpy", "numba")]
-    np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(outs[0][1], outs[1][1])
-    np.testing.assert_array_equal(outs[0][2], outs[1][2])
-    d = np.array([[0.0, 0.03, 0.07, 0.5, 1.2, np.inf]])  # contact, fold-back, range ends
-    quiet = [sense(pose[:1], ROOM.walls, params, None, true_dist=d, backend=b)
-             for b in ("numpy", "numba")]
-    np.testing.assert_array_equal(quiet[0][1], quiet[1][1])
-    np.testing.assert_array_equal(quiet[0][2], quiet[1][2])
-    assert quiet[1][1][0, 5] == 0 and np.isnan(quiet[1][2][0, 5])  # no wall: 0 V, invalid
-
-
-@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if HAVE_NUMBA else []))
-def test_reset_rows_touches_only_those_rows(backend) -> None:
+def test_reset_rows_touches_only_those_rows() -> None:
     n = 6
     params = PlantParams.from_robot(ROBOT)
     worlds = [ROOM, make_world(room(1.0))]
     walls = WallBatch.stack([worlds[i % 2].walls for i in range(n)])
     state = PlantState.zeros(n, params.n_sensors)
     start = np.tile([0.5, 0.5, 0.0], (n, 1))
-    reset_rows(state, slice(None), start, walls, params, backend=backend)
+    reset_rows(state, slice(None), start, walls, params)
     for _ in range(5):
-        plant_step_batch(state, np.tile(FORWARD * 0.3, (n, 1)), walls, params, backend=backend)
+        plant_step(state, np.tile(FORWARD * 0.3, (n, 1)), walls, params)
     before = {f.name: getattr(state, f.name).copy() for f in dataclasses.fields(PlantState)}
     rows = np.array([1, 4])
     poses = np.array([[0.4, 0.3, 1.0], [0.6, 0.7, -2.0]])
-    reset_rows(state, rows, poses, walls, params, backend=backend)
+    reset_rows(state, rows, poses, walls, params)
     keep = np.setdiff1d(np.arange(n), rows)
     for name, old in before.items():
         np.testing.assert_array_equal(getattr(state, name)[keep], old[keep], err_msg=name)
@@ -384,22 +253,20 @@ def test_reset_rows_touches_only_those_rows(backend) -> None:
         o, a = sensor_rays(poses[k], params.mounts)
         np.testing.assert_allclose(state.ir_delay[i], cast_rays(o, a, worlds[i % 2].walls)[0],
                                    rtol=0, atol=1e-12)
-    reset_rows(state, np.zeros(n, dtype=bool), np.zeros((0, 3)), walls, params, backend=backend)
+    reset_rows(state, np.zeros(n, dtype=bool), np.zeros((0, 3)), walls, params)
     np.testing.assert_array_equal(state.pose[rows], poses)
 
 
 # --- the counter-based noise (ADC samples and slip generated inside the kernel) ---------------
 
 def _kernel_normals(key, stream, count):
-    from omni_env.sim_plant import _normal
+    from omni_env.engine.noise import normal
 
-    return np.array([_normal(np.uint64(key), stream, f) for f in range(count)])
+    return np.array([normal(np.uint64(key), stream, f) for f in range(count)])
 
 
 def test_counter_normals_distribution_and_independence() -> None:
     from scipy import stats
-
-    from omni_env.sim_plant import STREAM_ADC, STREAM_SLIP, counter_normals
 
     n = 100_000
     key = np.uint64(0x0123456789ABCDEF)
@@ -429,10 +296,7 @@ def test_counter_normals_distribution_and_independence() -> None:
         counter_normals(key, (3,), 64)
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 def test_counter_normals_kernel_equals_numpy() -> None:
-    from omni_env.sim_plant import STREAM_SLIP, counter_normals
-
     n = 60_000
     for key in (0, 2**64 - 1, 987654321987654321):
         z = counter_normals(key, (n,), STREAM_SLIP)
@@ -441,49 +305,31 @@ def test_counter_normals_kernel_equals_numpy() -> None:
         np.testing.assert_array_equal(zk, z)
 
 
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_kernel_noise_independent_of_threads_and_one_key_per_stream() -> None:
-    import numba
-
-    from omni_env.engine.threads import set_parallel
-
-    n = 300
+def test_one_key_per_stream_and_period() -> None:
+    """A period draws one raw 64-bit key from each stream (slip first, then the ADC), nothing
+    else: the engine's kernel draws the same keys (SimCore.step) and computes every normal from
+    them."""
+    n = 12
     params = PlantParams.from_robot(ROBOT, slip_std=0.05)
     rng = np.random.default_rng(5)
     start = np.column_stack([rng.uniform(0.2, 1.8, n), rng.uniform(0.2, 1.8, n),
                              rng.uniform(-3, 3, n)])
     refs = rng.uniform(-1, 1, (n, 3))
-    results = []
-    threads = numba.get_num_threads()
-    try:
-        for parallel, nthreads in ((False, 1), (True, 1), (True, threads)):
-            set_parallel(parallel)
-            numba.set_num_threads(nthreads)
-            state = PlantState.zeros(n, params.n_sensors)
-            reset_rows(state, slice(None), start, ROOM.walls, params)
-            slip_rng, sensor_rng = np.random.default_rng(7), np.random.default_rng(8)
-            outs = [plant_step_batch(state, refs, ROOM.walls, params, slip_rng, sensor_rng)
-                    for _ in range(5)]
-            results.append((state.pose.copy(), np.stack([o.ir_adc for o in outs])))
-            # one rng.integers call per period and stream, nothing else drawn
-            a, b = np.random.default_rng(7), np.random.default_rng(8)
-            for _ in range(5):
-                a.integers(0, 2**64, dtype=np.uint64)
-                b.integers(0, 2**64, dtype=np.uint64)
-            assert slip_rng.integers(2**62) == a.integers(2**62)
-            assert sensor_rng.integers(2**62) == b.integers(2**62)
-    finally:
-        set_parallel(True)
-        numba.set_num_threads(threads)
-    for pose, adc in results[1:]:
-        np.testing.assert_array_equal(pose, results[0][0])
-        np.testing.assert_array_equal(adc, results[0][1])
-    assert np.any(results[0][1][0] != results[0][1][1])  # fresh noise every period
+    state = PlantState.zeros(n, params.n_sensors)
+    reset_rows(state, slice(None), start, ROOM.walls, params)
+    slip_rng, sensor_rng = np.random.default_rng(7), np.random.default_rng(8)
+    outs = [plant_step(state, refs, ROOM.walls, params, slip_rng, sensor_rng) for _ in range(5)]
+    a, b = np.random.default_rng(7), np.random.default_rng(8)
+    for _ in range(5):
+        a.integers(0, 2**64, dtype=np.uint64)
+        b.integers(0, 2**64, dtype=np.uint64)
+    assert slip_rng.integers(2**62) == a.integers(2**62)
+    assert sensor_rng.integers(2**62) == b.integers(2**62)
+    assert np.any(outs[0].ir_adc != outs[1].ir_adc)  # fresh noise every period
 
 
-@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if HAVE_NUMBA else []))
 @pytest.mark.parametrize("d", [0.2, 0.5, 0.9])
-def test_plant_sensor_noise_matches_eq5_plus_quantization(backend, d) -> None:
+def test_plant_sensor_noise_matches_eq5_plus_quantization(d) -> None:
     # the simulator's own noise (counter-based): variance of 10,000 readings vs eq. 5 + q^2/12n
     from omni_env.model.ir_sensor import distance_variance, sums_to_voltage, voltage_to_distance
 
@@ -492,7 +338,7 @@ def test_plant_sensor_noise_matches_eq5_plus_quantization(backend, d) -> None:
     truth = np.full((10_000, params.n_sensors), d)
     pose = np.zeros((10_000, 3))
     _, sums, _ = sense(pose, ROOM.walls, params, np.random.default_rng(int(d * 10)),
-                       true_dist=truth, backend=backend)
+                       true_dist=truth)
     readings = voltage_to_distance(sums_to_voltage(sums, m), m)
     expected = distance_variance(truth[0], m, include_quantization=True)
     np.testing.assert_allclose(np.var(readings, axis=0), expected, rtol=0.10)

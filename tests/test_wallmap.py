@@ -199,30 +199,3 @@ def test_every_exposed_face_point_is_on_a_line(boxes):
                        & (seg[:, 2] - 1e-9 <= t) & (t <= seg[:, 3] + 1e-9)
                        & (w.visible_from_low == vis))
                 assert hit.any(), (p, n)
-
-
-def _same_map(a, b) -> None:
-    np.testing.assert_array_equal(a.lines, b.lines)
-    np.testing.assert_array_equal(a.visible_from_low, b.visible_from_low)
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(grid_block, min_size=1, max_size=12), st.sampled_from([0.0, 1e-10, -1e-10]))
-def test_numba_pieces_and_merge_equal_the_numpy_reference(boxes, nudge):
-    b = np.array(boxes, dtype=float)
-    b[::2, 0] += nudge  # coordinates within TOL of each other: one cluster, as in _merge
-    _same_map(walls_from_blocks(b, backend="numba"), walls_from_blocks(b, backend="numpy"))
-
-
-def test_numba_equals_numpy_on_random_mazes():
-    from omni_env.maze import random_maze
-
-    rng = np.random.default_rng(11)
-    for _ in range(60):
-        maze = random_maze(rng, int(rng.integers(1, 13)), int(rng.integers(1, 13)),
-                           float(rng.uniform(0, 0.5)))
-        blocks = maze_blocks(maze, wall=float(rng.choice([0.012, 0.03, 0.05])))
-        _same_map(walls_from_blocks(blocks, backend="numba"),
-                  walls_from_blocks(blocks, backend="numpy"))
-    with pytest.raises(ValueError, match="backend"):
-        walls_from_blocks(blocks, backend="cuda")

@@ -41,7 +41,7 @@ import numba
 import numpy as np
 
 from ..frames import RobotFrame
-from ..localization.localizer import Estimate, LocalizerModel
+from ..localization.localizer import Estimate, LocalizerConfig, LocalizerModel
 from ..model import observation as obs_lib
 from ..model.geometry import WallBatch
 from ..model.noise import draw_key
@@ -325,6 +325,7 @@ class SimCore:
             not drawn from).
         diagnostics: keep every robot's localizer intermediates (``expected``, the pair
             estimates, the fused fix: ``estimate(i)``); default only for N = 1.
+        localizer: the estimator's options (gates, Q, R); default ``LocalizerConfig()``.
 
     ``set_walls`` before the first ``reset_rows``; ``step`` advances every robot one period.
     """
@@ -338,6 +339,7 @@ class SimCore:
         sensor_noise: bool = True,
         slip: bool = True,
         diagnostics: bool | None = None,
+        localizer: LocalizerConfig | None = None,
     ) -> None:
         if action_mode not in ("wheels", "body"):
             raise ValueError(f"action_mode must be 'wheels' or 'body', got {action_mode!r}")
@@ -348,7 +350,7 @@ class SimCore:
         self.sensor_noise = bool(sensor_noise)
         self.params = p = PlantParams.from_robot(robot)
         self.slipping = bool(slip) and p.slip_std > 0.0
-        self.model = LocalizerModel.from_robot(robot)
+        self.model = LocalizerModel.from_robot(robot, localizer)
         ns, npair = p.n_sensors, self.model.geometry.n_pairs
         self.d_max = np.array([s.d_max for s in robot.sensors], dtype=np.float64)
         low, high = obs_lib.observation_bounds(self.d_max)
