@@ -9,6 +9,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[rl,dev,fast]"
+	$(PY) -m omni_env.engine.warm  # compile the engine once, so the first env starts at once
 	touch $(STAMP)
 
 install: $(STAMP)

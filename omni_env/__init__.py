@@ -14,14 +14,14 @@ only gymnasium's registry is touched; no torch, no pygame, no simulator code unt
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from gymnasium.envs.registration import register, registry
 
+from .paths import WORLDS_DIR
+
 __all__ = ["ENV_IDS", "WORLDS_DIR", "OmniNavEnv", "OmniNavVectorEnv", "RandomMazeEnv"]
 
-WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
 
 # id -> (entry point, kwargs, max_episode_steps at 25 Hz)
 _SIM_IDS: dict[str, tuple[str, dict[str, Any], int]] = {

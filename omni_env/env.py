@@ -48,15 +48,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .model import observation as obs_lib
 from .engine.core import SimCore
-from .plant_core import PlantCore
 from .frames import RobotFrame
-from .model.kinematics import clip_wheels, wheel_speeds_robot
 from .localization import Estimate
+from .model import observation as obs_lib
+from .model.kinematics import clip_wheels, wheel_speeds_robot
+from .model.task import TERMS, TaskParams
+from .paths import WORLDS_DIR
+from .plant_core import PlantCore
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = [
@@ -87,8 +88,6 @@ def resolve_world(world: World | str | Path | None, robot: RobotParams | None = 
     """A world argument: a ``World``, a world file path (XML scene or maze text), or None for the
     paper's maze. ``robot`` replaces the world's robot when given."""
     if world is None:
-        from . import WORLDS_DIR
-
         world = WORLDS_DIR / "paper_maze.xml"
     if isinstance(world, World):
         return world if robot is None else dataclasses.replace(world, robot=robot)

@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from .env import OmniNavEnv, resolve_robot, resolve_world
+from .model.task import TERMS, TaskParams
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
 from .robot import RobotParams
-from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = ["HardwareEnv", "PreflightError"]

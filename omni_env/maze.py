@@ -30,9 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import WorldFormatError
+from .model.geometry import box_clearance
 from .robot import RobotParams, default_robot
 from .wallmap import walls_from_blocks
-from .world import Block, World
+from .world import Block, World, check_point
 
 __all__ = [
     "Maze",
@@ -361,7 +362,7 @@ def maze_to_world(
     goal = np.mean([cell_centre(maze, g, cell) for g in goals], axis=0)
     goal = np.array([_r(goal[0]), _r(goal[1])])
     boxes = np.array([(b.xmin, b.ymin, b.xmax, b.ymax) for b in blocks])
-    if _clearance(goal, boxes) < robot.body_radius:
+    if float(box_clearance(goal, boxes)) < robot.body_radius:
         goal = centres[-1]
     heading = 0.0
     route: list[np.ndarray] = []
@@ -374,7 +375,6 @@ def maze_to_world(
         route.append(centres[-1])
     if not np.array_equal(goal, centres[-1]):
         route.append(goal)
-    from .world_xml import check_point
 
     s = centres[0]
     if not _points_clear([s, *route], boxes, robot.body_radius):
@@ -402,22 +402,14 @@ def _heading(a: tuple[int, int], b: tuple[int, int]) -> float:
 
 
 def _points_clear(points: list[np.ndarray], boxes: np.ndarray, radius: float) -> bool:
-    """Whether every point passes ``world_xml.check_point`` (the same tests, all points at once;
+    """Whether every point passes ``world.check_point`` (the same tests, all points at once;
     when one fails the caller runs check_point point by point for its error)."""
     p = np.array([(float(q[0]), float(q[1])) for q in points])
     x, y = p[:, 0:1], p[:, 1:2]
     inside = ((boxes[:, 0].min() < x) & (x < boxes[:, 2].max()) & (boxes[:, 1].min() < y)
               & (y < boxes[:, 3].max()))
-    dx = np.maximum(np.maximum(boxes[:, 0] - x, x - boxes[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(boxes[:, 1] - y, y - boxes[:, 3]), 0.0)
-    clearance = np.min(np.hypot(dx, dy), axis=1)
+    clearance = box_clearance(p, boxes)
     return bool(np.all(inside) and np.all(clearance >= radius - 1e-12))
-
-
-def _clearance(p: np.ndarray, boxes: np.ndarray) -> float:
-    dx = np.maximum(np.maximum(boxes[:, 0] - p[0], p[0] - boxes[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(boxes[:, 1] - p[1], p[1] - boxes[:, 3]), 0.0)
-    return float(np.min(np.hypot(dx, dy)))
 
 
 # --- generator -----------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
-from .world_xml import Node, Reader, fmt, fmt_deg, read_xml_file
+from .xmlio import Node, Reader, fmt, fmt_deg, parse_xml, read_xml_file
 
 __all__ = [
     "ROBOT_DEF_IGNORED",
@@ -66,7 +66,6 @@ def load_robot(path: str | Path, ref: tuple[Path | None, int | None] | None = No
 
 def parse_robot(text: str, path: str | Path | None = None) -> RobotParams:
     """Robot parameters from the text of a ``<robot>`` file (``path`` only names it in errors)."""
-    from .world_xml import parse_xml
 
     stem = Path(path).stem if path is not None else "robot"
     return _robot_from_root(parse_xml(text, path), Reader(path), stem)

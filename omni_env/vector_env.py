@@ -4,9 +4,11 @@ The same dynamics as ``OmniNavEnv`` with no Python loop over robots in the step:
 ``core.SimCore(N)``, whose one fused numba kernel per period takes every robot through the
 simulator (motors, slip, kinematics, swept-circle collisions, ray cast, ADC sensor model), the
 localizer (odometry, EKF predict, expected readings, pair estimates, fusion, EKF update), the
-task and the observation (``prange`` over robots). The single env is the N = 1 case of the same
-core, so the two agree exactly; the core agrees with the component path (``SimPlant``, the
-filterpy ``Localizer``, the numpy task and observation functions) to 1e-9 (tests/test_core.py).
+task and the observation (one serial loop over robots; from ``engine.core.PARALLEL_MIN_ROBOTS``
+robots one range of robots per core, in threads: ``engine.threads``). The single env is the
+N = 1 case of the same core, so the two agree exactly; the core agrees with the numba-free model
+tier (``SimPlant``, the filterpy ``Localizer``, ``model.task`` and ``model.observation``) to
+1e-9 (tests/test_core.py).
 
 Autoreset (``metadata["autoreset_mode"]``, chosen by the ``autoreset_mode`` argument):
 
@@ -18,7 +20,7 @@ Autoreset (``metadata["autoreset_mode"]``, chosen by the ``autoreset_mode`` argu
   ``info["final_obs"]`` (and its info in ``info["final_info"]``), masked by ``info["_final_obs"]``.
 
 ``info`` holds the single env's keys batched (``true_pose (N, 3)``, ``pose_estimate``, ``pose_cov
-(N, 3, 3)``, ``ir_true (N, 6)``, ``ir_measured``, ``waypoint_index (N,)``, ``route (N, M, 2)``
+(N, 3, 3)``, ``ir_true (N, n)``, ``ir_measured``, ``waypoint_index (N,)``, ``route (N, M, 2)``
 padded with NaN beyond each route's length, ``collision (N,)``, ``reward_terms`` a dict of (N,)
 arrays), each with its ``_key`` mask as ``SyncVectorEnv`` writes them.
 
@@ -28,8 +30,8 @@ it; the per-step noise (sensor noise, slip) comes from two batch streams spawned
 env's own seed, so with noise on the realizations differ from N single envs (with noise off the
 two agree to rounding, see tests/test_vector_env.py).
 
-Each env may have its own maze (``RandomMazeVectorEnv``): walls are then a ``raycast.WallBatch``
-(one padded line array per env, with masks), rebuilt when envs reset.
+Each env may have its own maze (``RandomMazeVectorEnv``): walls are then a ``model.geometry.WallBatch``
+(one padded line array per env, with masks), updated when envs reset.
 """
 
 from __future__ import annotations
@@ -44,7 +46,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .model import observation as obs_lib
 from .engine.core import SimCore
 from .env import (
     MazeSpec,
@@ -52,10 +53,11 @@ from .env import (
     resolve_world,
     task_route,
 )
+from .model import observation as obs_lib
 from .model.geometry import WallBatch
+from .model.task import TERMS, TaskParams
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
-from .model.task import TERMS, TaskParams
 from .world import World
 
 __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]

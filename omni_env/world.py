@@ -11,10 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import WorldFormatError
+from .model.geometry import box_clearance
 from .robot import RobotParams, default_robot
 from .wallmap import WallMap
 
-__all__ = ["Block", "World"]
+__all__ = ["Block", "World", "check_point"]
 
 
 @dataclass(frozen=True)
@@ -99,13 +101,7 @@ class World:
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance [m] from each point (..., 2) to the nearest block (0 inside a block)."""
-        p = np.asarray(points, dtype=np.float64)[..., None, :]
-        b = self.block_array()
-        if len(b) == 0:
-            return np.full(p.shape[:-2], np.inf)
-        dx = np.maximum(np.maximum(b[:, 0] - p[..., 0], p[..., 0] - b[:, 2]), 0.0)
-        dy = np.maximum(np.maximum(b[:, 1] - p[..., 1], p[..., 1] - b[:, 3]), 0.0)
-        return np.min(np.hypot(dx, dy), axis=-1)
+        return box_clearance(points, self.block_array())
 
     def with_task(
         self, start: np.ndarray | None = None, route: np.ndarray | None = None
@@ -120,4 +116,30 @@ class World:
             self.route if route is None else route,
             self.goal,
             self.source,
+        )
+
+
+def check_point(
+    path: Path | None,
+    line: int | None,
+    xy: tuple[float, float],
+    what: str,
+    radius: float,
+    boxes: np.ndarray,
+) -> None:
+    """Raise WorldFormatError if ``xy`` lies outside the blocks' bounding box, or closer than
+    ``radius`` [m] to a block (``boxes`` rows ``(xmin, ymin, xmax, ymax)``)."""
+    x, y = float(xy[0]), float(xy[1])
+    x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
+    x1, y1 = boxes[:, 2].max(), boxes[:, 3].max()
+    if not (x0 < x < x1 and y0 < y < y1):
+        raise WorldFormatError(
+            path, line, f"{what} ({x:g}, {y:g}) is outside the arena: the blocks span "
+                        f"x in [{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}]"
+        )
+    clearance = float(box_clearance((x, y), boxes))
+    if clearance < radius - 1e-12:
+        raise WorldFormatError(
+            path, line, f"{what} ({x:g}, {y:g}) is inside a wall: {clearance:.3f} m from the "
+                        f"nearest block, expected at least the robot body radius {radius:g} m"
         )

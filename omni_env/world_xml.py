@@ -13,19 +13,33 @@ Attribute values are arithmetic expressions over ``<defines><const>`` names (``o
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
-from xml.parsers import expat
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .errors import WorldFormatError
-from .expr import ExprError, evaluate, is_name
+from .errors import WorldFormatError  # noqa: F401 - the loaders' error, importable from here
+from .model.kinematics import wrap_angle
 from .robot import RobotParams, default_robot
+from .robot_xml import (
+    ROBOT_DEF_IGNORED,
+    ROBOT_DEF_TAGS,
+    load_robot,
+    robot_from_nodes,
+    robot_xml_lines,
+)
 from .wallmap import walls_from_blocks
-from .world import Block, World
+from .world import Block, World, check_point
+from .xmlio import (  # the XML reader (re-exported: world_xml has always offered it)
+    Node,
+    Reader,
+    fmt,
+    fmt_deg,
+    parse_xml,
+    read_text,
+    read_xml_file,
+    repair_attribute_spacing,
+)
 
 __all__ = [
     "Node",
@@ -41,231 +55,7 @@ __all__ = [
 
 DEFAULT_BLOCK_HEIGHT = 0.15  # [m] z size of a block that gives none
 MAZE_SUFFIXES = (".txt", ".maze")
-_REQUIRED = object()
 
-
-# --- XML reading with line numbers ---------------------------------------------------------------
-
-
-@dataclass
-class Node:
-    """One XML element: tag, attributes, 1-based line of its start tag, children in order."""
-
-    tag: str
-    attrs: dict[str, str]
-    line: int
-    children: list[Node] = field(default_factory=list)
-
-
-def repair_attribute_spacing(text: str) -> str:
-    """Insert a space where an attribute value's closing quote is directly followed by the next
-    attribute name (SimTwo's ``x='2.88'y='0.012'``). Only start tags are touched (not comments,
-    CDATA, processing instructions or text) and no newline is added or removed, so line numbers
-    stay those of the original file."""
-    out: list[str] = []
-    i, n = 0, len(text)
-    while i < n:
-        j = text.find("<", i)
-        if j < 0:
-            out.append(text[i:])
-            break
-        out.append(text[i:j])
-        for opener, closer in (("<!--", "-->"), ("<![CDATA[", "]]>"), ("<?", "?>"), ("<!", ">")):
-            if text.startswith(opener, j):
-                k = text.find(closer, j + len(opener))
-                k = n if k < 0 else k + len(closer)
-                out.append(text[j:k])
-                i = k
-                break
-        else:
-            k, quote = j + 1, None
-            buf = ["<"]
-            while k < n:
-                ch = text[k]
-                if quote is not None:
-                    buf.append(ch)
-                    if ch == quote:
-                        quote = None
-                        if k + 1 < n and (text[k + 1].isalpha() or text[k + 1] in "_:"):
-                            buf.append(" ")
-                elif ch in "\"'":
-                    quote = ch
-                    buf.append(ch)
-                elif ch == ">":
-                    buf.append(ch)
-                    k += 1
-                    break
-                elif ch == "<":  # malformed: leave it to expat to report
-                    break
-                else:
-                    buf.append(ch)
-                k += 1
-            out.append("".join(buf))
-            i = k
-    return "".join(out)
-
-
-def parse_xml(text: str, path: str | Path | None = None) -> Node:
-    """The element tree of ``text`` (after ``repair_attribute_spacing``), with line numbers.
-
-    Raises:
-        WorldFormatError: malformed XML, at the line expat reports.
-    """
-    parser = expat.ParserCreate(encoding="utf-8")
-    stack: list[Node] = []
-    root: list[Node] = []
-
-    def start(tag: str, attrs: dict[str, str]) -> None:
-        node = Node(tag, dict(attrs), parser.CurrentLineNumber)
-        if stack:
-            stack[-1].children.append(node)
-        else:
-            root.append(node)
-        stack.append(node)
-
-    def end(tag: str) -> None:
-        stack.pop()
-
-    parser.StartElementHandler = start
-    parser.EndElementHandler = end
-    try:
-        parser.Parse(repair_attribute_spacing(text).encode("utf-8"), True)
-    except expat.ExpatError as exc:
-        raise WorldFormatError(
-            path, exc.lineno, f"malformed XML: {expat.ErrorString(exc.code)} (column {exc.offset})"
-        ) from None
-    if not root:
-        raise WorldFormatError(path, 1, "malformed XML: no root element")
-    return root[0]
-
-
-def read_text(path: str | Path, ref: tuple[Path | None, int | None] | None = None) -> str:
-    """Text of ``path`` (UTF-8, falling back to Latin-1 as SimTwo's Windows files may be).
-    A missing file is reported at ``ref`` (file, line) when given, else against the file itself."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        where = ref if ref is not None else (path, None)
-        raise WorldFormatError(where[0], where[1], f"cannot read file {str(path)!r}: "
-                               f"{exc.strerror or exc}") from None
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")
-
-
-def read_xml_file(path: str | Path, ref: tuple[Path | None, int | None] | None = None) -> Node:
-    """Parse the XML file ``path``; ``ref`` is where it was referenced from, for a missing file."""
-    return parse_xml(read_text(path, ref), path)
-
-
-class Reader:
-    """Reads attributes and children of the nodes of one file, with its ``<defines>`` names."""
-
-    def __init__(self, path: str | Path | None, names: dict[str, float] | None = None) -> None:
-        self.path = None if path is None else Path(path)
-        self.names: dict[str, float] = dict(names or {})
-
-    @property
-    def base(self) -> Path:
-        """Directory that relative ``file=`` paths start from."""
-        return self.path.parent if self.path is not None else Path.cwd()
-
-    def error(self, node: Node | int | None, what: str) -> WorldFormatError:
-        line = node.line if isinstance(node, Node) else node
-        return WorldFormatError(self.path, line, what)
-
-    def check_attrs(
-        self, node: Node, allowed: Iterable[str] = (), ignored: Iterable[str] = ()
-    ) -> None:
-        """Unknown attributes are errors; ``ignored`` ones (SimTwo's, unused here) pass."""
-        allowed, ignored = set(allowed), set(ignored)
-        for key in node.attrs:
-            if key not in allowed and key not in ignored:
-                expected = ", ".join(f"{a}=" for a in sorted(allowed)) or "no attributes"
-                raise self.error(node, f"unknown attribute {key}= on <{node.tag}>: "
-                                       f"expected {expected}")
-
-    def children(
-        self,
-        node: Node,
-        allowed: Iterable[str],
-        ignored: Iterable[str] = (),
-        single: Iterable[str] = (),
-    ) -> dict[str, list[Node]]:
-        """Children of ``node`` grouped by tag. Unknown tags are errors, ``ignored`` tags (SimTwo's,
-        unused here) are dropped, tags in ``single`` may appear at most once."""
-        allowed, ignored, single = list(allowed), set(ignored), set(single)
-        groups: dict[str, list[Node]] = {t: [] for t in allowed}
-        for child in node.children:
-            if child.tag in groups:
-                if child.tag in single and groups[child.tag]:
-                    first = groups[child.tag][0].line
-                    raise self.error(child, f"duplicate <{child.tag}> in <{node.tag}> "
-                                            f"(first at line {first})")
-                groups[child.tag].append(child)
-            elif child.tag not in ignored:
-                expected = ", ".join(f"<{t}>" for t in allowed) or "no children"
-                raise self.error(child, f"unknown tag <{child.tag}> in <{node.tag}>: "
-                                        f"expected {expected}")
-        return groups
-
-    def text(self, node: Node, key: str, default=_REQUIRED) -> str:
-        if key not in node.attrs:
-            if default is _REQUIRED:
-                raise self.error(node, f"<{node.tag}> needs the attribute {key}=")
-            return default
-        return node.attrs[key]
-
-    def num(self, node: Node, key: str, default=_REQUIRED) -> float:
-        """Attribute ``key`` evaluated as an expression over the defined names."""
-        if key not in node.attrs:
-            if default is _REQUIRED:
-                raise self.error(node, f"<{node.tag}> needs the numeric attribute {key}=")
-            return default
-        try:
-            return evaluate(node.attrs[key], self.names)
-        except ExprError as exc:
-            raise self.error(node, f"{key}= of <{node.tag}>: {exc}") from None
-
-    def integer(self, node: Node, key: str, default=_REQUIRED, lo: int | None = None) -> int:
-        if key not in node.attrs and default is not _REQUIRED:
-            return default
-        v = self.num(node, key)
-        if v != round(v):
-            raise self.error(node, f"{key}= of <{node.tag}> must be an integer, got {v:g}")
-        if lo is not None and v < lo:
-            raise self.error(node, f"{key}= of <{node.tag}> must be >= {lo}, got {v:g}")
-        return round(v)
-
-    def read_defines(self, node: Node) -> None:
-        """Add the ``<const name value>`` entries of a ``<defines>`` node, in document order (a
-        value may use the names defined before it)."""
-        self.check_attrs(node)
-        for const in self.children(node, ["const"])["const"]:
-            self.check_attrs(const, ["name", "value"])
-            name = self.text(const, "name")
-            if not is_name(name):
-                raise self.error(const, f"<const name={name!r}> is not a valid name "
-                                        f"(letters, digits and _, not starting with a digit)")
-            self.names[name] = self.num(const, "value")
-
-    def resolve(self, node: Node, key: str = "file") -> Path:
-        """The existing file named by attribute ``key``, relative to this file's directory."""
-        rel = self.text(node, key).strip()
-        if not rel:
-            raise self.error(node, f"{key}= of <{node.tag}> is empty: expected a file name")
-        path = Path(rel)
-        if not path.is_absolute():
-            path = self.base / path
-        if not path.is_file():
-            raise self.error(node, f"file {rel!r} referenced by <{node.tag}> not found "
-                                   f"(looked for {path})")
-        return path
-
-
-# --- scenes --------------------------------------------------------------------------------------
 
 _SCENE_TAGS = ["defines", "obstacles", "robot", "route", "goal"]
 _SCENE_IGNORED = {"things", "track"}  # SimTwo: movable things and floor tracks, not walls
@@ -299,7 +89,6 @@ def parse_world(
 ) -> World:
     """A World from the text of a ``<scene>`` file; ``path`` names it in errors and anchors the
     relative ``file=`` references (the current directory when None)."""
-    from .robot_xml import ROBOT_DEF_IGNORED, ROBOT_DEF_TAGS, robot_from_nodes
 
     r = Reader(path)
     root = parse_xml(text, path)
@@ -332,7 +121,7 @@ def parse_world(
         rot = rk["rot_deg"][0]
         r.check_attrs(rot, ["x", "y", "z"])
         _no_tilt(r, rot)
-        heading = _wrap(math.radians(r.num(rot, "z", 0.0)))
+        heading = wrap_angle(math.radians(r.num(rot, "z", 0.0)))
     for idn in rk["ID"]:
         r.check_attrs(idn, ["name", "value"])
     if robot is None:  # a robot handed in replaces the file's, which is then not read
@@ -374,7 +163,6 @@ def parse_world(
 def _scene_robot(rnode: Node, rk: dict[str, list[Node]], r: Reader, robot_from_nodes):
     """The robot of a scene: ``<robot file=...>``, SimTwo's ``<body file=...>``, the definition
     inline, or the default robot when none of these is given."""
-    from .robot_xml import load_robot
 
     body_file = [b for b in rk["body"] if "file" in b.attrs]
     inline = [n for t, ns in rk.items() if t not in ("pos", "rot_deg", "ID") for n in ns
@@ -469,69 +257,12 @@ def _cuboid(node: Node, r: Reader) -> Block:
     return Block(cx=cx, cy=cy, sx=sx, sy=sy, cz=cz, sz=sz, color=color, id=ident, line=node.line)
 
 
-def check_point(
-    path: Path | None,
-    line: int | None,
-    xy: tuple[float, float],
-    what: str,
-    radius: float,
-    boxes: np.ndarray,
-) -> None:
-    """Raise WorldFormatError if ``xy`` lies outside the blocks' bounding box, or closer than
-    ``radius`` [m] to a block (``boxes`` rows ``(xmin, ymin, xmax, ymax)``)."""
-    x, y = float(xy[0]), float(xy[1])
-    x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
-    x1, y1 = boxes[:, 2].max(), boxes[:, 3].max()
-    if not (x0 < x < x1 and y0 < y < y1):
-        raise WorldFormatError(
-            path, line, f"{what} ({x:g}, {y:g}) is outside the arena: the blocks span "
-                        f"x in [{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}]"
-        )
-    dx = np.maximum(np.maximum(boxes[:, 0] - x, x - boxes[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(boxes[:, 1] - y, y - boxes[:, 3]), 0.0)
-    clearance = float(np.min(np.hypot(dx, dy)))
-    if clearance < radius - 1e-12:
-        raise WorldFormatError(
-            path, line, f"{what} ({x:g}, {y:g}) is inside a wall: {clearance:.3f} m from the "
-                        f"nearest block, expected at least the robot body radius {radius:g} m"
-        )
-
-
-def _wrap(a: float) -> float:
-    """Angle wrapped to (-pi, pi], unchanged when already inside [rad]."""
-    if -math.pi < a <= math.pi:
-        return a
-    a = math.fmod(a + math.pi, 2 * math.pi)
-    a = a + 2 * math.pi if a <= 0 else a
-    return a - math.pi
-
-
 # --- writing -------------------------------------------------------------------------------------
-
-
-def fmt(v: float) -> str:
-    """Shortest text that reads back as the same float ("0", "2", "0.19", "1e-05")."""
-    v = float(v)
-    if v == 0.0:
-        return "0"
-    if v.is_integer() and abs(v) < 1e15:
-        return str(int(v))
-    return repr(v)
-
-
-def fmt_deg(a: float) -> str:
-    """Degrees text of the angle ``a`` [rad] that reads back (via math.radians) as ``a``,
-    as short as possible ("90" rather than "90.00000000000001")."""
-    d = round(math.degrees(a), 9)
-    if math.radians(d) == a:
-        return fmt(d)
-    return repr(math.degrees(a))
 
 
 def world_to_xml(world: World, comment: str | None = None) -> str:
     """The ``<scene>`` text of ``world``: blocks inline, the robot inline unless it is the default
     one, start pose, route and goal. Deterministic, so equal worlds give equal bytes."""
-    from .robot_xml import robot_xml_lines
 
     out = ['<?xml version="1.0" encoding="utf-8"?>']
     if comment:

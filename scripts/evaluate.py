@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import tyro
 
+from omni_env.model.kinematics import wrap_angle
+
 ROOT = Path(__file__).resolve().parent.parent
 WORLDS = ROOT / "worlds"
 DEFAULT_MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
@@ -216,7 +218,7 @@ def run_episode(
     else:
         clear_m = math.nan
     err = est_a - true_a
-    dth = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    dth = wrap_angle(err[:, 2])
     route_len = _polyline_length(np.vstack([true_a[:1, :2], route]))
     path_len = _polyline_length(true_a[:, :2])
     trace = None
@@ -417,7 +419,7 @@ def plot_errors(results: list[EpisodeResult], path: Path) -> Path:
                 continue
             tr = r.trace
             err = tr["est"] - tr["true"]
-            dth = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            dth = wrap_angle(err[:, 2])
             c = colors[ai % len(colors)]
             ax_p.plot(tr["t"], np.hypot(err[:, 0], err[:, 1]), color=c, lw=0.8, alpha=0.8,
                       label=name if first else None)

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from omni_env.model.kinematics import clip_wheels, motion_model, wheel_speeds, wrap_angle
 from omni_env.localization import LocalizerConfig, LocalizerModel, localize_step, odometry
-from omni_env.robot import RobotParams
+from omni_env.model.kinematics import clip_wheels, motion_model, wheel_speeds, wrap_angle
 from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows
+from omni_env.robot import RobotParams
 from omni_env.world import World
 
 __all__ = [

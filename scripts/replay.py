@@ -106,8 +106,8 @@ def replay(
             (eq. 1-2); default True when ``robot`` is given, else False.
         config: a ``LocalizerConfig`` (default: the localizer's defaults, as in the env).
     """
-    from omni_env.model.ir_sensor import IRModel, adc_to_distance
     from omni_env.localization import Localizer
+    from omni_env.model.ir_sensor import IRModel, adc_to_distance
 
     own = robot is None
     robot = log.robot if own else robot

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from omni_env.model import ir_sensor
 from omni_env.calibration import (
     SweepData,
     calibrate_ir,
@@ -25,6 +24,7 @@ from omni_env.calibration import (
     voltage_from_sums,
     write_sweep_csv,
 )
+from omni_env.model import ir_sensor
 from omni_env.robot import IRParams, default_robot
 
 K1, K2, VAR_K, VAR_D = 0.1881, 4.6779, 3e-5, 3e-5

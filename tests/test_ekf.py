@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from omni_env.model.kinematics import motion_jacobian, motion_jacobian_delta, motion_model
 from omni_env.model.ekf import (
     OdometryNoise,
     PoseEKF,
@@ -16,6 +15,7 @@ from omni_env.model.ekf import (
     odometry_covariance,
     process_noise,
 )
+from omni_env.model.kinematics import motion_jacobian, motion_jacobian_delta, motion_model
 from omni_env.robot import default_robot
 
 P0 = np.diag([1e-4, 2e-4, 3e-4])

@@ -16,9 +16,9 @@ from conftest import WORLDS
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import omni_env
+from omni_env.env import OmniNavEnv, action_to_wheels
 from omni_env.model import observation as ob
 from omni_env.model import task as tk
-from omni_env.env import OmniNavEnv, action_to_wheels
 from omni_env.model.kinematics import wheel_speeds_robot
 from omni_env.robot import default_robot
 

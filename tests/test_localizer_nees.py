@@ -9,8 +9,8 @@ import pytest
 from conftest import WORLDS
 
 from omni_env.frames import RobotFrame
-from omni_env.model.kinematics import wrap_angle
 from omni_env.localization import Localizer
+from omni_env.model.kinematics import wrap_angle
 from omni_env.sim_plant import SimPlant
 from omni_env.world_xml import load_world
 from scripts.localization_report import (

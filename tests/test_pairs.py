@@ -346,9 +346,9 @@ def test_eq12_cross_term_vs_numerical_jacobian():
 def test_numba_kernel_equals_numpy_pairs_and_fusion(needs_angle):
     """kernels.absolute_update (eq. 5, 9-12, 11) vs pair_estimates + fuse + fused_covariance on
     random readings: invalid readings, corners, expectations out of range, all four walls."""
-    from omni_env.model.ir_sensor import distance_variance
     from omni_env.localization import LocalizerConfig, LocalizerModel, kernels
     from omni_env.model.fusion import fuse, fused_covariance
+    from omni_env.model.ir_sensor import distance_variance
 
     robot = default_robot()
     model = LocalizerModel.from_robot(

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import numba
 
 from omni_env.engine.geometry import _cast_one, _sweep_sel, line_selection, prepared
 from omni_env.model import geometry

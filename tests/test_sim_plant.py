@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from omni_env.model.geometry import WallBatch, cast_rays, circle_clearance, sensor_rays
 from omni_env.model.ir_sensor import adc_sums
 from omni_env.model.kinematics import (
     body_velocity_robot,
@@ -16,10 +17,9 @@ from omni_env.model.kinematics import (
     motion_model,
     wheel_speeds_robot,
 )
-from omni_env.model.geometry import WallBatch, cast_rays, circle_clearance, sensor_rays
-from omni_env.robot import default_robot
 from omni_env.model.noise import STREAM_ADC, STREAM_SLIP, counter_normals
 from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows, sense
+from omni_env.robot import default_robot
 from omni_env.sim_plant import SimPlant
 from omni_env.wallmap import walls_from_blocks
 from omni_env.world import Block, World

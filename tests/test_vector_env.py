@@ -1,9 +1,9 @@
 """The native vector env: equivalence with single envs, autoreset, per-env mazes, SB3 adapter.
 
-The batched EKF's equality with filterpy on the same inputs is tested by the localization tests
-(tests/test_ekf.py); here it is checked end to end: the single env's localizer runs on filterpy
-(``PoseEKF``), the vector env on the batched numpy ``localize_step``, and with the noise off their
-poses and covariances must agree to 1e-9 over 500 steps.
+Both envs run the fused engine (the single env is ``SimCore(1)``, the vector env ``SimCore(N)``),
+so with the same seeds and the noise off the vector env's robots must equal N single envs; the
+engine's equality with the numba-free model tier (filterpy's EKF included) is tested in
+tests/test_core.py.
 """
 
 from __future__ import annotations

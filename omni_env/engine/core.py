@@ -11,30 +11,36 @@ whole data flow of DESIGN section 1 for a range of robots, one robot per loop it
     readings (eq. 6-8 from the prior) -> pairs (eq. 9, 10, 12) -> fusion (eq. 11) -> EKF update
     (eq. 19-21) -> route progress, reward terms, termination -> observation
 
-Each stage is the row function of its own module (``sim_plant._plant_row``,
-``localization.kernels._predict_row`` / ``_absolute_row``, ``raycast._cast_one``,
-``task.task_row``, ``observation.observation_row``): this module holds no equation of its own
-except the dead-reckoning pose (``kinematics.motion_model``) kept for diagnostics. A reset of
-some rows is one kernel too (the plant's reset and first frame, the estimator and task fields,
-the observation), and so is the copy of the outputs the vector env's info hands out. Every stage
-is tested equal to its numpy reference, and the fused step to the component path (``SimPlant`` +
-filterpy ``Localizer``, tests/test_core.py).
+The stages are the row functions of the engine's modules, inlined (``plant._plant_row``,
+``localizer._predict_row`` / ``_absolute_row``, ``geometry._cast_one``, ``task.task_row``,
+``observation.observation_row``). This module codes three things itself: the action scaling
+(eq. 13 in body mode, ``model.action`` / ``env.action_to_wheels``), the choice of the sensors
+whose expected readings are cast (those of pairs with two valid readings) and the
+dead-reckoning pose kept for diagnostics (``model.kinematics.motion_model``). A reset of some
+rows is one kernel too (the plant's reset and first frame, the estimator and task fields, the
+observation), and so is the copy of the outputs the vector env's info hands out. The kernels
+read the per-robot records of ``engine.schema`` by field name. The fused step is tested equal
+to the numba-free model tier (``SimPlant`` + the filterpy ``Localizer`` + ``model.task`` and
+``model.observation``, tests/test_core.py).
 
 Arrays (row i = robot i; read them, do not resize them; the env copies what it hands out):
 ``pose`` (N, 3) true pose [m, m, rad] world frame; ``x``, ``P`` EKF mean and covariance;
-``ir`` (N, 6) measured distances [m] (NaN invalid); ``ir_true`` exact ones (inf = nothing
+``ir`` (N, n) measured distances [m] (NaN invalid); ``ir_true`` exact ones (inf = nothing
 hit); ``ir_adc`` ADC sums; with ``diagnostics`` (default for N = 1) also ``odo``, the
 dead-reckoning pose (without, it stays at the start pose), and the localizer's intermediates:
 ``expected`` distances from the prior (NaN where not cast: a sensor whose pairs all have an
 invalid reading), the pair estimates and the fused fix; ``encoders`` (N, 3) increments
 [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with NaN, ``count``, ``index`` (N,);
-``obs`` (N, 17) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``task.TERMS``
+``obs`` (N, 11 + n) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``model.task.TERMS``
 order; ``done`` (N,) terminated.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import sys
+from collections.abc import Iterator
 from typing import Any
 
 import numba
@@ -46,7 +52,7 @@ from ..model import observation as obs_lib
 from ..model.geometry import WallBatch
 from ..model.noise import draw_key
 from ..model.plant import PlantParams, PlantState
-from ..model.task import TERMS, TaskParams
+from ..model.task import TaskParams
 from ..robot import RobotParams
 from ..wallmap import WallMap
 from . import localizer as lk
@@ -287,6 +293,41 @@ _gather = numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
 _reset = numba.njit(cache=True, error_model="numpy")(_reset_impl)
 
 
+# A kernel's first call for a robot layout compiles it (about a minute on two cores) unless
+# numba's disk cache has it (``python -m omni_env.engine.warm``, run by ``make install``).
+_CALLED: set[tuple] = set()  # (kernel, layout) pairs called in this process
+
+
+def _will_compile(kernel: Any, args: tuple) -> bool:
+    """Whether calling ``kernel`` with ``args`` compiles: no overload for their types in this
+    process and none in numba's disk cache (numba's own cache index, read as numba reads it;
+    True when that cannot be told)."""
+    try:
+        sig = tuple(kernel.typeof_pyval(a) for a in args)
+        if sig in kernel.overloads:
+            return False
+        cache = kernel._cache
+        key = cache._index_key(sig, kernel.targetctx.codegen())
+        return key not in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - numba's internals moved: say it may compile
+        return True
+
+
+@contextlib.contextmanager
+def _first_call(kernel: Any, args: tuple, layout: np.dtype, what: str) -> Iterator[None]:
+    """On the first call of ``kernel`` for a robot ``layout`` in this process, print one line
+    to stderr when it is going to compile (LLVM holds the GIL while it compiles, so a timer
+    could not say it during the compile)."""
+    key = (kernel, layout)
+    if key not in _CALLED and _will_compile(kernel, args):
+        print(f"omni-nav: compiling the simulation engine's {what} for robots with "
+              f"{layout['ir'].shape[0]} IR sensors (numba, about a minute, once: cached on "
+              f"disk; `python -m omni_env.engine.warm` does it ahead)", file=sys.stderr,
+              flush=True)
+    yield
+    _CALLED.add(key)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class _Walls:
     """A wall set prepared for the kernel (plant sweep selection, cast sets, localizer lines)."""
@@ -463,8 +504,10 @@ class SimCore:
         noisy, key = False, np.uint64(0)
         if self.sensor_noise and sensor_rng is not None:  # the first frame's one ADC key
             noisy, key = True, draw_key(sensor_rng)
-        _reset(rows, poses, self._S, self._locals[0], self._PP, self._NP, self._T,
-               self.collision, self.done, self.obs, *self._walls.cast, self.route, key, noisy)
+        args = (rows, poses, self._S, self._locals[0], self._PP, self._NP, self._T,
+                self.collision, self.done, self.obs, *self._walls.cast, self.route, key, noisy)
+        with _first_call(_reset, args, self._S.dtype, "reset kernel"):
+            _reset(*args)
 
     def step(
         self,
@@ -497,6 +540,11 @@ class SimCore:
         out = self._new_outputs() if gather else self._no_outputs
         tail = (has_slip, noisy, gather, tuple(out.values()))
         chunks = self._chunks()
+        if (_period, self._S.dtype) not in _CALLED:  # compiles in this thread, not in the pool
+            r0, r1, static = chunks[0]
+            args = (r0, r0, actions, skip, *static, *tail)  # no robots: compile or load
+            with _first_call(_period, args, self._S.dtype, "step kernel"):
+                _period(*args)
         if len(chunks) > 1:
             futures = [pool().submit(_period, r0, r1, actions, skip, *static, *tail)
                        for r0, r1, static in chunks[1:]]
@@ -575,6 +623,8 @@ class SimCore:
         if out is None:  # not filled by step(gather=True): copy them now
             out = self._new_outputs()
             arrays = (self._S, self.collision, tuple(out.values()))
+            with _first_call(_gather, (0, 0, *arrays), self._S.dtype, "output copy kernel"):
+                _gather(0, 0, *arrays)  # no robots: compile or load
             chunks = self._chunks()  # the step's ranges of robots, one per thread
             futures = [pool().submit(_gather, r0, r1, *arrays) for r0, r1, _ in chunks[1:]]
             _gather(chunks[0][0], chunks[0][1], *arrays)  # the first range in this thread

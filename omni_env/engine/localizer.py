@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 import numba as _numba
+import numpy as np
 
 from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL

@@ -8,9 +8,17 @@ localization API; the fused engine runs the same equations in ``omni_env.engine.
 See ``docs/localization.md``.
 """
 
-from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, odometry_covariance, process_noise
+from ..model.ekf import (
+    OdometryNoise,
+    PoseEKF,
+    ekf_predict,
+    ekf_update,
+    odometry_covariance,
+    process_noise,
+)
 from ..model.expected import expected_readings
 from ..model.fusion import fuse
+from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from .localizer import (
     AbsoluteFix,
     Estimate,
@@ -21,7 +29,6 @@ from .localizer import (
     localize_step,
     odometry,
 )
-from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 
 __all__ = [
     "AbsoluteFix",

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from .kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wrap_angle
 from ..robot import WheelParams
+from .kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wrap_angle
 
 __all__ = [
     "OdometryNoise",

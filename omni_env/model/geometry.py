@@ -416,3 +416,13 @@ def circle_clearance(centres: np.ndarray, walls: Walls) -> np.ndarray:
     return out.reshape(shape)
 
 
+def box_clearance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Distance [m] from each point (..., 2) to the nearest axis-aligned box (0 inside one;
+    inf with no boxes). ``boxes`` (n, 4) rows ``(xmin, ymin, xmax, ymax)`` [m]."""
+    p = np.asarray(points, dtype=np.float64)[..., None, :]
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if len(b) == 0:
+        return np.full(p.shape[:-2], np.inf)
+    dx = np.maximum(np.maximum(b[:, 0] - p[..., 0], p[..., 0] - b[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(b[:, 1] - p[..., 1], p[..., 1] - b[:, 3]), 0.0)
+    return np.min(np.hypot(dx, dy), axis=-1)

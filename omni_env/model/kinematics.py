@@ -42,8 +42,8 @@ _TWO_PI = 2.0 * _PI
 
 
 def wrap_angle_scalar(a: float) -> float:
-    """``wrap_angle`` of one angle [rad], bit for bit, for numba kernels (compiled as ``_wrap``
-    in ``localization.kernels`` and ``sim_plant``): ``pi - ((pi - a) mod 2 pi)`` with Python's
+    """``wrap_angle`` of one angle [rad], bit for bit: the one wrap the engine compiles (as
+    ``_wrap`` in ``engine.plant`` and ``engine.localizer``): ``pi - ((pi - a) mod 2 pi)`` with Python's
     float mod (fmod, plus 2 pi when the signs differ), skipping fmod where its result is known
     exactly: x itself on [0, 2 pi), x - 2 pi on [2 pi, 4 pi) (exact, Sterbenz), and x + 2 pi on
     (-2 pi, 0) (the same addition Python's mod makes)."""

@@ -33,10 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import wrap_angle
-from .geometry import WallBatch, Walls
 from ..robot import RobotParams
 from ..wallmap import VERTICAL
+from .geometry import WallBatch, Walls
+from .kinematics import wrap_angle
 
 __all__ = [
     "PairEstimates",
