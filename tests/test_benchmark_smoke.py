@@ -21,8 +21,8 @@ def test_quick_benchmark_runs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
     for label in ("raw OmniNavEnv", "gym.make env", "vector env N=1", "vector env N=64",
-                  "ray cast", "plant_step_batch", "localize_step", "SimCore.step",
-                  "sensor model", "EKF predict", "pair estimates + fusion", "EKF update",
+                  "model tier: ray cast", "model tier: plant_step", "model tier: localize_step",
+                  "SimCore.step", "model tier: ADC chain",
                   "the env's own code", "vector env own code",
                   "peak memory", "ratios", "machine:"):
         assert label in text, label

@@ -342,11 +342,33 @@ def test_eq12_cross_term_vs_numerical_jacobian():
     assert abs(est.cross[0]) < 1e-20
 
 
+def _engine_absolute(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross,
+                     fz, fvar, fcov, x_out, P_out):
+    """engine.localizer._absolute_row over every row (one wall group), compiled once."""
+    import numba
+
+    from omni_env.engine.localizer import _absolute_row
+
+    @numba.njit
+    def run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz, fvar,
+            fcov, x_out, P_out):
+        bad = 0
+        for i in range(x.shape[0]):
+            bad += _absolute_row(i, 0, x, P, ir, expected, line, wl, wv, nominal[0], pz, pvar,
+                                 pacc, pline, pcross, fz, fvar, fcov, x_out, P_out)
+        return bad
+
+    return run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz,
+               fvar, fcov, x_out, P_out)
+
+
 @pytest.mark.parametrize("needs_angle", [True, False])
-def test_numba_kernel_equals_numpy_pairs_and_fusion(needs_angle):
-    """kernels.absolute_update (eq. 5, 9-12, 11) vs pair_estimates + fuse + fused_covariance on
-    random readings: invalid readings, corners, expectations out of range, all four walls."""
-    from omni_env.localization import LocalizerConfig, LocalizerModel, kernels
+def test_engine_row_equals_model_pairs_and_fusion(needs_angle):
+    """The engine's _absolute_row (eq. 5, 9-12, 11) vs the model's pair_estimates + fuse +
+    fused_covariance on random readings: invalid readings, corners, expectations out of
+    range, all four walls."""
+    from omni_env.engine.schema import nominal_table
+    from omni_env.localization import LocalizerConfig, LocalizerModel
     from omni_env.model.fusion import fuse, fused_covariance
     from omni_env.model.ir_sensor import distance_variance
 
@@ -378,11 +400,13 @@ def test_numba_kernel_equals_numpy_pairs_and_fusion(needs_angle):
     z, var = fuse(ref.z, ref.var, prior[:, 2])
     cov = fused_covariance(ref.cov)
     e = np.empty
-    out = [e((n, 3, 3)), e((n, 3, 3)), e((n, 3, 2), dtype=bool), e((n, 3), dtype=np.int64),
+    out = [e((n, 3, 3)), e((n, 3, 3)), e((n, 3, 2), dtype=np.int64), e((n, 3), dtype=np.int64),
            e((n, 3)), e((n, 3)), e((n, 3)), e((n, 3, 3)), e((n, 3)), e((n, 3, 3))]
     P = np.tile(model.init_cov, (n, 1, 1))
-    kernels.absolute_update(prior, P, meas, exp, line, walls.lines[None],
-                            walls.visible_from_low[None], model.kernel_consts, False, *out)
+    bad = _engine_absolute(prior, P, meas, exp, line, walls.lines[None],
+                           walls.visible_from_low[None], nominal_table(model, robot, "wheels"),
+                           *out)
+    assert bad == 0
     pz, pvar, pacc, pline, pcross, fz, fvar, fcov = out[:8]
     np.testing.assert_array_equal(pacc, ref.accept)
     np.testing.assert_array_equal(pline, ref.line)

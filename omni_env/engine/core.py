@@ -101,6 +101,10 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     actions, skip, collision = _bare(actions), _bare(skip), _bare(collision)
     done, obs, route, scratch, slip = _bare(done), _bare(obs), _bare(route), _bare(scratch), \
         _bare(slip)
+    lines, sel, nsel, c, lo = _bare(lines), _bare(sel), _bare(nsel), _bare(c), _bare(lo)
+    hi, idx, off, wl, wv, keys = _bare(hi), _bare(idx), _bare(off), _bare(wl), _bare(wv), \
+        _bare(keys)
+    outs = _bare_outs(outs)
     pose, wheel, enc_rem, t, seq = _bare(S.pose), _bare(S.wheel), _bare(S.enc_rem), \
         _bare(S.t), _bare(S.seq)
     refs, counts, ir_true, ir_delay = _bare(S.refs), _bare(S.encoders), _bare(S.ir_true), \
@@ -257,6 +261,13 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
                         obs)
 
 
+def _bare_outs_impl(outs):  # pragma: no cover - numba
+    # the output arrays (pose, x, P, ir_true, ir, terms, index, collision) without reference
+    # counts, like every other array of the kernels
+    return (_bare(outs[0]), _bare(outs[1]), _bare(outs[2]), _bare(outs[3]), _bare(outs[4]),
+            _bare(outs[5]), _bare(outs[6]), _bare(outs[7]))
+
+
 def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
                      outs):  # pragma: no cover - numba
     # robot r's outputs into the fresh arrays outs (SimCore.outputs); ir: NaN (invalid) as inf
@@ -282,12 +293,14 @@ def _gather_impl(r0, r1, S, collision, outs):  # pragma: no cover - numba
     pose, x, P, ir_true, ir = _bare(S.pose), _bare(S.x), _bare(S.P), _bare(S.ir_true), \
         _bare(S.ir)
     terms, index, collision = _bare(S.terms), _bare(S.index), _bare(collision)
+    outs = _bare_outs(outs)
     for r in range(r0, r1):
         _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
 
 
 _locals = numba.njit(cache=True, inline="always")(_locals_impl)
 _gather_row = numba.njit(cache=True, inline="always")(_gather_row_impl)
+_bare_outs = numba.njit(cache=True, inline="always")(_bare_outs_impl)
 _period = numba.njit(cache=True, nogil=True, error_model="numpy")(_period_impl)
 _gather = numba.njit(cache=True, nogil=True, error_model="numpy")(_gather_impl)
 _reset = numba.njit(cache=True, error_model="numpy")(_reset_impl)
@@ -427,6 +440,7 @@ class SimCore:
         self._no_skip = z(n, dtype=bool)  # step's default: every robot advances
         self._no_outputs = self._new_outputs(0)  # step without gather: nothing to fill
         self._pending: dict[str, np.ndarray] | None = None  # filled by step(gather=True)
+        self._stepped = False  # the step kernel has run (been compiled or loaded) for this core
 
     # -- setup --------------------------------------------------------------------------------
     @property
@@ -540,11 +554,12 @@ class SimCore:
         out = self._new_outputs() if gather else self._no_outputs
         tail = (has_slip, noisy, gather, tuple(out.values()))
         chunks = self._chunks()
-        if (_period, self._S.dtype) not in _CALLED:  # compiles in this thread, not in the pool
+        if not self._stepped:  # the first step compiles in this thread, not in the pool
             r0, r1, static = chunks[0]
             args = (r0, r0, actions, skip, *static, *tail)  # no robots: compile or load
             with _first_call(_period, args, self._S.dtype, "step kernel"):
                 _period(*args)
+            self._stepped = True
         if len(chunks) > 1:
             futures = [pool().submit(_period, r0, r1, actions, skip, *static, *tail)
                        for r0, r1, static in chunks[1:]]
@@ -648,6 +663,7 @@ class SimCore:
         for name in (*schema.STATE.names, *schema.LOCAL.names, "state"):  # views: rebuilt
             state.pop(name, None)
         state["_chunk_cache"] = None  # holds the arrays themselves: rebuilt after unpickling
+        state["_stepped"] = False  # another process may have to load or compile the kernel
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:

@@ -316,11 +316,11 @@ def _neg(A):
 
 # the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
 _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _odo_cov, _var_d,
-           _exp_gated, _wsum, _neg):
+for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
 # the row functions are inlined into their callers: as calls they re-read their array arguments
-# and count references on them (docs/benchmarks.md)
-for _f in (_update_one, _predict_row, _absolute_row):
+# and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL
+# record or one of its arrays
+for _f in (_odo_cov, _var_d, _exp_gated, _update_one, _predict_row, _absolute_row):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy", inline="always")(_f)
 del _f
