@@ -3,6 +3,8 @@ kernel, and views without reference counts."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numba
 import numpy as np
 
@@ -21,6 +23,20 @@ def test_records_are_sized_by_the_robot_and_fields_are_named_once():
     for record in (schema.STATE, schema.LOCAL, schema.PLANT, schema.NOMINAL, schema.TASK):
         assert len(set(record.names)) == len(record.names)
         assert all(f.doc for f in record.fields)
+
+
+def test_robots_up_to_the_capacity_share_one_layout():
+    assert schema.capacity(0, 0) == schema.capacity(1, 0) == schema.capacity(8, 4) == (8, 4)
+    assert schema.capacity(6, 3) == (6, 3)  # the paper's robot: its own exact layout
+    assert schema.capacity(12, 6) == (12, 6)
+    from omni_env.engine.core import SimCore
+    from omni_env.model.task import TaskParams
+
+    robot = default_robot()
+    four = dataclasses.replace(robot, sensors=robot.sensors[:4], pairs=robot.pairs[:2])
+    core = SimCore(3, four, TaskParams(), diagnostics=True)
+    assert core._S.dtype == schema.STATE.dtype(8, 4)
+    assert core.ir.shape == (3, 4) and core.pz.shape == (3, 2, 3)
 
 
 def test_python_views_are_robot_major_and_share_the_records():
@@ -63,10 +79,12 @@ def test_the_tables_hold_every_physical_parameter_of_the_robot_file():
     plant = schema.plant_table(PlantParams.from_robot(robot), 6, 3)[0]
     assert plant["metres_per_count"] == robot.wheels.metres_per_count
     assert plant["max_speed"] == robot.wheels.max_speed
-    np.testing.assert_array_equal(plant["k1"], [s.k1 for s in robot.sensors])
-    np.testing.assert_array_equal(plant["mount_x"], robot.sensor_array()[:, 0])
+    assert plant["n_sensors"] == 6 and plant["k1"].shape == (6,)
+    np.testing.assert_array_equal(plant["k1"][:6], [s.k1 for s in robot.sensors])
+    np.testing.assert_array_equal(plant["mount_x"][:6], robot.sensor_array()[:, 0])
     nominal = schema.nominal_table(LocalizerModel.from_robot(robot), robot, "body")[0]
-    np.testing.assert_array_equal(nominal["pair_first"], [0, 2, 4])
-    np.testing.assert_allclose(nominal["mount_cos"], np.cos(robot.sensor_array()[:, 2]),
+    assert nominal["n_sensors"] == 6 and nominal["n_pairs"] == 3
+    np.testing.assert_array_equal(nominal["pair_first"][:3], [0, 2, 4])
+    np.testing.assert_allclose(nominal["mount_cos"][:6], np.cos(robot.sensor_array()[:, 2]),
                                atol=1e-15)
     assert nominal["act_scale"][2] == robot.wheels.max_speed / robot.wheels.center_dist

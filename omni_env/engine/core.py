@@ -116,6 +116,14 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     grp, prow, nrow = _bare(S.group), _bare(S.plant), _bare(S.nominal)
     (xp, Pp, delta, Q, origins, angles, expected, eline, pz, pvar, pcross, pline, pacc, fz,
      fvar, fcov) = _locals(L, n)
+    # the records hold up to the layout's capacity of sensors and pairs (schema.capacity);
+    # every robot of a core has the robot's own counts: the views are cut to them once
+    ns, npair = PP[0].n_sensors, NP[0].n_pairs
+    ir_true, ir_delay, ir_adc, ir = ir_true[:, :ns], ir_delay[:, :ns], ir_adc[:, :ns], ir[:, :ns]
+    origins, angles, expected, eline = origins[:, :ns], angles[:, :ns], expected[:, :ns], \
+        eline[:, :ns]
+    pz, pvar, pcross, pline, pacc = pz[:, :npair], pvar[:, :npair], pcross[:, :npair], \
+        pline[:, :npair], pacc[:, :npair]
     diagnostics = L.shape[0] == n
     tk = T[0]
     weights, low, high = tk.weights, tk.obs_low, tk.obs_high
@@ -171,7 +179,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
         # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
         # readings are valid: a pair with an invalid reading is rejected whatever it expects
         need = 0
-        for p in range(npp.pair_first.shape[0]):
+        for p in range(npair):
             a, b = npp.pair_first[p], npp.pair_second[p]
             if np.isfinite(ir[r, a]) and np.isfinite(ir[r, b]):
                 need |= (1 << a) | (1 << b)
@@ -209,13 +217,17 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
     # pose, the ADC on those distances; its noise numbers the robots by k), the estimator and
     # task fields, the observation.
     n = S.shape[0]
+    ns, npair = PP[0].n_sensors, NP[0].n_pairs  # the counts within the layout (as _period)
     pose, wheel, enc_rem, t, seq = S.pose, S.wheel, S.enc_rem, S.t, S.seq
-    ir_true, ir_delay, ir_adc, ir, counts = S.ir_true, S.ir_delay, S.ir_adc, S.ir, S.encoders
+    ir_true, ir_delay, ir_adc, ir = S.ir_true[:, :ns], S.ir_delay[:, :ns], S.ir_adc[:, :ns], \
+        S.ir[:, :ns]
+    counts = S.encoders
     x, P, odo, count, index, reward, terms = S.x, S.P, S.odo, S.count, S.index, S.reward, S.terms
     (_, _, _, _, _, _, expected, _, pz, pvar, _, _, pacc, fz, fvar, _) = _locals(L, n)
+    expected, pz, pvar, pacc = expected[:, :ns], pz[:, :npair], pvar[:, :npair], \
+        pacc[:, :npair]
     diagnostics = L.shape[0] == n
     tk = T[0]
-    ns = ir.shape[1]
     cast = (c, lo, hi, idx, off)
     for k in range(rows.shape[0]):
         r = rows[k]
@@ -277,7 +289,7 @@ def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
         o_x[r, j] = x[r, j]
         for k in range(3):
             o_P[r, j, k] = P[r, j, k]
-    for j in range(ir.shape[1]):
+    for j in range(o_ir.shape[1]):  # the robot's sensors (the records may hold more)
         o_ir_true[r, j] = ir_true[r, j]
         v = ir[r, j]
         o_ir[r, j] = np.inf if np.isnan(v) else v
@@ -334,7 +346,7 @@ def _first_call(kernel: Any, args: tuple, layout: np.dtype, what: str) -> Iterat
     key = (kernel, layout)
     if key not in _CALLED and _will_compile(kernel, args):
         print(f"omni-nav: compiling the simulation engine's {what} for robots with "
-              f"{layout['ir'].shape[0]} IR sensors (numba, about a minute, once: cached on "
+              f"up to {layout['ir'].shape[0]} IR sensors (numba, about a minute, once: cached on "
               f"disk; `python -m omni_env.engine.warm` does it ahead)", file=sys.stderr,
               flush=True)
     yield
@@ -410,14 +422,15 @@ class SimCore:
         low, high = obs_lib.observation_bounds(self.d_max)
         # the records of engine.schema: N robots' state, the true robot (PLANT) and the robot
         # the localizer believes (NOMINAL, the robot file: today the same robot), the task
-        self._S = schema.STATE.zeros(n, ns, npair)
+        self._layout = cap = schema.capacity(ns, npair)  # one compiled kernel per layout
+        self._S = schema.STATE.zeros(n, *cap)
         self._PP = schema.plant_table(p, ns, npair)
         self._NP = schema.nominal_table(self.model, robot, action_mode)
         self._T = schema.task_table(task, action_mode, low.astype(np.float64),
                                     high.astype(np.float64), ns, npair)
         # the localizer's intermediates: per robot with diagnostics, else one record per thread
         self.diagnostics = n == 1 if diagnostics is None else bool(diagnostics)
-        self._locals = [schema.LOCAL.zeros(n if self.diagnostics else 1, ns, npair)
+        self._locals = [schema.LOCAL.zeros(n if self.diagnostics else 1, *cap)
                         for _ in range(1 if self.diagnostics else workers())]
         self._bind_views()
         self.ir_delay[:] = np.inf
@@ -602,11 +615,16 @@ class SimCore:
     def _bind_views(self) -> None:
         """The named arrays of the module docstring: every STATE field (and with diagnostics
         every LOCAL field) as an attribute, a strided view into the records."""
-        for name in schema.STATE.names:
-            setattr(self, name, self._S[name])
-        if self.diagnostics:
-            for name in schema.LOCAL.names:
-                setattr(self, name, self._locals[0][name])
+        counts = {"sensors": self.params.n_sensors, "pairs": self.model.geometry.n_pairs}
+        for record, array in ((schema.STATE, self._S),
+                              (schema.LOCAL, self._locals[0] if self.diagnostics else None)):
+            if array is None:
+                continue
+            for f in record.fields:  # cut to the robot's counts (the records may hold more)
+                view = array[f.name]
+                if f.shape and f.shape[0] in counts:
+                    view = view[:, :counts[f.shape[0]]]
+                setattr(self, f.name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
                                 t=self.t, seq=self.seq, ir_delay=self.ir_delay)
 

@@ -188,7 +188,7 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
     """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
     their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
     (x, P) into (x_out, P_out); returns its count of non-positive variances."""
-    npair = npp.pair_first.shape[0]
+    npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
     g_angle, g_pos = npp.gate_angle, npp.gate_position
     needs_angle = npp.position_needs_angle != 0
     use_q = npp.quantization_in_r != 0

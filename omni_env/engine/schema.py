@@ -40,19 +40,38 @@ from ..model.motors import lag_gain
 from ..model.task import TERMS
 
 __all__ = [
+    "CAPACITY",
     "LOCAL",
     "NOMINAL",
+    "PAPER_LAYOUT",
     "PLANT",
     "STATE",
     "TASK",
     "Field",
     "Record",
+    "capacity",
     "nominal_table",
     "plant_table",
     "task_table",
 ]
 
 F8, I8 = np.float64, np.int64
+
+# The sensors and pairs a layout holds. numba compiles the kernels once per record dtype (about
+# a minute), so robots share layouts: the paper's robot (6 sensors, 3 pairs) has its own, exact
+# one (the fastest: padded records cost its vector env a few per cent), every other robot with
+# at most 8 sensors and 4 pairs shares the CAPACITY layout, and a bigger robot gets a layout of
+# its own counts. Records keep the robot's counts (PLANT.n_sensors, NOMINAL.n_sensors and
+# n_pairs); the entries beyond them are unused.
+PAPER_LAYOUT = (6, 3)
+CAPACITY = (8, 4)
+
+
+def capacity(sensors: int, pairs: int) -> tuple[int, int]:
+    """The (sensors, pairs) sizes of the records for a robot with these counts."""
+    if (sensors, pairs) == PAPER_LAYOUT:
+        return PAPER_LAYOUT
+    return max(int(sensors), CAPACITY[0]), max(int(pairs), CAPACITY[1])
 
 
 @dataclass(frozen=True)
@@ -176,10 +195,13 @@ PLANT = _rec(
     ("adc_stride", I8, (), "ADC-stream normals per reading (samples; 1 with fast_adc)"),
     ("adc_mode", I8, (), "noise model when noise is on: 1 exact chain, 2 one normal (fast_adc)"),
     ("ir_latency", I8, (), "1: a frame reports the previous period's distances"),
+    ("n_sensors", I8, (), "IR sensors of the robot (the per-sensor fields may hold more)"),
 )
 
 NOMINAL = _rec(
     "nominal",
+    ("n_sensors", I8, (), "IR sensors of the robot (the per-sensor fields may hold more)"),
+    ("n_pairs", I8, (), "sensor pairs of the robot (the per-pair fields may hold more)"),
     # odometry and Q (model.ekf.process_noise)
     ("metres_per_count", F8, (), "rim travel per encoder count [m]"),
     ("count_var", F8, (), "encoder quantization variance, count^2 / 12 [m^2]"),
@@ -249,8 +271,9 @@ ACTION_MODES = ("wheels", "body")  # codes 0, 1 of TASK.action_mode
 def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     """The PLANT table (1 row) of a ``model.plant.PlantParams``."""
     w, m = params.wheels, params.ir
-    t = PLANT.zeros(1, sensors, pairs)
+    t = PLANT.zeros(1, *capacity(sensors, pairs))
     r = t[0]
+    r["n_sensors"] = sensors
     r["max_speed"] = w.max_speed
     r["dv_max"] = w.max_accel * w.loop_dt
     r["motor_gain"] = lag_gain(w.loop_dt, w.motor_tau)
@@ -264,11 +287,12 @@ def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     r["body_radius"] = params.body_radius
     r["slide"] = int(params.slide)
     mounts = np.asarray(params.mounts, dtype=np.float64).reshape(-1, 3)
-    r["mount_x"], r["mount_y"] = mounts[:, 0], mounts[:, 1]
-    r["mount_cos"], r["mount_sin"] = np.cos(mounts[:, 2]), np.sin(mounts[:, 2])
+    n = sensors
+    r["mount_x"][:n], r["mount_y"][:n] = mounts[:, 0], mounts[:, 1]
+    r["mount_cos"][:n], r["mount_sin"][:n] = np.cos(mounts[:, 2]), np.sin(mounts[:, 2])
     for name in ("k1", "k2", "var_k", "var_d", "vref", "adc_max", "samples", "d_min", "d_max",
                  "d_peak", "fold_v", "fold_w"):
-        r[name] = getattr(m, name)
+        r[name][:n] = getattr(m, name)
     s_max = int(m.samples.max()) if sensors else 1
     r["adc_stride"] = 1 if params.fast_adc else s_max
     r["adc_mode"] = 2 if params.fast_adc else 1
@@ -282,8 +306,9 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
 
     nz, ir, g, gt = model.noise, model.ir, model.geometry, model.gates
     sensors, pairs = model.mounts.shape[0], g.n_pairs
-    t = NOMINAL.zeros(1, sensors, pairs)
+    t = NOMINAL.zeros(1, *capacity(sensors, pairs))
     r = t[0]
+    r["n_sensors"], r["n_pairs"] = sensors, pairs
     r["metres_per_count"] = model.metres_per_count
     r["count_var"] = nz.count**2 / 12.0
     r["slip"] = nz.slip
@@ -292,19 +317,20 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["wheel_inv"] = model.inv_wheel_matrix
     r["init_cov"] = model.init_cov
     mounts = np.asarray(model.mounts, dtype=np.float64).reshape(-1, 3)
-    r["mount_x"], r["mount_y"], r["mount_angle"] = mounts[:, 0], mounts[:, 1], mounts[:, 2]
-    r["mount_cos"], r["mount_sin"] = _directions(np.ascontiguousarray(mounts[:, 2])).T
+    n, k = sensors, pairs
+    r["mount_x"][:n], r["mount_y"][:n], r["mount_angle"][:n] = mounts.T
+    r["mount_cos"][:n], r["mount_sin"][:n] = _directions(np.ascontiguousarray(mounts[:, 2])).T
     for name in ("k1", "k2", "var_k", "var_d", "d_min", "d_max"):
-        r[name] = getattr(ir, name)
+        r[name][:n] = getattr(ir, name)
     if sensors:
         q = ir.count_volts
-        r["var_q"] = q * q / (12.0 * ir.samples)  # model.ir_sensor.quantization_variance
-    r["pair_first"], r["pair_second"] = g.first, g.second
+        r["var_q"][:n] = q * q / (12.0 * ir.samples)  # model.ir_sensor.quantization_variance
+    r["pair_first"][:k], r["pair_second"][:k] = g.first, g.second
     for name, value in (("pair_axis", g.axis), ("half_spacing", g.half_spacing),
                         ("along_first", g.along_first), ("along_second", g.along_second),
                         ("centre_along", g.centre_along),
                         ("centre_lateral", g.centre_lateral)):
-        r[name] = value
+        r[name][:k] = value
     r["gate_angle"], r["gate_position"] = gt.angle, gt.position
     r["position_needs_angle"] = int(gt.position_needs_angle)
     r["quantization_in_r"] = int(model.quantization_in_r)
@@ -323,13 +349,13 @@ def task_table(task, action_mode: str, low: np.ndarray, high: np.ndarray, sensor
                pairs: int) -> np.ndarray:
     """The TASK table (1 row) of a ``model.task.TaskParams``, the action mode and the
     observation bounds (float64)."""
-    t = TASK.zeros(1, sensors, pairs)
+    t = TASK.zeros(1, *capacity(sensors, pairs))
     r = t[0]
     r["action_mode"] = ACTION_MODES.index(action_mode)
     r["weights"] = [task.weights[k] for k in TERMS]
     r["tolerance"] = task.waypoint_tolerance
     r["near_distance"] = task.near_distance
     r["terminate_on_collision"] = int(task.terminate_on_collision)
-    r["obs_low"], r["obs_high"] = low, high
+    r["obs_low"][:len(low)], r["obs_high"][:len(high)] = low, high
     return t
 

@@ -2,16 +2,18 @@
 
 numba compiles each kernel once per robot layout (the record dtypes of ``engine.schema``: the
 IR sensor and pair counts) and caches it on disk, beside the code (or in numba's user cache
-where that is read-only). ``make install`` runs this for the default robot, so the first
+where that is read-only). ``make install`` runs this for the paper's robot and for the layout
+every other robot of up to 8 sensors shares (``engine.schema.capacity``), so the first
 ``gym.make`` of a fresh install loads the kernels instead of compiling them (about a minute on
 two cores). Any robot file can be warmed the same way::
 
-    python -m omni_env.engine.warm                   # the default robot (worlds/robots/omni3.xml)
+    python -m omni_env.engine.warm                   # the paper's robot and the shared layout
     python -m omni_env.engine.warm my_robot.xml ...  # other layouts
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -43,11 +45,19 @@ def warm(robot: RobotParams | None = None) -> float:
     return time.perf_counter() - start
 
 
+def shared_layout_robot() -> RobotParams:
+    """A robot in the layout every robot other than the paper's shares (engine.schema.capacity):
+    the default robot's first two pairs."""
+    robot = default_robot()
+    return dataclasses.replace(robot, name="omni3-two-pairs", sensors=robot.sensors[:4],
+                               pairs=robot.pairs[:2])
+
+
 def main(argv: list[str] | None = None) -> int:
     from ..robot_xml import load_robot
 
     paths = sys.argv[1:] if argv is None else argv
-    robots = [load_robot(p) for p in paths] or [default_robot()]
+    robots = [load_robot(p) for p in paths] or [default_robot(), shared_layout_robot()]
     for robot in robots:
         seconds = warm(robot)
         print(f"omni-nav: engine kernels ready for robot {robot.name!r} "
