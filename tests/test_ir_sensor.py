@@ -37,8 +37,8 @@ def test_from_params_packs_arrays() -> None:
     odd = dataclasses.replace(default_robot().sensors[0], k1=0.2)
     m = IRModel.from_params([default_robot().sensors[0], odd])
     np.testing.assert_allclose(m.k1, [0.1881, 0.2])
-    with pytest.raises(ValueError):
-        IRModel.from_params([])
+    blind = IRModel.from_params([])  # a robot without IR sensors
+    assert blind.n == 0 and blind.k1.shape == (0,)
 
 
 def test_voltage_at_10cm() -> None:

@@ -179,16 +179,12 @@ def test_wrap_angle_scalar_fast_path_is_the_array_formula() -> None:
 
 
 def test_kernel_wrap_equals_wrap_angle_bit_for_bit() -> None:
-    from omni_env.localization import kernels
+    from omni_env.engine import localizer, plant
 
-    if not kernels.HAVE_NUMBA:
-        pytest.skip("numba not installed")
     k = np.arange(-8, 9) * math.pi
     a = np.concatenate([np.random.default_rng(1).uniform(-40, 40, 20000), k,
                         np.nextafter(k, 10), np.nextafter(k, -10), [0.0, -0.0, 1e-300, 1e15]])
-    from omni_env import sim_plant
-
     want = wrap_angle(a)
-    for wrap in (kernels._wrap, sim_plant._wrap):  # the localizer's and the plant's heading
+    for wrap in (localizer._wrap, plant._wrap):  # the localizer's and the plant's heading
         np.testing.assert_array_equal(np.array([wrap(v) for v in a]), want)
         assert math.isnan(wrap(math.nan))
