@@ -17,9 +17,9 @@ the EKF heading and the six IR distances. Each control period (T = 0.04 s) it
    wall closer than ``body_radius + clearance + slow_range`` is scaled down (to zero at
    ``body_radius + clearance``), and a wall inside ``body_radius + clearance`` pushes the robot
    back; the clearance grows with the EKF's position std (``sigma_margin``, capped);
-4. maps the body velocity (robot frame) to rim speeds by eq. 13 (``omni_env.kinematics``), limits
-   the change of rim speed per period to ``max_accel * T`` and the rim speeds to ``max_speed``
-   (one factor for all three wheels, so the direction of motion is kept).
+4. maps the body velocity (robot frame) to rim speeds by eq. 13 (``omni_env.model.kinematics``),
+   limits the change of rim speed per period to ``max_accel * T`` and the rim speeds to
+   ``max_speed`` (one factor for all three wheels, so the direction of motion is kept).
 
 The action is those rim speeds in the env's action convention (``omni_env.model.action``:
 ``wheels_to_action``, for ``action_mode="wheels"`` or ``"body"``); build the navigator with
@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from omni_env.kinematics import clip_wheels, wheel_speeds_robot, wrap_angle
 from omni_env.model.action import DEFAULT_ACTION_MODE, check_action_mode, wheels_to_action
+from omni_env.model.kinematics import clip_wheels, wheel_speeds_robot, wrap_angle
 from omni_env.robot import RobotParams, default_robot
 
 from .agent import ObsIndex, as_batch, env_action_mode, env_robot

@@ -45,10 +45,10 @@ from pathlib import Path
 from typing import Any
 
 from .env import OmniNavEnv, resolve_robot, resolve_world
+from .model.task import TERMS, TaskParams
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
 from .robot import RobotParams
-from .task import TERMS, TaskParams
 from .vision import VisionLimits
 from .world import World
 

@@ -2,7 +2,7 @@
 
     omni-nav sensor-figures -o out/sensor
 
-Writes, from ``omni_env.ir_sensor`` with the default robot's sensor constants (or a robot file's):
+Writes, from ``omni_env.model.ir_sensor`` with the default robot's sensor constants (or a robot file's):
 
 - ``fig09_voltage.png``: voltage characteristic v(d) (eq. 2 inverted, fold-back below 7 cm) and the
   mean of simulated readings;
@@ -62,7 +62,7 @@ def make_figures(out: Path, sensor=None, seed: int = 0, periods: int = 256,
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from omni_env import ir_sensor as irs
+    from omni_env.model import ir_sensor as irs
     from omni_env.robot import default_robot
 
     sensor = default_robot().sensors[0] if sensor is None else sensor

@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..frames import RobotFrame
-from ..ir_sensor import IRModel, adc_to_distance
-from ..kinematics import wrap_angle
+from ..model.ir_sensor import IRModel, adc_to_distance
+from ..model.kinematics import wrap_angle
 from ..protocol import serial_link as sl
 from ..robot import RobotParams, default_robot
 from .errors import LinkError, LinkLost, RobotStalled, RobotWatchdog, TelemetryStale

@@ -1,98 +1,29 @@
-"""Fused numba kernels of the localization pipeline (the batched hot path, also used at N = 1).
+"""The localizer's row functions: one robot's odometry, EKF, pair estimates and fusion (numba).
 
-Two kernels per period, one robot per loop iteration (from ``PARALLEL_MIN_ROBOTS`` robots one
-range of robots per core in threads, ``omni_env.threads``):
+Inlined into the fused core (``omni_env.engine.core``), around the ray cast of the expected
+readings:
 
-- :func:`predict_rays`: odometry (inverse of eq. 13), Q (see :mod:`.ekf`), the EKF predict
-  (eq. 14-18) and the sensor rays at the predicted pose (section IV.C).
-- then the caller casts the rays with :func:`omni_env.raycast.cast_rays` (eq. 6-8);
-- :func:`absolute_update`: var(d) (eq. 5), the pair estimates with their gates (eq. 9, 10, 12),
-  fusion (eq. 11) with the fused covariance, and optionally the EKF update (eq. 19-21, the 3 x 3
-  embedded form of :func:`.ekf.ekf_update`, closed-form inverse).
+- :func:`_predict_row`: odometry (inverse of eq. 13), Q (``model.ekf.process_noise``), the EKF
+  predict (eq. 14-18) and the sensor rays at the predicted pose (section IV.C);
+- :func:`_absolute_row`: var(d) (eq. 5), the pair estimates with their gates (eq. 9, 10, 12),
+  fusion (eq. 11) with the fused covariance, and the EKF update (eq. 19-21, the 3 x 3 embedded
+  form of ``model.ekf.ekf_update`` with a closed-form inverse, :func:`_update_one`).
 
-They evaluate the same formulas in the same order as the numpy reference (``pairs``, ``fusion``,
-``ekf``, ``localize_step(..., backend="numpy")``), so results agree to rounding (tested to
-1e-12). Constants are packed once per :class:`~.localizer.LocalizerModel` (:class:`KernelConsts`).
+The numba-free reference is ``model.ekf``, ``model.pairs``, ``model.fusion`` and
+``localization.localize_step``; tests/test_engine_equality.py holds the fused core to it.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import numba as _numba
 import numpy as np
 
-from ..arena import uncounted as _nc
-from ..kinematics import wrap_angle_scalar
-from ..threads import run_ranges, split
+from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL
 
-try:  # numba is a project dependency; the numpy reference runs without it
-    import numba as _numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    _numba = None
-    HAVE_NUMBA = False
-
-__all__ = [
-    "HAVE_NUMBA",
-    "PARALLEL_MIN_ROBOTS",
-    "KernelConsts",
-    "absolute_ser",
-    "absolute_update",
-    "predict_rays",
-    "predict_ser",
-]
-
-# Threads pay from a few thousand robots when a core is free (these kernels are the component
-# path; the envs run the fused core). omni_env.threads.set_parallel(False) or
-# OMNI_NAV_NUMBA_PARALLEL=0 keeps them in the calling thread.
-PARALLEL_MIN_ROBOTS = 2048
-
-# indices into KernelConsts.par
-_P_ANGLE, _P_POS, _P_NEEDS_ANGLE, _P_QUANT, _P_CROSS, _P_VERTICAL = range(6)
-
-
-@dataclass(frozen=True, eq=False)
-class KernelConsts:
-    """A model's constants packed for the kernels (built once per LocalizerModel).
-
-    ``odo``: (5,) metres_per_count, count^2/12, slip, q_xy^2, q_theta^2; ``inv_wheel``: (3, 3);
-    ``mounts``: (n, 3); ``sens``: (7, n) k1, k2, var_k, var_d, quantization variance, d_min,
-    d_max; ``pidx``: (2, n_pairs) sensor indices; ``geo``: (6, n_pairs) axis, Ls, l_1, l_2, c_e,
-    c_w; ``par``: (6,) gate angle, gate position, position_needs_angle, quantization_in_r,
-    cross_terms, the VERTICAL code."""
-
-    odo: np.ndarray
-    inv_wheel: np.ndarray
-    mounts: np.ndarray
-    sens: np.ndarray
-    pidx: np.ndarray
-    geo: np.ndarray
-    par: np.ndarray
-
-    @classmethod
-    def from_model(cls, model) -> KernelConsts:  # model: LocalizerModel (no import cycle)
-        nz, ir, g, gt = model.noise, model.ir, model.geometry, model.gates
-        q = ir.count_volts
-        qvar = np.broadcast_to(q * q / (12.0 * ir.samples), q.shape)  # ir_sensor's formula
-        c = np.ascontiguousarray
-        return cls(
-            odo=np.array([model.metres_per_count, nz.count**2 / 12.0, nz.slip, nz.q_xy**2,
-                          nz.q_theta**2]),
-            inv_wheel=c(model.inv_wheel_matrix, dtype=np.float64),
-            mounts=c(model.mounts, dtype=np.float64),
-            sens=c(np.stack([ir.k1, ir.k2, ir.var_k, ir.var_d, qvar, ir.d_min, ir.d_max]),
-                   dtype=np.float64),
-            pidx=c(np.stack([g.first, g.second]), dtype=np.int64),
-            geo=c(np.stack([g.axis, g.half_spacing, g.along_first, g.along_second,
-                            g.centre_along, g.centre_lateral]), dtype=np.float64),
-            par=np.array([gt.angle, gt.position, float(gt.position_needs_angle),
-                          float(model.quantization_in_r), float(model.cross_terms),
-                          float(VERTICAL)]),
-        )
-
+__all__: list[str] = []  # row functions, used by engine.core
 
 # ---------------------------------------------------------------------------------------------
 # kernel bodies (plain Python, compiled by numba below)
@@ -180,26 +111,14 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
-def _predict_impl(r0, r1, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                  origins, angles):
-    # robots r0..r1-1 on views without a reference count (arena.uncounted: uncontended threads)
-    x, P, enc, odo, Minv, mounts = _nc(x), _nc(P), _nc(enc), _nc(odo), _nc(Minv), \
-        _nc(mounts)
-    x_out, P_out, delta_out, Q_out, F_out = _nc(x_out), _nc(P_out), _nc(delta_out), \
-        _nc(Q_out), _nc(F_out)
-    origins, angles = _nc(origins), _nc(angles)
-    for i in range(r0, r1):
-        _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                     origins, angles)
-
-
-def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out, F_out,
-                 origins, angles):
-    """Robot i of :func:`predict_rays` (F stored only when F_out has N rows); returns the
-    cosine and sine of the predicted heading (the fused kernel turns the beams with them)."""
-    ns = mounts.shape[0]
-    store_f = F_out.shape[0] == x.shape[0]
-    mpc, c0, slip, qxy2, qth2 = odo[0], odo[1], odo[2], odo[3], odo[4]
+def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles):
+    """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
+    with its NOMINAL record npp; returns the cosine and sine of the predicted heading (the core
+    turns the beams with them)."""
+    ns = origins.shape[1]
+    Minv = npp.wheel_inv
+    mpc, c0, slip, qxy2, qth2 = npp.metres_per_count, npp.count_var, npp.slip, npp.q_xy2, \
+        npp.q_theta2
     t0, t1, t2 = enc[i, 0] * mpc, enc[i, 1] * mpc, enc[i, 2] * mpc  # rim travel [m]
     d0 = t0 * Minv[0, 0] + t1 * Minv[0, 1] + t2 * Minv[0, 2]  # inverse of eq. 13
     d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
@@ -222,15 +141,14 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
     tn = _wrap(th + d2)
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
-    if store_f:
-        _store(F_out, i, F)
     _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
     # section IV.C: the sensors in the world frame at the predicted pose
     cn, sn = math.cos(tn), math.sin(tn)
     for k in range(ns):
-        origins[i, k, 0] = xn + cn * mounts[k, 0] - sn * mounts[k, 1]
-        origins[i, k, 1] = yn + sn * mounts[k, 0] + cn * mounts[k, 1]
-        angles[i, k] = tn + mounts[k, 2]
+        mx, my = npp.mount_x[k], npp.mount_y[k]
+        origins[i, k, 0] = xn + cn * mx - sn * my
+        origins[i, k, 1] = yn + sn * mx + cn * my
+        angles[i, k] = tn + npp.mount_angle[k]
     return cn, sn
 
 
@@ -240,18 +158,19 @@ def _predict_row(i, x, P, enc, odo, Minv, mounts, x_out, P_out, delta_out, Q_out
 # error model is numpy's: an invalid reading's arithmetic gives inf or NaN, then discarded).
 
 
-def _var_d(d, sens, k, use_q):
-    """Eq. 5 at the measured distance d [m] (ir_sensor.distance_variance); inf if invalid."""
-    vv = sens[3, k] * d + sens[2, k]
+def _var_d(d, npp, k, use_q):
+    """Eq. 5 at the measured distance d [m] (model.ir_sensor.distance_variance); inf if
+    invalid."""
+    vv = npp.var_d[k] * d + npp.var_k[k]
     if use_q:
-        vv = vv + sens[4, k]
-    m = -sens[1, k] / (d * sens[1, k] + sens[0, k]) ** 2  # eq. 4
+        vv = vv + npp.var_q[k]
+    m = -npp.k2[k] / (d * npp.k2[k] + npp.k1[k]) ** 2  # eq. 4
     return vv / m**2 if math.isfinite(d) else np.inf
 
 
-def _exp_gated(e, sens, k):
+def _exp_gated(e, npp, k):
     """An expectation outside [d_min, d_max] counts as none (inf)."""
-    return e if (e >= sens[5, k]) & (e <= sens[6, k]) else np.inf
+    return e if (e >= npp.d_min[k]) & (e <= npp.d_max[k]) else np.inf
 
 
 def _wsum(pvar, i, c):
@@ -264,42 +183,23 @@ def _wsum(pvar, i, c):
     return ws
 
 
-def _absolute_impl(r0, r1, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
-                   do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    # robots r0..r1-1 on views without a reference count (as _predict_impl)
-    x, P, ir, expected, eline, wl = _nc(x), _nc(P), _nc(ir), _nc(expected), \
-        _nc(eline), _nc(wl)
-    wvis, sens, pidx, geo, par = _nc(wvis), _nc(sens), _nc(pidx), _nc(geo), _nc(par)
-    pz, pvar, pacc, pline, pcross = _nc(pz), _nc(pvar), _nc(pacc), _nc(pline), \
-        _nc(pcross)
-    fz, fvar, fcov, x_out, P_out = _nc(fz), _nc(fvar), _nc(fcov), _nc(x_out), \
-        _nc(P_out)
+def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pacc, pline,
+                  pcross, fz, fvar, fcov, x_out, P_out):
+    """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
+    their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
+    (x, P) into (x_out, P_out); returns its count of non-positive variances."""
+    npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
+    g_angle, g_pos = npp.gate_angle, npp.gate_position
+    needs_angle = npp.position_needs_angle != 0
+    use_q = npp.quantization_in_r != 0
+    cross_terms = npp.cross_terms != 0
     bad = 0
-    for i in range(r0, r1):
-        bad += _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par,
-                             do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                             P_out)
-    return bad
-
-
-def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, do_update,
-                  pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out, P_out):
-    """Robot i of :func:`absolute_update`; returns its count of non-positive variances."""
-    npair = pidx.shape[1]
-    g_last = wl.shape[0] - 1  # 0: one map for all robots, else one map per robot
-    g_angle, g_pos = par[_P_ANGLE], par[_P_POS]
-    needs_angle = par[_P_NEEDS_ANGLE] != 0.0
-    use_q = par[_P_QUANT] != 0.0
-    cross_terms = par[_P_CROSS] != 0.0
-    vertical_code = par[_P_VERTICAL]
-    bad = 0
-    gi = min(np.int64(i), g_last)
     ref = x[i, 2]
     for p in range(npair):
-        a, b = pidx[0, p], pidx[1, p]
+        a, b = npp.pair_first[p], npp.pair_second[p]
         d1, d2 = ir[i, a], ir[i, b]
-        v1, v2 = _var_d(d1, sens, a, use_q), _var_d(d2, sens, b, use_q)
-        e1, e2 = _exp_gated(expected[i, a], sens, a), _exp_gated(expected[i, b], sens, b)
+        v1, v2 = _var_d(d1, npp, a, use_q), _var_d(d2, npp, b, use_q)
+        e1, e2 = _exp_gated(expected[i, a], npp, a), _exp_gated(expected[i, b], npp, b)
         l1, l2 = eline[i, a], eline[i, b]
         same = (l1 == l2) & (l1 >= 0)
         valid = (same & math.isfinite(d1) & math.isfinite(d2) & math.isfinite(v1)
@@ -318,15 +218,15 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
         if not (acc_a or acc_p):
             continue
         # the wall's normal (pairs.wall_normal)
-        vertical = wl[gi, l1, 0] == vertical_code
+        vertical = wl[gi, l1, 0] == VERTICAL
         s = 1.0 if wvis[gi, l1] else -1.0
         if vertical:
             psi = 0.0 if s > 0 else np.pi
         else:
             psi = (0.5 if s > 0 else -0.5) * np.pi
         c_wall = wl[gi, l1, 1]
-        hs, ce, cl = geo[1, p], geo[4, p], geo[5, p]
-        d1p, d2p = d1 + geo[2, p], d2 + geo[3, p]
+        hs, ce, cl = npp.half_spacing[p], npp.centre_along[p], npp.centre_lateral[p]
+        d1p, d2p = d1 + npp.along_first[p], d2 + npp.along_second[p]
         beta = math.atan((d1p - d2p) / (2.0 * hs))  # eq. 9
         mean = 0.5 * (d1p + d2p)
         cb, sb = math.cos(beta), math.sin(beta)
@@ -341,7 +241,7 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
             pz[i, p, cq] = q
             pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
         if acc_a:
-            pz[i, p, 2] = _wrap(psi - geo[0, p] + beta)
+            pz[i, p, 2] = _wrap(psi - npp.pair_axis[p] + beta)
             pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
         if acc_p and acc_a:
             pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
@@ -383,8 +283,7 @@ def _absolute_row(i, x, P, ir, expected, eline, wl, wvis, sens, pidx, geo, par, 
                     cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
         R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
     _store(fcov, i, R)
-    if do_update:
-        _update_one(x, P, i, fz, R, x_out, P_out)
+    _update_one(x, P, i, fz, R, x_out, P_out)
     return bad
 
 
@@ -415,51 +314,13 @@ def _neg(A):
     return (-A[0], -A[1], -A[2], -A[3], -A[4], -A[5], -A[6], -A[7], -A[8])
 
 
-if HAVE_NUMBA:
-    # kinematics.wrap_angle_scalar, compiled once here (the plant's motion uses it too)
-    _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-    for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _odo_cov, _var_d,
-               _exp_gated, _wsum, _neg):
-        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
-    # the row functions are inlined into their callers (the fused core among them): as calls
-    # they re-read their array arguments and count references on them (~16 % of the core)
-    for _f in (_update_one, _predict_row, _absolute_row):
-        globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy",
-                                             inline="always")(_f)
-    del _f
-    _predict_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_predict_impl)
-    _absolute_nb = _numba.njit(cache=True, nogil=True, error_model="numpy")(_absolute_impl)
-else:  # pragma: no cover - the numpy reference path is used instead
-    _wrap = wrap_angle_scalar
-    _predict_nb = _absolute_nb = None
-# the kernels, called directly at N = 1 (Localizer): arguments (0, N, then as in predict_rays /
-# absolute_update with the KernelConsts fields spelled out); absolute_ser returns the count of
-# non-positive variances
-predict_ser, absolute_ser = _predict_nb, _absolute_nb
-
-
-def predict_rays(x, P, enc, k: KernelConsts, x_out, P_out, delta_out, Q_out, F_out, origins,
-                 angles) -> None:
-    """Odometry, Q and the EKF predict (eq. 13-18) for robots (N,), then the sensor rays at the
-    predicted pose, into the given (C-contiguous float64) outputs: x_out (N, 3), P_out, Q_out
-    (N, 3, 3), delta_out (N, 3) [m, m, rad], F_out (N, 3, 3) or (0, 3, 3) to skip it,
-    origins (N, n, 2) [m], angles (N, n) [rad]. ``enc`` (N, 3) float64 [counts]."""
-    run_ranges(_predict_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, enc, k.odo,
-               k.inv_wheel, k.mounts, x_out, P_out, delta_out, Q_out, F_out, origins, angles)
-
-
-def absolute_update(x, P, ir, expected, line, wall_lines, wall_vis, k: KernelConsts,
-                    do_update: bool, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                    P_out) -> None:
-    """Eq. 5, 9-12 and 11 (and with ``do_update`` eq. 19-21) for robots (N,) at the prior x
-    (N, 3) [m, m, rad], P (N, 3, 3), readings ir (N, n) [m], expected (N, n) [m] and line (N, n)
-    from the ray cast; wall_lines (B, L, 4) and wall_vis (B, L) (B = 1: one map for all, else
-    B = N). Outputs as in :class:`.pairs.PairEstimates` and :class:`.localizer.AbsoluteFix`."""
-    bad = sum(run_ranges(_absolute_nb, split(x.shape[0], PARALLEL_MIN_ROBOTS), x, P, ir,
-                         expected, line, wall_lines, wall_vis, k.sens, k.pidx, k.geo, k.par,
-                         do_update, pz, pvar, pacc, pline, pcross, fz, fvar, fcov, x_out,
-                         P_out))
-    if bad:
-        raise ValueError(
-            "variances must be positive (inf for a rejected estimate), got <= 0 or NaN"
-        )
+# the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
+_wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
+for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg):
+    globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
+# the row functions are inlined into their callers: as calls they re-read their array arguments
+# and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL
+# record or one of its arrays
+for _f in (_odo_cov, _var_d, _exp_gated, _update_one, _predict_row, _absolute_row):
+    globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy", inline="always")(_f)
+del _f
