@@ -11,7 +11,7 @@ functions:
   constants (``WheelParams.supply_v``, ``motor_ri``, ``motor_ki``, ``gear_ratio``,
   ``wheel_inertia``);
 - the encoders: the rim travel in counts, which the harness turns into quadrature edges;
-- the ground motion, collisions and slip of ``SimPlant`` (``sim_plant.move_robots`` on the rim
+- the ground motion, collisions and slip of ``SimPlant`` (``model.plant.move_robots`` on the rim
   travel of each 10 ms speed-loop tick, as the simulator integrates it);
 - the IR sensors: the ray cast of ``raycast`` and the GP2D120 voltage and noise of ``ir_sensor``:
   each ADC conversion gets its own noisy voltage (the simulator's ``adc_sums`` draws one per
@@ -42,11 +42,11 @@ from typing import Self
 
 import numpy as np
 
-from .ir_sensor import voltage, voltage_variance
+from .model.geometry import cast_rays, sensor_rays
+from .model.ir_sensor import voltage, voltage_variance
+from .model.plant import PlantParams, move_robots
 from .protocol import serial_link as sl
-from .raycast import cast_rays, sensor_rays
 from .robot import RobotParams, WheelParams, default_robot
-from .sim_plant import PlantParams, move_robots
 from .world import World
 
 __all__ = [

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .ir_sensor import FOLD_PEAK
-from .kinematics import wheel_matrix_robot
+from .model.ir_sensor import FOLD_PEAK
+from .model.kinematics import wheel_matrix_robot
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
 from .xmlio import Node, Reader, fmt, fmt_deg, parse_xml, read_xml_file
 

@@ -165,7 +165,7 @@ def test_telemetry_at_25_hz_with_a_drift_free_clock_and_little_jitter(elf, maze)
 
 def test_adc_channels_are_the_sensors_in_order_on_eq1_scale(elf, maze):
     """Noise-free voltages: each sum is 10 samples of round(255 v / 2.56), in sensor order."""
-    from omni_env.ir_sensor import adc_sums
+    from omni_env.model.ir_sensor import adc_sums
 
     robot = robot_at(maze, pose=(0.3, 0.42, 0.3))
     try:

@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from ..kinematics import body_velocity_robot, clip_wheels, wheel_speeds_robot
 from ..robot import RobotParams
+from .kinematics import body_velocity_robot, clip_wheels, wheel_speeds_robot
 
 __all__ = [
     "ACTION_MODES",
