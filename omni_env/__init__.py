@@ -4,7 +4,10 @@
 
 - ``OmniEnv/PaperMaze-v0``: the paper's maze (``worlds/paper_maze.xml``) and its route.
 - ``OmniEnv/RandomMaze-v0``: a new seeded maze every reset (``rows=``, ``cols=`` size ranges).
-- ``OmniEnv/Nav-v0``: any world file, ``world=PATH`` (XML scene or maze text).
+- ``OmniEnv/Nav-v0``: any world file, ``world=PATH`` (XML scene or maze text) or the name of a
+  shipped world (``world="corridor.xml"``, see ``omni_env.resources``).
+- ``OmniEnv/NavGoal-v0``: goal-conditioned (Gymnasium-Robotics' GoalEnv form, for HER): a random
+  maze, start and goal cell every episode (``omni_env.goal_env``).
 - ``OmniEnv/Hardware-v0``: the same env on a real robot through the serial gate (``port=``).
 
 The simulated ids have a ``vector_entry_point`` (``omni_env.vector_env:OmniNavVectorEnv``), so
@@ -14,20 +17,19 @@ only gymnasium's registry is touched; no torch, no pygame, no simulator code unt
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from gymnasium.envs.registration import register, registry
 
-__all__ = ["ENV_IDS", "WORLDS_DIR", "OmniNavEnv", "OmniNavVectorEnv", "RandomMazeEnv"]
+from .resources import WORLDS_DIR
 
-WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
+__all__ = ["ENV_IDS", "WORLDS_DIR", "OmniNavEnv", "OmniNavVectorEnv", "RandomMazeEnv"]
 
 # id -> (entry point, kwargs, max_episode_steps at 25 Hz)
 _SIM_IDS: dict[str, tuple[str, dict[str, Any], int]] = {
     "OmniEnv/PaperMaze-v0": (
         "omni_env.env:OmniNavEnv",
-        {"world": str(WORLDS_DIR / "paper_maze.xml")},
+        {"world": "paper_maze.xml"},  # a shipped world (omni_env.resources)
         1500,  # 60 s
     ),
     "OmniEnv/RandomMaze-v0": ("omni_env.env:RandomMazeEnv", {}, 1500),
@@ -51,6 +53,12 @@ def _register() -> None:
                 max_episode_steps=steps,
                 kwargs=kwargs,
             )
+    if "OmniEnv/NavGoal-v0" not in registry:  # a GoalEnv: no vector entry point
+        register(
+            id="OmniEnv/NavGoal-v0",
+            entry_point="omni_env.goal_env:NavGoalEnv",
+            max_episode_steps=400,  # 16 s
+        )
     if "OmniEnv/Hardware-v0" not in registry:
         register(
             id="OmniEnv/Hardware-v0",

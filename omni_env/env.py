@@ -29,8 +29,9 @@ Truncation: the step limit of the registration (``TimeLimit``).
 (3, 3), ``ir_true`` (6,) exact distances [m] (inf = nothing hit; NaN when the plant has no
 ground truth), ``ir_measured`` (6,) [m] (inf = invalid, no reading in range: inf rather than the
 frame's NaN so that infos compare equal, as gymnasium's checker requires), ``waypoint_index``,
-``route`` (n, 2), ``collision``, ``reward_terms`` (name -> weighted value). All arrays are fresh
-every call.
+``route`` (n, 2), ``collision``, ``reward_terms`` (name -> weighted value), ``is_success`` (the
+route is done and this step had no collision: SB3's ``EvalCallback`` success rate). All arrays are
+fresh every call.
 
 Randomness: everything is drawn from ``self.np_random``; each reset spawns two child streams
 (``Generator.spawn``), one for the world (the random maze) and one for the plant's noise.
@@ -83,12 +84,10 @@ def resolve_robot(robot: RobotParams | str | Path | None) -> RobotParams | None:
 
 
 def resolve_world(world: World | str | Path | None, robot: RobotParams | None = None) -> World:
-    """A world argument: a ``World``, a world file path (XML scene or maze text), or None for the
-    paper's maze. ``robot`` replaces the world's robot when given."""
+    """A world argument: a ``World``, a world file path (XML scene or maze text) or the name of a
+    shipped world (``"corridor.xml"``; a path that exists wins), or None for the paper's maze. ``robot`` replaces the world's robot when given."""
     if world is None:
-        from . import WORLDS_DIR
-
-        world = WORLDS_DIR / "paper_maze.xml"
+        world = "paper_maze.xml"  # shipped (omni_env.resources)
     if isinstance(world, World):
         return world if robot is None else dataclasses.replace(world, robot=robot)
     if isinstance(world, (str, Path)):
@@ -135,17 +134,19 @@ def _invalid_as_inf(ir: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class MazeSpec:
-    """The distribution of random mazes: sizes drawn uniformly from the inclusive ranges."""
+    """The distribution of random mazes: sizes drawn uniformly from the inclusive ranges (an int
+    is a fixed size: ``rows=4`` is ``(4, 4)``)."""
 
     rows: tuple[int, int] = (3, 5)
     cols: tuple[int, int] = (3, 5)
     kwargs: tuple[tuple[str, Any], ...] = ()  # extra keyword arguments of ``generate_maze``
 
     def __post_init__(self) -> None:
+        from .maze import size_range
+
         for name in ("rows", "cols"):
-            lo, hi = getattr(self, name)
-            if not 1 <= lo <= hi:
-                raise ValueError(f"{name} range must satisfy 1 <= lo <= hi, got {(lo, hi)}")
+            object.__setattr__(self, name, size_range(getattr(self, name), name))
+        object.__setattr__(self, "kwargs", tuple(sorted(dict(self.kwargs).items())))
 
     def sample(self, rng: np.random.Generator, robot: RobotParams | None = None) -> World:
         """A new maze; its start and solution route come from the generator."""
@@ -340,6 +341,8 @@ class OmniNavEnv(gym.Env):
             "route": self.route.copy(),
             "collision": bool(core.collision[0]),
             "reward_terms": dict(zip(TERMS, core.terms[0].tolist())),
+            # route done without a collision on this step (SB3's EvalCallback and HER read it)
+            "is_success": bool(core.index[0] >= len(self.route) and not core.collision[0]),
         }
 
     # -- rendering -----------------------------------------------------------------------------
@@ -379,23 +382,24 @@ class RandomMazeEnv(OmniNavEnv):
     """``OmniNavEnv`` on a new seeded maze every reset (``OmniEnv/RandomMaze-v0``).
 
     Args:
-        rows, cols: inclusive ranges of the maze size in cells, drawn uniformly each reset.
-        maze_kwargs: further keyword arguments of ``omni_env.maze.generate_maze``.
+        rows, cols: inclusive ranges of the maze size in cells, drawn uniformly each reset, or
+            one size. ``env.unwrapped.maze_spec`` may be replaced between episodes (a curriculum:
+            ``omni_env.curriculum``).
+        maze_kwargs: further keyword arguments of ``omni_env.maze.generate_maze``, e.g.
+            ``{"random_cells": True}`` for a random start and goal cell every episode.
         **kwargs: those of ``OmniNavEnv`` (except ``world``).
     """
 
     def __init__(
         self,
-        rows: tuple[int, int] = (3, 5),
-        cols: tuple[int, int] = (3, 5),
+        rows: int | tuple[int, int] = (3, 5),
+        cols: int | tuple[int, int] = (3, 5),
         maze_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         if "world" in kwargs:
             raise TypeError("RandomMazeEnv draws its own worlds; do not pass world=")
-        self.maze_spec = MazeSpec(
-            tuple(rows), tuple(cols), tuple(sorted((maze_kwargs or {}).items()))
-        )
+        self.maze_spec = MazeSpec(rows, cols, tuple((maze_kwargs or {}).items()))
         super().__init__(world=None, **kwargs)
 
     def _initial_world(self, world: Any) -> World | None:

@@ -36,12 +36,14 @@ from .world import Block, World
 
 __all__ = [
     "Maze",
+    "draw_start_goal",
     "generate_maze",
     "maze_to_text",
     "maze_to_world",
     "parse_maze",
     "parse_maze_text",
     "random_maze",
+    "size_range",
     "solve",
 ]
 
@@ -466,6 +468,36 @@ def random_maze(rng: np.random.Generator, rows: int, cols: int, loops: float = 0
     return Maze(h, v, start=start, goals=((0, cols - 1),))
 
 
+def size_range(value: int | tuple[int, int] | list[int], name: str = "size") -> tuple[int, int]:
+    """An inclusive range of maze sizes in cells, ``(lo, hi)`` with ``1 <= lo <= hi``; an int
+    ``n`` is the range ``(n, n)``.
+
+    Raises:
+        ValueError: not an int or a pair of ints, or out of order.
+    """
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        lo = hi = int(value)
+    else:
+        try:
+            lo, hi = (int(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be an int or a (lo, hi) pair of ints, "
+                             f"got {value!r}") from None
+    if not 1 <= lo <= hi:
+        raise ValueError(f"{name} range must satisfy 1 <= lo <= hi, got {(lo, hi)}")
+    return lo, hi
+
+
+def draw_start_goal(rng: np.random.Generator, maze: Maze) -> Maze:
+    """The maze with a start cell and a different goal cell drawn uniformly (a 1 x 1 maze keeps
+    its one cell for both)."""
+    n = maze.rows * maze.cols
+    k = rng.choice(n, size=min(2, n), replace=False)
+    start = divmod(int(k[0]), maze.cols)
+    goal = divmod(int(k[-1]), maze.cols)
+    return Maze(maze.h, maze.v, start=start, goals=(goal,))
+
+
 def generate_maze(
     rng: np.random.Generator,
     rows: int,
@@ -475,6 +507,7 @@ def generate_maze(
     loops: float = 0.0,
     robot: RobotParams | None = None,
     name: str | None = None,
+    random_cells: bool = False,
 ) -> World:
     """A seeded random maze world: ``random_maze`` walls, start at the centre of the bottom-left
     cell facing its open corridor, goal the top-right cell, and the BFS solution as the route.
@@ -485,6 +518,11 @@ def generate_maze(
         loops: fraction of inner walls removed after carving (0 = a perfect maze).
         robot: robot parameters (default ``default_robot()``).
         name: world name (default ``maze_{rows}x{cols}``).
+        random_cells: draw the start and goal cells uniformly (different cells) instead of the
+            bottom-left and top-right ones; the start still faces the route's first move.
     """
     maze = random_maze(rng, rows, cols, loops)
+    if random_cells:
+        maze = draw_start_goal(rng, maze)
     return maze_to_world(maze, cell, wall, robot=robot, name=name or f"maze_{rows}x{cols}")
+

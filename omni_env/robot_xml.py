@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from .resources import find_file
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
 from .world_xml import Node, Reader, fmt, fmt_deg, read_xml_file
 
@@ -60,7 +61,7 @@ def load_robot(path: str | Path, ref: tuple[Path | None, int | None] | None = No
     Raises:
         WorldFormatError: anything wrong with the file, naming its line.
     """
-    path = Path(path)
+    path = find_file(path)  # a path that exists, else a shipped robot of that name
     return _robot_from_root(read_xml_file(path, ref), Reader(path), path.stem)
 
 

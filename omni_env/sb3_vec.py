@@ -64,9 +64,11 @@ class SB3VecEnv(VecEnv):
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if dones.any():
             final_obs = info["final_obs"]
+            success = info["final_info"]["is_success"]
             for i in np.flatnonzero(dones):
                 infos[i]["terminal_observation"] = _index(final_obs, i)
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                infos[i]["is_success"] = bool(success[i])  # SB3's success-rate buffer
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -20,7 +20,7 @@ Autoreset (``metadata["autoreset_mode"]``, chosen by the ``autoreset_mode`` argu
 ``info`` holds the single env's keys batched (``true_pose (N, 3)``, ``pose_estimate``, ``pose_cov
 (N, 3, 3)``, ``ir_true (N, 6)``, ``ir_measured``, ``waypoint_index (N,)``, ``route (N, M, 2)``
 padded with NaN beyond each route's length, ``collision (N,)``, ``reward_terms`` a dict of (N,)
-arrays), each with its ``_key`` mask as ``SyncVectorEnv`` writes them.
+arrays, ``is_success (N,)``), each with its ``_key`` mask as ``SyncVectorEnv`` writes them.
 
 Randomness: env i's reset-time draws (the random maze) come from its own generator, seeded
 ``seed + i`` exactly like the i-th env of a ``SyncVectorEnv``, so worlds and starts agree with
@@ -61,7 +61,7 @@ from .world import World
 __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]
 
 _INFO_KEYS = ("true_pose", "pose_estimate", "pose_cov", "ir_true", "ir_measured",
-              "waypoint_index", "route", "collision", "reward_terms")
+              "waypoint_index", "route", "collision", "reward_terms", "is_success")
 
 
 class OmniNavVectorEnv(VectorEnv):
@@ -341,6 +341,7 @@ class OmniNavVectorEnv(VectorEnv):
             "route": out["route"],
             "collision": out["collision"],
             "reward_terms": {k: terms[j] for j, k in enumerate(TERMS)},
+            "is_success": (out["index"] >= self.core.count) & ~out["collision"],
         }
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
@@ -393,15 +394,14 @@ class RandomMazeVectorEnv(OmniNavVectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        rows: tuple[int, int] = (3, 5),
-        cols: tuple[int, int] = (3, 5),
+        rows: int | tuple[int, int] = (3, 5),
+        cols: int | tuple[int, int] = (3, 5),
         maze_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         if "world" in kwargs:
             raise TypeError("RandomMazeVectorEnv draws its own worlds; do not pass world=")
-        self.maze_spec = MazeSpec(tuple(rows), tuple(cols),
-                                  tuple(sorted((maze_kwargs or {}).items())))
+        self.maze_spec = MazeSpec(rows, cols, tuple((maze_kwargs or {}).items()))
         super().__init__(num_envs, **kwargs)
 
     def _initial_world(self, world: Any) -> World | None:

@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import WorldFormatError
 from .expr import ExprError, evaluate, is_name
+from .resources import find_file
 from .robot import RobotParams, default_robot
 from .wallmap import walls_from_blocks
 from .world import Block, World
@@ -285,7 +286,7 @@ def load_world(path: str | Path, robot: RobotParams | None = None) -> World:
     Raises:
         WorldFormatError: anything wrong with the file, naming its line.
     """
-    path = Path(path)
+    path = find_file(path)  # a path that exists, else a shipped world of that name
     text = read_text(path)
     if path.suffix.lower() in MAZE_SUFFIXES:
         from .maze import parse_maze_text

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import tyro
 
-ROOT = Path(__file__).resolve().parent.parent
+from scripts.evaluate import DEFAULT_MODEL
 
 __all__ = ["Args", "main"]
 
@@ -32,11 +32,11 @@ class Args:
 
     out: Path = Path("out")
     """output directory"""
-    world: Path = ROOT / "worlds" / "paper_maze.xml"
-    """world to show"""
+    world: Path = Path("paper_maze.xml")
+    """world to show: a file or a shipped world's name"""
     episodes: int = 5
     """seeds per test-suite maze (the paper maze gets 3)"""
-    model: Path = ROOT / "baselines" / "models" / "ppo_omni.zip"
+    model: Path = DEFAULT_MODEL
     """PPO model for the learned agent (loading unpickles it: trusted files only)"""
 
 
@@ -53,10 +53,12 @@ def _section(title: str, summary: dict, sub: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav demo")
     from omni_env.world_xml import load_world
+    from scripts.cli import check_world
     from scripts.evaluate import evaluate, suite_worlds, world_label, write_outputs
     from scripts.paper import plot_fig3, plot_fig4, rmse, run_paper
     from scripts.show import draw, summary
 
+    args.world = check_world(args.world)
     t0 = time.perf_counter()
     out = Path(args.out)
     world = load_world(args.world)

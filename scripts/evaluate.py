@@ -13,7 +13,8 @@ over time).
 Suites: ``test``, ``train`` (``worlds/suites/<name>/*.xml``), ``worlds`` (``worlds/*.xml`` and
 the micromouse mazes ``worlds/mazes/*.txt``),
 ``paper`` (``worlds/paper_maze.xml``), ``all`` (all of them), or a comma list; a path to a world
-file or a directory of them also works.
+file or a directory of them also works, and so does a shipped world's name (``corridor.xml``).
+The suites are package data (``omni_env.resources``): they work from any folder.
 """
 
 from __future__ import annotations
@@ -24,15 +25,20 @@ import math
 import re
 import time
 from dataclasses import asdict, dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tyro
 
-ROOT = Path(__file__).resolve().parent.parent
-WORLDS = ROOT / "worlds"
-DEFAULT_MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
+from omni_env.resources import SUITES_DIR, WORLDS_DIR
+
+from .cli import UserError, check_choices, check_file
+
+# the shipped PPO model (package data of ``baselines``)
+DEFAULT_MODEL = Path(str(resources.files("baselines") / "models" / "ppo_omni.zip"))
+AGENTS = ("waypoint", "waypoint-body", "ppo")  # the names ``make_agent`` knows
 
 __all__ = [
     "Args",
@@ -69,7 +75,7 @@ class Args:
     max_steps: int = 3000
     """step limit per episode (25 Hz: 3000 steps = 120 s)"""
     out: Path = Path("out/evaluate")
-    """output directory"""
+    """output directory (relative to the current folder)"""
     plots: bool = True
     """write trajectories.png and errors.png"""
     plot_worlds: int = 6
@@ -104,25 +110,38 @@ class EpisodeResult:
         return d
 
 
+SUITES = ("test", "train", "worlds", "paper", "all")
+
+
 def suite_worlds(suite: str) -> list[Path]:
-    """World files of a suite name (see the module docstring), in a stable order."""
+    """World files of a suite name (see the module docstring), in a stable order.
+
+    Raises:
+        UserError: a name that is no suite, world file, shipped world or directory of worlds.
+    """
+    from omni_env.resources import find_file
+
     paths: list[Path] = []
     for name in [s.strip() for s in suite.split(",") if s.strip()]:
         if name in ("test", "train"):
-            found = sorted((WORLDS / "suites" / name).glob("*.xml"))
+            found = sorted((SUITES_DIR / name).glob("*.xml"))
         elif name == "worlds":
-            found = sorted(WORLDS.glob("*.xml")) + sorted(WORLDS.glob("mazes/*.txt"))
+            found = sorted(WORLDS_DIR.glob("*.xml")) + sorted(WORLDS_DIR.glob("mazes/*.txt"))
         elif name == "paper":
-            found = [WORLDS / "paper_maze.xml"]
+            found = [WORLDS_DIR / "paper_maze.xml"]
         elif name == "all":
             found = suite_worlds("worlds,train,test")
         else:
-            p = Path(name)
+            p = find_file(name)
             found = sorted(p.glob("*.xml")) if p.is_dir() else [p]
-        missing = [p for p in found if not p.is_file()]
+        missing = [str(p) for p in found if not p.is_file()]
         if not found or missing:
-            raise FileNotFoundError(f"suite {name!r}: no world files ({missing or 'none found'})")
+            raise UserError(f"suite {name!r}: no world files "
+                            f"({', '.join(missing) or 'none found'}); use "
+                            f"{', '.join(SUITES)}, a world file or a directory of them")
         paths += [p for p in found if p not in paths]
+    if not paths:
+        raise UserError(f"empty suite {suite!r}: use {', '.join(SUITES)} or world files")
     return paths
 
 
@@ -130,7 +149,7 @@ def world_label(path: Path) -> str:
     """A unique short name: ``test/maze_000`` for suite mazes, the file stem otherwise."""
     p = Path(path).resolve()
     try:
-        rel = p.relative_to(WORLDS / "suites")
+        rel = p.relative_to(SUITES_DIR.resolve())
         return str(rel.with_suffix(""))
     except ValueError:
         return p.stem
@@ -156,7 +175,7 @@ def make_agent(name: str, model: Path = DEFAULT_MODEL, robot: Any = None) -> tup
 
         mode = model_config(model).get("config", {}).get("action_mode", "wheels")
         return LearnedPolicy.load(model), mode
-    raise ValueError(f"unknown agent {name!r}: use waypoint, waypoint-body or ppo")
+    raise UserError(f"unknown agent {name!r}: use {', '.join(AGENTS)}")
 
 
 def _polyline_length(points: np.ndarray) -> float:
@@ -454,12 +473,27 @@ def write_outputs(results: list[EpisodeResult], worlds: list[Path], out: Path, m
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = tyro.cli(Args, args=argv, prog="omni-nav evaluate")
-    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+def check_args(args: Any) -> tuple[list[str], list[Path]]:
+    """The agents and worlds of evaluate's options (shared by ``omni-nav sweep``), every input
+    checked before any episode runs. Raises UserError."""
+    agents = check_choices(args.agents, AGENTS, "agent")
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if "ppo" in agents:
+        check_file(args.model, "model")
     worlds = suite_worlds(args.suite)
     if args.max_worlds is not None:
+        if args.max_worlds < 1:
+            raise UserError(f"--max-worlds must be >= 1, got {args.max_worlds}")
         worlds = worlds[: args.max_worlds]
+    return agents, worlds
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = tyro.cli(Args, args=argv, prog="omni-nav evaluate")
+    agents, worlds = check_args(args)
     t0 = time.perf_counter()
     results = evaluate(agents, worlds, args.episodes, args.seed, args.model, args.max_steps,
                        record_worlds=args.plot_worlds if args.plots else 0)

@@ -1,7 +1,10 @@
 """``omni-nav make-suites``: regenerate the fixed maze suites byte for byte.
 
-    omni-nav make-suites                  # rewrites worlds/suites/train and worlds/suites/test
+    omni-nav make-suites                  # writes ./worlds/suites/{train,test} (in a checkout:
+                                          # the shipped suites, through the worlds symlink)
     omni-nav make-suites --out /tmp/s     # somewhere else (the test compares the bytes)
+
+It never writes into an installed package: the default is relative to the current folder.
 
 Each suite draws its mazes from its own ``numpy.random.SeedSequence``: maze k uses the k-th spawned
 child for its size (4 to 8 cells a side), loop fraction and walls (``omni_env.maze``).
@@ -14,8 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import tyro
-
-ROOT = Path(__file__).resolve().parent.parent
 
 __all__ = ["SUITES", "Args", "main", "make_suite", "make_suites"]
 
@@ -30,8 +31,8 @@ CELL, WALL = 0.40, 0.02  # [m]
 class Args:
     """Options of ``omni-nav make-suites``."""
 
-    out: Path = ROOT / "worlds" / "suites"
-    """directory that receives train/ and test/"""
+    out: Path = Path("worlds/suites")
+    """directory that receives train/ and test/ (relative to the current folder)"""
 
 
 def make_suite(name: str, out_dir: Path) -> list[Path]:

@@ -23,8 +23,6 @@ import tyro
 
 from omni_env.kinematics import body_velocity_robot, motion_model, wrap_angle
 
-ROOT = Path(__file__).resolve().parent.parent
-
 __all__ = ["Args", "RecordingPlant", "main", "odometry_poses", "run_paper"]
 
 
@@ -32,8 +30,8 @@ __all__ = ["Args", "RecordingPlant", "main", "odometry_poses", "run_paper"]
 class Args:
     """Options of ``omni-nav paper``."""
 
-    world: Path = ROOT / "worlds" / "paper_maze.xml"
-    """world file (the paper's maze by default)"""
+    world: Path = Path("paper_maze.xml")
+    """world file or a shipped world's name (the paper's maze by default)"""
     seed: int = 0
     """seed of the simulator noise"""
     slip_std: float | None = 0.05
@@ -210,6 +208,12 @@ def plot_fig4(run: dict[str, Any], path: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav paper")
     from tqdm import tqdm
+
+    from .cli import UserError, check_world
+
+    args.world = check_world(args.world)
+    if args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
 
     with tqdm(total=3, desc="paper", unit="step") as bar:
         run = run_paper(args.world, args.seed, args.max_steps, args.slip_std)

@@ -1,9 +1,10 @@
 """``omni-nav show WORLD -o picture.png``: load any world, print a summary and draw it.
 
     omni-nav show worlds/paper_maze.xml -o out/paper_maze.png
-    omni-nav show worlds/mazes/classic_6x6.txt -o out/classic.png
+    omni-nav show mazes/classic_6x6.txt -o out/classic.png   # a shipped world, from any folder
 
-WORLD is a scene XML file or a micromouse maze text (``.txt``/``.maze``). The picture shows the
+WORLD is a scene XML file or a micromouse maze text (``.txt``/``.maze``), or the name of a
+shipped world (``paper_maze.xml``; a path that exists wins). The picture shows the
 blocks, the merged map lines with a tick on their visible side, the start pose, the route and the
 goal (``omni_env.plot_world.draw_world``).
 """
@@ -24,7 +25,7 @@ class Args:
     """Options of ``omni-nav show``."""
 
     world: tyro.conf.Positional[Path]
-    """world file: scene XML or micromouse maze text"""
+    """world file (scene XML or micromouse maze text) or a shipped world's name"""
     output: Annotated[Path | None, tyro.conf.arg(aliases=("-o",))] = None
     """picture to write (PNG); none: only print the summary"""
     lines: bool = True
@@ -79,14 +80,11 @@ def draw(world, output: Path, show_lines: bool = True, dpi: int = 150) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav show")
-    from omni_env.errors import WorldFormatError
     from omni_env.world_xml import load_world
 
-    try:
-        world = load_world(args.world)
-    except WorldFormatError as exc:
-        print(f"omni-nav show: {exc}")
-        return 1
+    from .cli import check_world
+
+    world = load_world(check_world(args.world))  # a format error: one line (scripts.cli)
     print(summary(world))
     if args.output is not None:
         print(f"wrote {draw(world, args.output, args.lines, args.dpi)}")

@@ -10,14 +10,23 @@ best success rate. At the end it evaluates the best model on the whole suite for
 ``final_episodes`` seeds (0, 1, ...) and writes to ``out``:
 
 - ``model.zip``: the best model (``LearnedPolicy.load`` it); ``last.zip``: the final one;
-- ``model.json``: the command, the options, the learning curve and the final results;
-- ``learning_curve.png``: evaluation success rate and training episode return over steps.
+- ``model.json``: the command, the options, the learning curve (periodic evaluations), the
+  training log (SB3's rollout statistics per update) and the final results;
+- ``learning_curve.png``: evaluation success rate and training episode return over steps;
+- ``progress.csv``: SB3's log, one row per PPO update (``rollout/ep_rew_mean``,
+  ``rollout/success_rate``, losses, ...), and ``eval/success_rate`` at the evaluations;
+- ``tb/``: the same as TensorBoard events (``tensorboard --logdir out/train/tb``; the ``rl``
+  extra installs tensorboard).
+
+While it runs it shows SB3's progress bar and, with ``--verbose 1`` (the default), SB3's table
+of rollout statistics after every update.
 
 Loading a zip unpickles it: load only models you trust.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import platform
@@ -30,6 +39,8 @@ from typing import Any
 
 import numpy as np
 import tyro
+
+from .cli import UserError
 
 __all__ = ["Args", "main", "train"]
 
@@ -89,6 +100,10 @@ class Args:
     """torch CPU threads (the machine is shared)"""
     progress_bar: bool = True
     """SB3's progress bar"""
+    verbose: int = 1
+    """SB3's verbosity: 0 quiet, 1 a table of rollout statistics after every update"""
+    tensorboard: bool = True
+    """write TensorBoard events to OUT/tb (needs the tensorboard package, in the rl extra)"""
 
 
 def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str,
@@ -162,6 +177,37 @@ def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[s
     return SuccessEval()
 
 
+def make_logger(out: Path, verbose: int, tensorboard: bool) -> Any:
+    """SB3's logger writing ``out/progress.csv``, ``out/tb`` (TensorBoard) and, when
+    ``verbose``, the table on stdout."""
+    from stable_baselines3.common.logger import Logger, make_output_format
+
+    formats = [make_output_format("csv", str(out))]
+    if verbose:
+        formats.append(make_output_format("stdout", str(out)))
+    if tensorboard:
+        try:
+            formats.append(make_output_format("tensorboard", str(out / "tb")))
+        except AssertionError as exc:  # SB3 asserts the package is there
+            raise UserError("--tensorboard needs the tensorboard package "
+                            "(pip install 'omni-nav[rl]'), or pass --no-tensorboard") from exc
+    return Logger(str(out), formats)
+
+
+# SB3 progress.csv columns kept in model.json's training_log
+LOG_COLUMNS = ("time/total_timesteps", "rollout/ep_rew_mean", "rollout/ep_len_mean",
+               "rollout/success_rate", "eval/success_rate")
+
+
+def read_progress(path: Path) -> list[dict[str, float]]:
+    """The rows of SB3's ``progress.csv`` (``LOG_COLUMNS`` that have a value) as floats."""
+    if not Path(path).is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: float(r[k]) for k in LOG_COLUMNS if r.get(k) not in (None, "")} for r in rows]
+
+
 def plot_curve(curve: list[dict[str, Any]], path: Path, title: str) -> Path:
     """Success rate (left axis) and training episode return (right axis) over steps."""
     import matplotlib
@@ -232,8 +278,9 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
         policy_kwargs={"net_arch": list(args.net), "log_std_init": args.log_std_init},
         seed=args.seed,
         device="cpu",
-        verbose=0,
+        verbose=args.verbose,
     )
+    model.set_logger(make_logger(out, args.verbose, args.tensorboard))
     curve: list[dict[str, Any]] = []
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     command = "omni-nav train " + shlex.join(sys.argv[1:] if argv is None else argv)
@@ -265,6 +312,7 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     if not (out / "model.zip").is_file():
         model.save(out / "model.zip")
     result["best_eval_success_rate"] = max((c["success_rate"] for c in curve), default=None)
+    result["training_log"] = read_progress(out / "progress.csv")
     result["status"] = "evaluating"
     if args.final_episodes > 0:
         from baselines.learned import LearnedPolicy  # noqa: F401  (fail early if missing)

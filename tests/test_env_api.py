@@ -193,7 +193,7 @@ def test_info_keys_and_fresh_arrays():
     env = OmniNavEnv(world=PAPER)
     _, info0 = env.reset(seed=0)
     keys = {"true_pose", "pose_estimate", "pose_cov", "ir_true", "ir_measured",
-            "waypoint_index", "route", "collision", "reward_terms"}
+            "waypoint_index", "route", "collision", "reward_terms", "is_success"}
     assert set(info0) == keys
     obs1, r, _, _, info1 = env.step(np.zeros(3, np.float32))
     assert set(info1) == keys

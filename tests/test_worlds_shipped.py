@@ -96,4 +96,9 @@ def test_show_and_demo_commands_write_pictures(tmp_path, capsys):
     assert "merged wall lines: 28" in out and "route: 4 waypoints, 4.800 m" in out
     for png in (tmp_path / "m.png", tmp_path / "out" / "paper_maze.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert show.main([str(tmp_path / "missing.xml")]) == 1
+    from scripts import cli
+
+    capsys.readouterr()
+    assert cli.main(["show", str(tmp_path / "missing.xml")]) == 2  # one line, no traceback
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing.xml' not found" in err
