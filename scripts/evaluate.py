@@ -50,6 +50,7 @@ __all__ = [
     "plot_errors",
     "plot_trajectories",
     "run_episode",
+    "run_world",
     "suite_worlds",
     "summarize",
     "world_label",
@@ -277,10 +278,7 @@ def evaluate(
     """Run every agent on every world for ``episodes`` seeds; traces kept for the first seed of
     the first ``record_worlds`` worlds. ``ppo_action_mode`` overrides the action mode read from
     the model's JSON."""
-    import gymnasium as gym
     from tqdm import tqdm
-
-    import omni_env  # noqa: F401  (registers the ids)
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -291,19 +289,40 @@ def evaluate(
         agent, mode = make_agent(name, model)
         if name == "ppo" and ppo_action_mode is not None:
             mode = ppo_action_mode
+
+        def tick(res: EpisodeResult, name: str = name) -> None:
+            results.append(res)
+            bar.update(1)
+            ok = np.mean([r.success for r in results if r.agent == name])
+            bar.set_postfix(agent=name, ok=f"{ok:.2f}")
+
         for wi, path in enumerate(worlds):
-            env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode,
-                           max_episode_steps=max_steps)
-            for k in range(episodes):
-                res = run_episode(agent, env, seed + k, name, world_label(path),
-                                  record=(k == 0 and wi < record_worlds))
-                results.append(res)
-                bar.update(1)
-                ok = np.mean([r.success for r in results if r.agent == name])
-                bar.set_postfix(agent=name, ok=f"{ok:.2f}")
-            env.close()
+            run_world(agent, mode, path, range(seed, seed + episodes), max_steps, name,
+                      record_seeds=(seed,) if wi < record_worlds else (), on_episode=tick)
     bar.close()
     return results
+
+
+def run_world(agent: Any, mode: str, path: Path, seeds: Any, max_steps: int, name: str,
+              record_seeds: tuple[int, ...] = (), on_episode: Any = None) -> list[EpisodeResult]:
+    """One episode of ``agent`` (driving action mode ``mode``) per seed on the world file
+    ``path``; traces kept for ``record_seeds``; ``on_episode(result)`` after each episode."""
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401  (registers the ids)
+
+    env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode,
+                   max_episode_steps=max_steps)
+    out = []
+    try:
+        for s in seeds:
+            out.append(run_episode(agent, env, int(s), name, world_label(path),
+                                   record=int(s) in record_seeds))
+            if on_episode is not None:
+                on_episode(out[-1])
+    finally:
+        env.close()
+    return out
 
 
 def _nanmean(x: list[float]) -> float:
