@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test install clean docs-figures
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -18,6 +18,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(PY) -m pytest
+
+# rerun every job whose figures the docs quote and rewrite their blocks (a few minutes)
+docs-figures: $(STAMP)
+	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(VENV)/bin/omni-nav docs-figures --write --all
 
 clean:
 	rm -rf $(VENV) out

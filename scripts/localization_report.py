@@ -291,7 +291,7 @@ def _figures(result: MonteCarloResult, outdir: Path, summary: dict) -> list[Path
 class Args:
     """Monte-Carlo localization report."""
 
-    world: Path = Path("worlds/paper_maze.xml")  # world file with a <route>
+    world: Path = Path("paper_maze.xml")  # world file (or a shipped world's name) with a <route>
     runs: int = 50  # independent seeded runs (batched)
     steps: int = 1000  # control periods per run (40 ms each)
     seed: int = 0  # master seed
@@ -304,8 +304,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from omni_env.world_xml import load_world
 
+    from .cli import UserError, check_world
+
     args = tyro.cli(Args, args=argv, prog="omni-nav localization-report")
-    world = load_world(args.world)
+    if args.runs < 1 or args.steps < 1:
+        raise UserError("--runs and --steps must be >= 1")
+    world = load_world(check_world(args.world))
     result = run_monte_carlo(world, args.runs, args.steps, args.seed, args.slip_std, progress=True)
     s = summarize(result)
     print(f"{args.runs} runs x {args.steps} steps ({s['duration_s']:.0f} s) on {world.name}")

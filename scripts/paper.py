@@ -23,7 +23,7 @@ import tyro
 
 from omni_env.kinematics import body_velocity_robot, motion_model, wrap_angle
 
-__all__ = ["Args", "RecordingPlant", "main", "odometry_poses", "run_paper"]
+__all__ = ["Args", "RecordingPlant", "main", "odometry_poses", "run_paper", "summarize_run"]
 
 
 @dataclass
@@ -222,26 +222,33 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(1)
         plot_fig4(run, args.out / "fig4_error.png")
         bar.update(1)
-    ekf, odo = rmse(run["est"], run["true"]), rmse(run["odo"], run["true"])
-    err = run["est"] - run["true"]
-    err[:, 2] = wrap_angle(err[:, 2])
-    inside = np.mean(np.abs(err) <= 2 * run["std"] + 1e-12, axis=0)
-    report = {
-        "world": str(args.world), "seed": args.seed, "slip_std": args.slip_std,
-        "success": bool(run["success"]),
-        "collision": bool(run["collision"]), "duration_s": float(run["t"][-1]),
-        "rmse_ekf": ekf, "rmse_odometry": odo,
-        "fraction_within_2sigma": {"x": float(inside[0]), "y": float(inside[1]),
-                                   "theta": float(inside[2])},
-    }
+    report = {"world": str(args.world), "seed": args.seed, "slip_std": args.slip_std,
+              **summarize_run(run)}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "paper.json").write_text(json.dumps(report, indent=2))
     print(f"route {'completed' if run['success'] else 'NOT completed'} in "
           f"{run['t'][-1]:.1f} s" + (" (collision)" if run["collision"] else ""))
     print("RMSE         x [m]    y [m]    pos [m]  theta [deg]")
-    for name, r in (("EKF", ekf), ("odometry", odo)):
+    for name, key in (("EKF", "rmse_ekf"), ("odometry", "rmse_odometry")):
+        r = report[key]
         print(f"{name:<10} {r['x_m']:8.4f} {r['y_m']:8.4f} {r['position_m']:8.4f} "
               f"{np.degrees(r['theta_rad']):9.3f}")
-    print("EKF error within 2 sigma: x {:.0%}, y {:.0%}, theta {:.0%}".format(*inside))
+    print("EKF error within 2 sigma: x {x:.0%}, y {y:.0%}, theta {theta:.0%}".format(
+        **report["fraction_within_2sigma"]))
     print(f"wrote {args.out}/fig3_trajectory.png, fig4_error.png, paper.json")
     return 0
+
+
+def summarize_run(run: dict[str, Any]) -> dict[str, Any]:
+    """Outcome, duration [s], RMSE of the EKF and of odometry alone (``rmse``), and the share of
+    steps with the EKF error inside its 2-sigma bound, per component."""
+    err = run["est"] - run["true"]
+    err[:, 2] = wrap_angle(err[:, 2])
+    inside = np.mean(np.abs(err) <= 2 * run["std"] + 1e-12, axis=0)
+    return {
+        "success": bool(run["success"]), "collision": bool(run["collision"]),
+        "duration_s": float(run["t"][-1]),
+        "rmse_ekf": rmse(run["est"], run["true"]), "rmse_odometry": rmse(run["odo"], run["true"]),
+        "fraction_within_2sigma": {"x": float(inside[0]), "y": float(inside[1]),
+                                   "theta": float(inside[2])},
+    }
