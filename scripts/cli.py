@@ -144,15 +144,17 @@ def parse_kwargs(items: tuple[str, ...] | list[str]) -> dict[str, Any]:
     return out
 
 
-def check_kwargs(env_id: str, kwargs: dict[str, Any]) -> None:
-    """Make (and close) the env once, so a bad keyword argument or value is a UserError now
-    rather than a traceback later."""
+def check_kwargs(env_id: str, kwargs: dict[str, Any], **fixed: Any) -> None:
+    """Make (and close) the env once with the user's ``kwargs`` (and the command's ``fixed``
+    ones), so a bad keyword argument or value is a UserError now rather than a traceback
+    later."""
     import gymnasium as gym
 
     try:
-        gym.make(env_id, **kwargs).close()
+        gym.make(env_id, **fixed, **kwargs).close()
     except (TypeError, ValueError) as exc:
-        raise UserError(f"{env_id} does not take {kwargs}: {exc}") from None
+        cause = exc.__cause__ or exc.__context__ or exc  # gymnasium re-raises the env's error
+        raise UserError(f"{env_id} does not take {kwargs}: {cause}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,5 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m scripts.cli: run the imported module's main, whose
+    from scripts.cli import main as _main  # UserError is the one the commands raise
+
+    sys.exit(_main())

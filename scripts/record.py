@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from .cli import UserError, check_choices, check_file, check_world
+from .cli import UserError, check_choices, check_file, check_kwargs, check_world, parse_kwargs
 from .evaluate import AGENTS, DEFAULT_MODEL, make_agent
 
 __all__ = ["Args", "main", "record_episode", "write_video"]
@@ -47,6 +47,8 @@ class Args:
     """PPO model for the ppo agent (loading unpickles it: trusted files only)"""
     out: Path = Path("out/record")
     """output directory (relative to the current folder)"""
+    env_kwargs: tuple[str, ...] = ()
+    """extra KEY=VALUE arguments of OmniEnv/Nav-v0, e.g. sensor_noise=False slip=False"""
 
 
 class RandomAgent:
@@ -91,15 +93,15 @@ def write_video(frames: list[np.ndarray], path: Path, fps: float) -> Path:
 
 
 def record_episode(agent, world: Path, action_mode: str, seed: int, max_steps: int,
-                   every: int = 1) -> tuple[list[np.ndarray], dict]:
+                   every: int = 1, **env_kwargs) -> tuple[list[np.ndarray], dict]:
     """Run one episode with ``rgb_array`` rendering; returns the frames (every ``every``-th,
-    the first and the last always) and the final info."""
+    the first and the last always) and the final info. ``env_kwargs`` go to the env."""
     import gymnasium as gym
 
     import omni_env  # noqa: F401
 
     env = gym.make("OmniEnv/Nav-v0", world=str(world), action_mode=action_mode,
-                   render_mode="rgb_array", max_episode_steps=max_steps)
+                   render_mode="rgb_array", max_episode_steps=max_steps, **env_kwargs)
     obs, info = env.reset(seed=seed)
     agent.reset()
     frames = [env.render()]
@@ -129,11 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     if name == "ppo":
         check_file(args.model, "model")
     check_video_backend(fmt)
+    env_kwargs = parse_kwargs(args.env_kwargs)
+    check_kwargs("OmniEnv/Nav-v0", env_kwargs, world=str(world))
     if name == "random":
         agent, mode = RandomAgent(args.seed), "wheels"
     else:
         agent, mode = make_agent(name, args.model)
-    frames, info = record_episode(agent, world, mode, args.seed, args.max_steps, args.every)
+    frames, info = record_episode(agent, world, mode, args.seed, args.max_steps, args.every,
+                                  **env_kwargs)
     path = Path(args.out) / f"{name}_{world.stem}_seed{args.seed}.{fmt}"
     write_video(frames, path, fps=25.0 / args.every)
     outcome = "reached the goal" if info["is_success"] else (

@@ -338,8 +338,21 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     return result
 
 
+def check_args(args: Args) -> None:
+    """Every input of ``omni-nav train`` checked before any work (UserError)."""
+    from .cli import check_choices, check_env_id
+    from .evaluate import suite_worlds
+
+    check_env_id(args.env_id)
+    check_choices([args.action_mode], ("body", "wheels"), "action mode")
+    if args.timesteps < 1 or args.n_envs < 1:
+        raise UserError("--timesteps and --n-envs must be >= 1")
+    suite_worlds(args.eval_suite)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, prog="omni-nav train")
+    check_args(args)
     result = train(args, argv)
     best = result.get("best_eval_success_rate")
     print(f"trained {result['timesteps_trained']} steps in {result['train_time_s']:.0f} s; "

@@ -13,15 +13,17 @@ from scripts.evaluate import run_episode, suite_worlds
 from scripts.train import Args, train
 
 
-def test_train_smoke(tmp_path):
+def test_train_smoke(tmp_path, capsys):
     args = Args(
         timesteps=2048, n_envs=4, n_steps=128, batch_size=256, n_epochs=2, net=(16, 16),
         maze_rows=(2, 3), maze_cols=(2, 3), eval_freq=1024, eval_worlds=1, eval_max_steps=100,
         final_episodes=1, out=tmp_path, progress_bar=False,
     )
     result = train(args, ["--timesteps", "2048"])
-    for name in ("model.zip", "last.zip", "model.json", "learning_curve.png"):
+    for name in ("model.zip", "last.zip", "model.json", "learning_curve.png", "progress.csv"):
         assert (tmp_path / name).is_file(), name
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))  # TensorBoard
+    assert "rollout/" in capsys.readouterr().out  # SB3's table (verbose=1)
     meta = json.loads((tmp_path / "model.json").read_text())
     assert meta == json.loads(json.dumps(result))
     assert meta["command"] == "omni-nav train --timesteps 2048"
@@ -29,6 +31,9 @@ def test_train_smoke(tmp_path):
     steps = [c["timesteps"] for c in meta["learning_curve"]]
     assert steps[0] >= 1024 and steps == sorted(steps) and steps[-1] >= 2048
     assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
+    log = meta["training_log"]  # SB3's rollout statistics, one row per update
+    assert len(log) == 2048 // (4 * 128) and "rollout/ep_rew_mean" in log[-1]
+    assert log[-1]["time/total_timesteps"] == 2048
     assert meta["final_eval"]["episodes"] == len(suite_worlds("test"))
 
     agent = LearnedPolicy.load(tmp_path / "model.zip")
