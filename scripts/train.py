@@ -100,6 +100,10 @@ class Args:
     """torch CPU threads (the machine is shared)"""
     progress_bar: bool = True
     """SB3's progress bar"""
+    curriculum: bool = False
+    """grow the random mazes with the training success rate (omni_env.curriculum): levels of
+    two sizes from the smallest of --maze-rows up to its largest, promoted at 80 % over 200
+    episodes (the sizes apply to rows and columns alike)"""
     verbose: int = 1
     """SB3's verbosity: 0 quiet, 1 a table of rollout statistics after every update"""
     tensorboard: bool = True
@@ -302,7 +306,16 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
                    f"PPO on {args.env_id}, {args.n_envs} envs, seed {args.seed}")
 
     callback = _make_callback(args, eval_worlds, out, curve, write_progress)
-    model.learn(total_timesteps=args.timesteps, callback=callback,
+    callbacks = [callback]
+    if args.curriculum:
+        from omni_env.curriculum import MazeCurriculum, curriculum_callback
+
+        lo, hi = args.maze_rows
+        curriculum = MazeCurriculum(levels=tuple((k, min(k + 1, hi)) for k in range(lo, hi)) or
+                                    ((lo, hi),), promote=0.8, window=200)
+        callbacks.append(curriculum_callback(curriculum))
+        result["curriculum"] = curriculum.history  # filled as it is promoted
+    model.learn(total_timesteps=args.timesteps, callback=callbacks,
                 progress_bar=args.progress_bar)
     result["train_time_s"] = round(time.perf_counter() - t0, 1)
     result["timesteps_trained"] = int(model.num_timesteps)
