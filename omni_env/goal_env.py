@@ -19,13 +19,20 @@ Spaces:
 
 Reward (``compute_reward``, vectorized over leading dimensions as HER needs): ``reward_type=
 "sparse"``: -1 per step while the goal is farther than ``distance_threshold``, 0 within it (the
-Fetch convention); ``"dense"``: minus the distance [m]. ``compute_terminated``: the achieved goal
-is within the threshold. ``compute_truncated``: always False (the registration's ``TimeLimit``
-truncates). Collisions do not end the episode (the robot stops at the wall and loses time).
+Fetch convention); ``"dense"``: minus the distance [m]. ``compute_terminated``: the goal is within
+the threshold. ``compute_truncated``: always False (the registration's ``TimeLimit`` truncates).
+Collisions do not end the episode (the robot stops at the wall and loses time).
 
-``info``: the wrapped env's keys, plus ``is_success`` (the TRUE position within the threshold of
-the goal, judged on ground truth as in every env of the package) and ``goal_distance`` [m] (the
-true distance).
+Judged on the truth: like every env of the package, reward and termination use the TRUE position,
+which travels in ``info["true_pose"]`` (HER hands the stored infos to ``compute_reward`` with the
+relabelled goals); the observation, ``achieved_goal`` included, is the belief only. Judged on the
+EKF position instead, a policy learns to crash into a wall near the goal: the wheels spin, the
+odometry runs on, and the estimate "arrives" while the robot does not (measured: most of the
+"successes" of a 30 k-step SAC + HER run were such crashes). Without ground truth (no info, or a
+NaN true pose) the achieved goal is used.
+
+``info``: the wrapped env's keys, plus ``is_success`` (the goal reached, as above) and
+``goal_distance`` [m] (the true distance).
 
 The maze size follows ``maze_spec`` (``rows``, ``cols`` ranges), which a curriculum may replace
 (``omni_env.curriculum``).
@@ -48,6 +55,7 @@ _BELIEF = ("pose", "pose_std", "ir")  # the observation fields that do not depen
 _BELIEF_INDEX = np.concatenate([np.arange(f.start, f.start + f.size) for f in FIELDS
                                 if f.key in _BELIEF])
 _XY = np.arange(FIELDS[0].start, FIELDS[0].start + 2)  # EKF x, y inside the "pose" field
+_NO_POSE = np.full(3, np.nan)  # an info without ground truth
 
 
 class NavGoalEnv(gym.Env):
@@ -111,23 +119,35 @@ class NavGoalEnv(gym.Env):
         return self.env.world
 
     # -- GoalEnv ------------------------------------------------------------------------------
+    def _distance(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
+                  info: Any) -> np.ndarray:
+        """Distance [m] from the goal(s) of the position judged: the TRUE position carried in
+        ``info`` (one dict, or a sequence of them for a batch, as HER passes them), else (no
+        info, or no ground truth) the achieved goal."""
+        achieved = np.asarray(achieved_goal, dtype=np.float64)
+        if isinstance(info, dict):
+            info = [info]
+        if info is not None and len(info) and isinstance(info[0], dict):
+            true = np.array([np.asarray(i.get("true_pose", _NO_POSE), dtype=np.float64)[:2]
+                             for i in info])
+            true = true.reshape(achieved.shape)
+            achieved = np.where(np.isfinite(true), true, achieved)
+        return np.linalg.norm(achieved - np.asarray(desired_goal, dtype=np.float64), axis=-1)
+
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
                        info: Any = None) -> np.ndarray | float:
         """Reward of reaching ``achieved_goal`` (..., 2) when ``desired_goal`` (..., 2) was asked
-        for [m]; ``info`` is not used. A float for one pair, else an array of the leading
-        shape."""
-        d = np.linalg.norm(np.asarray(achieved_goal, dtype=np.float64)
-                           - np.asarray(desired_goal, dtype=np.float64), axis=-1)
+        for [m]; judged on the true position in ``info`` when given (see ``_distance``). A float
+        for one pair, else an array of the leading shape."""
+        d = self._distance(achieved_goal, desired_goal, info)
         r = -d if self.reward_type == "dense" else -(d > self.distance_threshold).astype(
             np.float64)
         return float(r) if np.ndim(r) == 0 else r
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
                            info: Any = None) -> np.ndarray | bool:
-        """Whether the goal is reached (vectorized like ``compute_reward``)."""
-        d = np.linalg.norm(np.asarray(achieved_goal, dtype=np.float64)
-                           - np.asarray(desired_goal, dtype=np.float64), axis=-1)
-        done = d <= self.distance_threshold
+        """Whether the goal is reached (judged and vectorized like ``compute_reward``)."""
+        done = self._distance(achieved_goal, desired_goal, info) <= self.distance_threshold
         return bool(done) if np.ndim(done) == 0 else done
 
     def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
@@ -179,7 +199,7 @@ class NavGoalEnv(gym.Env):
                 "desired_goal": self.goal.astype(np.float32)}
 
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
-        d = float(np.hypot(*(np.asarray(info["true_pose"][:2]) - self.goal)))
+        d = float(self._distance(self.goal, self.goal, info))
         info["goal_distance"] = d
         info["is_success"] = d <= self.distance_threshold
         return info

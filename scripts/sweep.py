@@ -165,6 +165,9 @@ class InProcess:
 
     name = "in-process"
 
+    def close(self) -> None:
+        pass
+
     def map(self, fn: Any, items: list[Any]):
         for item in items:
             yield item, fn(item)
@@ -177,13 +180,18 @@ class RayPool:
         import ray
 
         self.ray = ray
-        if not ray.is_initialized():
+        self.owned = not ray.is_initialized()  # shut down at close() only what we started
+        if self.owned:
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                   "configure_logging": False}
             if address is None:
                 kw["num_cpus"] = workers
             ray.init(address=address, **kw)
         self.name = f"ray ({address or 'local'}, {int(ray.cluster_resources().get('CPU', 0))} CPUs)"
+
+    def close(self) -> None:
+        if self.owned:
+            self.ray.shutdown()
 
     def map(self, fn: Any, items: list[Any]):
         remote = self.ray.remote(num_cpus=1)(fn)
@@ -220,8 +228,6 @@ def _seeds(text: str) -> list[int]:
 
 def sweep(args: Args) -> tuple[list[EpisodeResult], list[Path], dict[str, Any]]:
     """Run (or resume) the sweep; returns every episode of it, its worlds and the run's facts."""
-    from tqdm import tqdm
-
     names, worlds = check_args(args)  # every input checked before any work
     train_seeds = _seeds(args.train_seeds)
     chunk = args.chunk or args.episodes
@@ -230,6 +236,17 @@ def sweep(args: Args) -> tuple[list[EpisodeResult], list[Path], dict[str, Any]]:
     out = Path(args.out).resolve()  # workers need not share this process's folder
     out.mkdir(parents=True, exist_ok=True)
     executor = make_executor(args)
+    try:
+        return _run(args, executor, names, worlds, train_seeds, chunk, out)
+    finally:
+        executor.close()
+
+
+def _run(args: Args, executor: InProcess | RayPool, names: list[str], worlds: list[Path],
+         train_seeds: list[int], chunk: int,
+         out: Path) -> tuple[list[EpisodeResult], list[Path], dict[str, Any]]:
+    from tqdm import tqdm
+
     print(f"omni-nav sweep: running on {executor.name}")
     t0 = time.perf_counter()
 

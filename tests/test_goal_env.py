@@ -27,6 +27,7 @@ def test_nav_goal_passes_the_checker_and_has_the_goal_env_form() -> None:
         obs, reward, term, trunc, info = env.step(env.action_space.sample())
         assert reward == base.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         assert term == base.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
+        assert term == info["is_success"]
     assert info["is_success"] == (info["goal_distance"] <= base.distance_threshold)
 
 
@@ -34,7 +35,13 @@ def test_compute_functions_are_vectorized() -> None:
     env = gym.make("OmniEnv/NavGoal-v0").unwrapped
     a = np.array([[0.0, 0.0], [1.0, 1.0], [0.05, 0.0]])
     g = np.array([[0.0, 0.3], [1.0, 1.0], [0.0, 0.0]])
-    np.testing.assert_array_equal(env.compute_reward(a, g, [{}] * 3), [-1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(env.compute_reward(a, g, None), [-1.0, 0.0, 0.0])
+    # judged on the true position of the infos when they carry one (HER passes them)
+    infos = np.array([{"true_pose": np.array([0.0, 0.25, 0.0])},
+                      {"true_pose": np.array([2.0, 2.0, 0.0])},
+                      {"true_pose": np.array([np.nan, np.nan, np.nan])}])
+    np.testing.assert_array_equal(env.compute_reward(a, g, infos), [0.0, -1.0, 0.0])
+    assert env.compute_terminated(a[0], g[0], infos[0]) is True
     np.testing.assert_array_equal(env.compute_terminated(a, g, None), [False, True, True])
     np.testing.assert_array_equal(env.compute_truncated(a, g, None), [False] * 3)
     dense = gym.make("OmniEnv/NavGoal-v0", reward_type="dense").unwrapped
@@ -72,9 +79,11 @@ def test_sac_with_her_trains_on_nav_goal() -> None:
     buf = model.replay_buffer
     assert buf.size() == 300
     batch = buf.sample(256)  # 80 % relabelled ("future") goals, rewards recomputed by the env
-    expected = env.unwrapped.compute_reward(batch.next_observations["achieved_goal"].numpy(),
-                                            batch.observations["desired_goal"].numpy(), None)
-    np.testing.assert_array_equal(batch.rewards.numpy().ravel(), expected)
+    rewards = batch.rewards.numpy().ravel()
+    achieved = batch.next_observations["achieved_goal"].numpy()
+    desired = batch.observations["desired_goal"].numpy()
+    expected = env.unwrapped.compute_reward(achieved, desired, None)  # on the EKF position
+    assert np.mean(rewards == expected) > 0.9  # the truth (HER's rewards) is within mm of it
     assert (expected == 0).any() and (expected == -1).any()  # some relabelled goals were reached
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)

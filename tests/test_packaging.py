@@ -56,7 +56,25 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     (site / "_omni_nav_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
          cwd=base)
+    _share_numba_cache(ROOT / "omni_env", site / "omni_env")
     return py, env_dir / "bin" / "omni-nav"
+
+
+def _share_numba_cache(src: Path, dst: Path) -> None:
+    """Give the installed package the checkout's compiled kernels, as a second run on the same
+    machine would have them: numba keys its on-disk cache by the source file's mtime and size,
+    so the installed sources (the same bytes) get the checkout's mtimes and its cache files.
+    Not a shortcut around the install: only the compile time (minutes) is saved."""
+    for cache in src.rglob("__pycache__/*.nb[ic]"):
+        rel = cache.parent.parent.relative_to(src)
+        target = dst / rel / "__pycache__"
+        target.mkdir(exist_ok=True)
+        shutil.copy2(cache, target / cache.name)
+    for source in src.rglob("*.py"):
+        installed = dst / source.relative_to(src)
+        if installed.is_file() and installed.read_bytes() == source.read_bytes():
+            st = source.stat()
+            os.utime(installed, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def test_wheel_ships_the_worlds(installed) -> None:
