@@ -247,6 +247,8 @@ def check(names: list[str], docs: Path = DOCS, write: bool = False) -> list[str]
     stale = []
     for name in names:
         page = docs / SECTIONS[name].page
+        if not page.is_file():
+            raise UserError(f"{page} not found: docs-figures works in a checkout of omni-nav")
         text = page.read_text()
         if block(text, name) is None:
             raise UserError(f"{page}: no block <!-- docs-figures:{name} -->")

@@ -184,7 +184,7 @@ def test_hardware_env_reaches_the_waypoints(world):
         finally:
             env.close()
     assert report.ok and report.rate > LENIENT.min_rate and report.vision_rate > 15
-    assert terminated and not truncated and info["waypoint_index"] == 2
+    assert terminated and not truncated and info["waypoint_index"] == 2 and info["is_success"]
     assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.11  # tolerance 0.1
     assert np.hypot(*(info["pose_estimate"][:2] - info["true_pose"][:2])) < 0.03
     assert info["link"]["crc_errors"] == 0 and info["link"]["frames"] > 50
@@ -205,7 +205,7 @@ def test_hardware_episode_completes_with_5_percent_corrupted_frames(world):
     print(f"\n5% corruption: {fw.corrupted} corrupted, {fw.garbage_bursts} garbage bursts of "
           f"{fw.sent} frames sent; gate: {link['frames']} frames, {link['crc_errors']} CRC "
           f"errors, {link['partial']} partial, {link['lost']} lost, {link['filled']} filled")
-    assert terminated and not truncated and info["waypoint_index"] == 2
+    assert terminated and not truncated and info["waypoint_index"] == 2 and info["is_success"]
     assert fw.corrupted > 0
     assert link["crc_errors"] + link["partial"] + link["unknown_type"] >= 1
     assert link["lost"] >= 1
