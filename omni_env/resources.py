@@ -28,7 +28,7 @@ def _package_dir(*parts: str) -> Path:
     setuptools wheels always are; a zipped install has no paths to give to the XML readers)."""
     root = resources.files(__package__).joinpath(*parts)
     if not isinstance(root, Path):  # pragma: no cover - zip imports
-        raise RuntimeError(f"omni_env's data must be installed as files, got {root!r}")
+        raise TypeError(f"omni_env's data must be installed as files, got {root!r}")
     return root
 
 

@@ -180,7 +180,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":  # python -m scripts.cli: run the imported module's main, whose
-    from scripts.cli import main as _main  # UserError is the one the commands raise
-
-    sys.exit(_main())
+if __name__ == "__main__":  # python -m scripts.cli: the main of the module the commands import,
+    # whose UserError is the one they raise (this file runs as __main__, a second copy)
+    sys.exit(importlib.import_module("scripts.cli").main())

@@ -58,16 +58,16 @@ def paper_block() -> str:
                     f"{np.degrees(r['theta_rad']):.3f} |")
     f = s["fraction_within_2sigma"]
     return "\n".join([
-        f"`omni-nav paper` (seed 0): route {'completed' if s['success'] else 'NOT completed'} "
+        (f"`omni-nav paper` (seed 0): route {'completed' if s['success'] else 'NOT completed'} "
         f"in {s['duration_s']:.1f} s{' with a collision' if s['collision'] else ''}. "
-        "RMSE against the true pose:",
+        "RMSE against the true pose:"),
         "",
         "| estimate | x [m] | y [m] | position [m] | heading [deg] |",
         "|---|---|---|---|---|",
         *rows,
         "",
-        f"The EKF error stays inside its 2-sigma bound {f['x']:.0%} (x), {f['y']:.0%} (y) and "
-        f"{f['theta']:.0%} (theta) of the time.",
+        (f"The EKF error stays inside its 2-sigma bound {f['x']:.0%} (x), {f['y']:.0%} (y) and "
+        f"{f['theta']:.0%} (theta) of the time."),
     ])
 
 
@@ -91,32 +91,32 @@ def localization_block() -> str:
     pa, pp = s["pair_accept_angle"], s["pair_accept_position"]
     inside = "inside" if lo <= s["nees_mean"] <= hi else "OUTSIDE"
     return "\n".join([
-        f"`omni-nav localization-report --seed {LOCALIZATION_SEED}`: {s['runs']} runs x "
+        (f"`omni-nav localization-report --seed {LOCALIZATION_SEED}`: {s['runs']} runs x "
         f"{s['steps']} steps ({s['duration_s']:.0f} s) on the paper maze, {s['collisions']} "
-        "collisions.",
+        "collisions."),
         "",
         "| estimate | position RMSE | heading RMSE |",
         "| --- | --- | --- |",
-        f"| EKF | **{100 * s['ekf_pos_rmse_m']:.2f} cm** | "
-        f"**{s['ekf_heading_rmse_deg']:.2f} deg** |",
-        f"| odometry alone | {100 * s['odometry_pos_rmse_m']:.2f} cm "
+        (f"| EKF | **{100 * s['ekf_pos_rmse_m']:.2f} cm** | "
+        f"**{s['ekf_heading_rmse_deg']:.2f} deg** |"),
+        (f"| odometry alone | {100 * s['odometry_pos_rmse_m']:.2f} cm "
         f"({100 * s['odometry_final_pos_err_m']:.2f} cm at {s['duration_s']:.0f} s) | "
-        f"{s['odometry_heading_rmse_deg']:.2f} deg |",
-        f"| absolute (fused pairs) alone | x {100 * s['abs_x_rmse_m']:.2f} cm "
+        f"{s['odometry_heading_rmse_deg']:.2f} deg |"),
+        (f"| absolute (fused pairs) alone | x {100 * s['abs_x_rmse_m']:.2f} cm "
         f"({s['abs_x_share']:.0%} of steps), y {100 * s['abs_y_rmse_m']:.2f} cm "
         f"({s['abs_y_share']:.0%}) | {s['abs_heading_rmse_deg']:.2f} deg "
-        f"({s['abs_heading_share']:.0%}) |",
+        f"({s['abs_heading_share']:.0%}) |"),
         "",
-        f"- The EKF's final position error (RMS over runs) is "
-        f"{100 * s['ekf_final_pos_err_m']:.2f} cm.",
-        f"- Pairs accepted (angle / position): pair 0 (facing 0 deg) {pa[0]:.1%} / {pp[0]:.1%} "
+        (f"- The EKF's final position error (RMS over runs) is "
+        f"{100 * s['ekf_final_pos_err_m']:.2f} cm."),
+        (f"- Pairs accepted (angle / position): pair 0 (facing 0 deg) {pa[0]:.1%} / {pp[0]:.1%} "
         f"of steps, pair 1 (+120 deg) {pa[1]:.1%} / {pp[1]:.1%}, pair 2 (-120 deg) "
-        f"{pa[2]:.1%} / {pp[2]:.1%}.",
-        f"- **Mean NEES {s['nees_mean']:.2f}**, {inside} the two-sided 95% band "
+        f"{pa[2]:.1%} / {pp[2]:.1%}."),
+        (f"- **Mean NEES {s['nees_mean']:.2f}**, {inside} the two-sided 95% band "
         f"[{lo:.2f}, {hi:.2f}] for 3 dof and {s['runs']} runs (chi2({3 * s['runs']})/"
-        f"{s['runs']}). By component, `e^2/P_ii` is x {cx:.2f}, y {cy:.2f}, theta {ct:.2f}.",
-        f"- The run-averaged NEES is inside the per-step band at {s['nees_time_in_band']:.0%} "
-        "of the steps.",
+        f"{s['runs']}). By component, `e^2/P_ii` is x {cx:.2f}, y {cy:.2f}, theta {ct:.2f}."),
+        (f"- The run-averaged NEES is inside the per-step band at {s['nees_time_in_band']:.0%} "
+        "of the steps."),
     ])
 
 
@@ -184,17 +184,17 @@ def odometry_window_block() -> str:
               else f"no window up to {ODOMETRY_WINDOWS[-1]} is within "
                    f"{ODOMETRY_BIAS_OK:.1%}: record a longer run")
     return "\n".join([
-        f"Bias of the fit against the window, the recipe's 30 s run in the simulator with "
+        (f"Bias of the fit against the window, the recipe's 30 s run in the simulator with "
         f"vision noise of {1000 * VISION_NOISE[0]:.0f} mm and {VISION_NOISE[1]} rad (std) on "
-        f"the true poses: {advice} (bias below {ODOMETRY_BIAS_OK:.1%}).",
+        f"the true poses: {advice} (bias below {ODOMETRY_BIAS_OK:.1%})."),
         "",
         "| `--window` | r bias | L bias | periods used |",
         "|---|---|---|---|",
         *rows,
         "",
         "```",
-        f"omni-nav replay out/odo_logs/episode_0000.omnilog --fit-odometry "
-        f"--window {best or ODOMETRY_WINDOWS[-1]}",
+        (f"omni-nav replay out/odo_logs/episode_0000.omnilog --fit-odometry "
+        f"--window {best or ODOMETRY_WINDOWS[-1]}"),
         "```",
     ])
 
@@ -221,7 +221,7 @@ SECTIONS: dict[str, Section] = {
 
 def _pattern(name: str) -> re.Pattern[str]:
     return re.compile(rf"(<!-- docs-figures:{re.escape(name)} -->\n)(.*?)(<!-- /docs-figures:"
-                      rf"{re.escape(name)} -->)", re.S)
+                      rf"{re.escape(name)} -->)", re.DOTALL)
 
 
 def block(text: str, name: str) -> str | None:

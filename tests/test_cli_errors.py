@@ -7,8 +7,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import ROOT
+
 from scripts import cli
 
 CASES = [
@@ -55,7 +55,7 @@ def test_the_installed_entry_point_prints_no_traceback(tmp_path) -> None:
 
 
 def test_a_bug_still_shows_its_traceback(monkeypatch) -> None:
-    import scripts.show as show
+    from scripts import show
 
     def boom(argv):
         raise ZeroDivisionError("a bug")

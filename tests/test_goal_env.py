@@ -24,7 +24,7 @@ def test_nav_goal_passes_the_checker_and_has_the_goal_env_form() -> None:
     np.testing.assert_array_equal(obs["achieved_goal"], obs["observation"][:2])
     assert not np.allclose(obs["achieved_goal"], obs["desired_goal"], atol=0.2)
     for _ in range(10):
-        obs, reward, term, trunc, info = env.step(env.action_space.sample())
+        obs, reward, term, _, info = env.step(env.action_space.sample())
         assert reward == base.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         assert term == base.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
         assert term == info["is_success"]
