@@ -157,6 +157,21 @@ def load_results(out: Path) -> list[EpisodeResult]:
     return list(cells.values())
 
 
+def check_settings(out: Path, settings: dict[str, Any]) -> None:
+    """Record the options that change an episode in ``OUT/sweep.json``; a resumed sweep must
+    use the same ones (else its cells would mix two experiments): UserError otherwise."""
+    path = out / "sweep.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        changed = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
+        if changed:
+            what = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changed.items())
+            raise UserError(f"{out} holds a sweep with other settings ({what}): "
+                            f"use another --out, or remove it to start over")
+    else:
+        path.write_text(json.dumps(settings, indent=2))
+
+
 # --- running the tasks --------------------------------------------------------------------------
 
 
@@ -235,6 +250,8 @@ def sweep(args: Args) -> tuple[list[EpisodeResult], list[Path], dict[str, Any]]:
         raise UserError("--chunk and --train-timesteps must be >= 1")
     out = Path(args.out).resolve()  # workers need not share this process's folder
     out.mkdir(parents=True, exist_ok=True)
+    check_settings(out, {"max_steps": args.max_steps, "model": str(Path(args.model).resolve()),
+                         "train_timesteps": args.train_timesteps})
     executor = make_executor(args)
     try:
         return _run(args, executor, names, worlds, train_seeds, chunk, out)

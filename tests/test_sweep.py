@@ -39,6 +39,10 @@ def test_sweep_on_local_ray_matches_evaluate_and_resumes(tmp_path, capsys) -> No
         assert (tmp_path / "sweep" / name).is_file()
     meta = json.loads((tmp_path / "sweep" / "summary.json").read_text())["meta"]
     assert meta["episodes_resumed"] == 8
+    # resuming with an option that changes the episodes is refused
+    assert cli.main(["sweep", *common[:-4], "--max-steps", "100", "--no-ray",
+                     "--out", str(tmp_path / "sweep")]) == 2
+    assert "other settings (max_steps 600 -> 100)" in capsys.readouterr().err
 
 
 def test_sweep_checks_its_input_before_any_work(tmp_path, capsys) -> None:
