@@ -2,13 +2,13 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean firmware
+.PHONY: demo test install clean firmware docs-figures
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[rl,dev,fast]"
+	$(PY) -m pip install -q -e ".[rl,dev,fast,video,ray]"
 	$(PY) -m omni_env.engine.warm  # compile the engine once, so the first env starts at once
 	touch $(STAMP)
 
@@ -22,6 +22,10 @@ test: $(STAMP)
 	@$(MAKE) --no-print-directory firmware \
 	  || echo "make firmware failed: tests/test_firmware.py will skip"
 	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(PY) -m pytest
+
+# rerun every job whose figures the docs quote and rewrite their blocks (a few minutes)
+docs-figures: $(STAMP)
+	SDL_VIDEODRIVER=dummy MPLBACKEND=Agg $(VENV)/bin/omni-nav docs-figures --write --all
 
 clean:
 	rm -rf $(VENV) out firmware/build

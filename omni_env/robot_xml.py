@@ -24,6 +24,7 @@ import numpy as np
 
 from .model.ir_sensor import FOLD_PEAK
 from .model.kinematics import wheel_matrix_robot
+from .resources import find_file
 from .robot import IRParams, RobotParams, WheelParams, default_sensors
 from .xmlio import Node, Reader, fmt, fmt_deg, parse_xml, read_xml_file
 
@@ -106,7 +107,7 @@ def load_robot(path: str | Path, ref: tuple[Path | None, int | None] | None = No
     Raises:
         WorldFormatError: anything wrong with the file, naming its line.
     """
-    path = Path(path)
+    path = find_file(path)  # a path that exists, else a shipped robot of that name
     return _robot_from_root(read_xml_file(path, ref), Reader(path), path.stem)
 
 

@@ -13,7 +13,8 @@ over time).
 Suites: ``test``, ``train`` (``worlds/suites/<name>/*.xml``), ``worlds`` (``worlds/*.xml`` and
 the micromouse mazes ``worlds/mazes/*.txt``),
 ``paper`` (``worlds/paper_maze.xml``), ``all`` (all of them), or a comma list; a path to a world
-file or a directory of them also works.
+file or a directory of them also works, and so does a shipped world's name (``corridor.xml``).
+The suites are package data (``omni_env.resources``): they work from any folder.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import math
 import re
 import time
 from dataclasses import asdict, dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +33,13 @@ import numpy as np
 import tyro
 
 from omni_env.model.kinematics import wrap_angle
+from omni_env.resources import SUITES_DIR, WORLDS_DIR
 
-ROOT = Path(__file__).resolve().parent.parent
-WORLDS = ROOT / "worlds"
-DEFAULT_MODEL = ROOT / "baselines" / "models" / "ppo_omni.zip"
+from .cli import UserError, check_choices, check_file
+
+# the shipped PPO model (package data of ``baselines``)
+DEFAULT_MODEL = Path(str(resources.files("baselines") / "models" / "ppo_omni.zip"))
+AGENTS = ("waypoint", "waypoint-body", "ppo")  # the names ``make_agent`` knows
 RANDOM = Path("random")  # the suite of unseen random mazes (``evaluate``)
 
 __all__ = [
@@ -48,6 +53,7 @@ __all__ = [
     "plot_errors",
     "plot_trajectories",
     "run_episode",
+    "run_world",
     "suite_worlds",
     "summarize",
     "with_slip",
@@ -86,7 +92,7 @@ class Args:
     ir_latency: bool = False
     """IR readings one period late in the simulated robot (a ``PlantGap``)"""
     out: Path = Path("out/evaluate")
-    """output directory"""
+    """output directory (relative to the current folder)"""
     plots: bool = True
     """write trajectories.png and errors.png"""
     plot_worlds: int = 6
@@ -121,27 +127,40 @@ class EpisodeResult:
         return d
 
 
+SUITES = ("test", "train", "worlds", "paper", "all")
+
+
 def suite_worlds(suite: str) -> list[Path]:
-    """World files of a suite name (see the module docstring), in a stable order."""
+    """World files of a suite name (see the module docstring), in a stable order.
+
+    Raises:
+        UserError: a name that is no suite, world file, shipped world or directory of worlds.
+    """
+    from omni_env.resources import find_file
+
     paths: list[Path] = []
     for name in [s.strip() for s in suite.split(",") if s.strip()]:
         if name == "random":
             found = [RANDOM]
         elif name in ("test", "train"):
-            found = sorted((WORLDS / "suites" / name).glob("*.xml"))
+            found = sorted((SUITES_DIR / name).glob("*.xml"))
         elif name == "worlds":
-            found = sorted(WORLDS.glob("*.xml")) + sorted(WORLDS.glob("mazes/*.txt"))
+            found = sorted(WORLDS_DIR.glob("*.xml")) + sorted(WORLDS_DIR.glob("mazes/*.txt"))
         elif name == "paper":
-            found = [WORLDS / "paper_maze.xml"]
+            found = [WORLDS_DIR / "paper_maze.xml"]
         elif name == "all":
             found = suite_worlds("worlds,train,test")
         else:
-            p = Path(name)
+            p = find_file(name)
             found = sorted(p.glob("*.xml")) if p.is_dir() else [p]
-        missing = [p for p in found if p != RANDOM and not p.is_file()]
+        missing = [str(p) for p in found if p != RANDOM and not p.is_file()]
         if not found or missing:
-            raise FileNotFoundError(f"suite {name!r}: no world files ({missing or 'none found'})")
+            raise UserError(f"suite {name!r}: no world files "
+                            f"({', '.join(missing) or 'none found'}); use "
+                            f"{', '.join(SUITES)}, a world file or a directory of them")
         paths += [p for p in found if p not in paths]
+    if not paths:
+        raise UserError(f"empty suite {suite!r}: use {', '.join(SUITES)} or world files")
     return paths
 
 
@@ -149,7 +168,7 @@ def world_label(path: Path) -> str:
     """A unique short name: ``test/maze_000`` for suite mazes, the file stem otherwise."""
     p = Path(path).resolve()
     try:
-        rel = p.relative_to(WORLDS / "suites")
+        rel = p.relative_to(SUITES_DIR.resolve())
         return str(rel.with_suffix(""))
     except ValueError:
         return p.stem
@@ -176,7 +195,7 @@ def make_agent(name: str, model: Path = DEFAULT_MODEL, robot: Any = None,
         from baselines.learned import LearnedPolicy
 
         return LearnedPolicy.load(model, action_mode=action_mode, robot=robot), action_mode
-    raise ValueError(f"unknown agent {name!r}: use waypoint, waypoint-body or ppo")
+    raise UserError(f"unknown agent {name!r}: use {', '.join(AGENTS)}")
 
 
 def _polyline_length(points: np.ndarray) -> float:
@@ -385,27 +404,49 @@ def evaluate(
     for name in agents:
         mode = ppo_action_mode if name == "ppo" and ppo_action_mode is not None else action_mode
         agent, mode = make_agent(name, model, action_mode=mode)
+
+        def tick(res: EpisodeResult, name: str = name) -> None:
+            results.append(res)
+            bar.update(1)
+            ok = np.mean([r.success for r in results if r.agent == name])
+            bar.set_postfix(agent=name, ok=f"{ok:.2f}")
+
         for wi, path in enumerate(worlds):
-            random = path == RANDOM
-            env = None if gap is not None else _sim_env(path, mode, slip_std, max_steps)
-            for k in range(episodes):
-                if gap is not None:  # its own plant per episode, its noise from the seed
-                    env = gap.env(_episode_world(path, seed + k), mode, slip_std, max_steps,
-                                  seed + k)
-                label = f"random/{seed + k}" if random else world_label(path)
-                res = run_episode(agent, env, seed + k, name, label,
-                                  record=(k < record_worlds) if random
-                                  else (k == 0 and wi < record_worlds))
-                results.append(res)
-                bar.update(1)
-                ok = np.mean([r.success for r in results if r.agent == name])
-                bar.set_postfix(agent=name, ok=f"{ok:.2f}")
-                if gap is not None:
-                    env.close()
-            if gap is None:
-                env.close()
+            if path == RANDOM:  # every seed a new maze: the first record_worlds recorded
+                record = tuple(range(seed, seed + min(record_worlds, episodes)))
+            else:
+                record = (seed,) if wi < record_worlds else ()
+            run_world(agent, mode, path, range(seed, seed + episodes), max_steps, name,
+                      record_seeds=record, on_episode=tick, slip_std=slip_std, gap=gap)
     bar.close()
     return results
+
+
+def run_world(agent: Any, mode: str, path: Path, seeds: Any, max_steps: int, name: str,
+              record_seeds: tuple[int, ...] = (), on_episode: Any = None,
+              slip_std: float | None = None, gap: PlantGap | None = None) -> list[EpisodeResult]:
+    """One episode of ``agent`` (driving action mode ``mode``) per seed on the world file
+    ``path`` (``RANDOM``: a new unseen maze per seed, labelled ``random/<seed>``); traces kept for
+    ``record_seeds``; ``on_episode(result)`` after each episode. ``slip_std`` replaces the
+    robot's wheel slip, ``gap`` gives each episode a plant that differs from the nominal robot."""
+    env = None if gap is not None else _sim_env(path, mode, slip_std, max_steps)
+    out = []
+    try:
+        for s in map(int, seeds):
+            if gap is not None:  # its own plant per episode, its noise from the seed
+                env = gap.env(_episode_world(path, s), mode, slip_std, max_steps, s)
+            label = f"random/{s}" if path == RANDOM else world_label(path)
+            try:
+                out.append(run_episode(agent, env, s, name, label, record=s in record_seeds))
+            finally:
+                if gap is not None:
+                    env.close()
+            if on_episode is not None:
+                on_episode(out[-1])
+    finally:
+        if gap is None:
+            env.close()
+    return out
 
 
 def _nanmean(x: list[float]) -> float:
@@ -575,12 +616,27 @@ def write_outputs(results: list[EpisodeResult], worlds: list[Path], out: Path, m
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = tyro.cli(Args, args=argv, prog="omni-nav evaluate")
-    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+def check_args(args: Any) -> tuple[list[str], list[Path]]:
+    """The agents and worlds of evaluate's options (shared by ``omni-nav sweep``), every input
+    checked before any episode runs. Raises UserError."""
+    agents = check_choices(args.agents, AGENTS, "agent")
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if "ppo" in agents:
+        check_file(args.model, "model")
     worlds = suite_worlds(args.suite)
     if args.max_worlds is not None:
+        if args.max_worlds < 1:
+            raise UserError(f"--max-worlds must be >= 1, got {args.max_worlds}")
         worlds = worlds[: args.max_worlds]
+    return agents, worlds
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = tyro.cli(Args, args=argv, prog="omni-nav evaluate")
+    agents, worlds = check_args(args)
     t0 = time.perf_counter()
     results = evaluate(agents, worlds, args.episodes, args.seed, args.model, args.max_steps,
                        record_worlds=args.plot_worlds if args.plots else 0,
