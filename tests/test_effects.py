@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from omni_env.plant_effects import (
+from omni_env.model.effects import (
     adc_sample_noise,
     cone_rays,
     dropouts_and_outliers,
