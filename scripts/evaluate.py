@@ -91,6 +91,10 @@ class Args:
     +-1 deg, per unit); 0 = none"""
     ir_latency: bool = False
     """IR readings one period late in the simulated robot (a ``PlantGap``)"""
+    randomize: str | None = None
+    """domain randomization: a comma list of presets (ideal, paper, realistic, harsh) or ranges
+    files; every agent runs on every world under each, each episode's simulated robot drawn
+    from it (the EKF and the agents keep the nominal robot file); none: the robot file itself"""
     out: Path = Path("out/evaluate")
     """output directory (relative to the current folder)"""
     plots: bool = True
@@ -119,6 +123,8 @@ class EpisodeResult:
     heading_rmse: float  # [rad] EKF heading vs true
     waypoints_reached: int
     waypoints: int
+    preset: str = ""  # the randomization preset (or ranges file) of the episode, "" = none
+    mean_nees: float = math.nan  # mean over the steps of e' P^-1 e (EKF error against truth)
     trace: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
     def row(self) -> dict[str, Any]:
@@ -223,7 +229,7 @@ def run_episode(
     base = env.unwrapped
     obs, info = env.reset(seed=seed)
     agent.reset()
-    true, est, std, ir_min = [], [], [], []
+    true, est, std, ir_min, nees = [], [], [], [], []
     collisions = 0
     steps = 0
     period = float(getattr(getattr(base, "robot", None), "period", 0.04))
@@ -233,7 +239,14 @@ def run_episode(
     def log(info: dict[str, Any]) -> None:
         true.append(np.asarray(info["true_pose"], dtype=np.float64))
         est.append(np.asarray(info["pose_estimate"], dtype=np.float64))
-        std.append(np.sqrt(np.clip(np.diag(info["pose_cov"]), 0.0, None)))
+        cov = np.asarray(info["pose_cov"], dtype=np.float64)
+        std.append(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
+        e = np.asarray(info["pose_estimate"], dtype=np.float64) - true[-1]
+        e[2] = wrap_angle(e[2])
+        try:
+            nees.append(float(e @ np.linalg.solve(cov, e)))
+        except np.linalg.LinAlgError:
+            nees.append(math.inf)
         ir = np.asarray(info["ir_true"], dtype=np.float64)
         ir_min.append(float(np.min(ir)) if np.any(np.isfinite(ir)) else math.inf)
 
@@ -282,6 +295,7 @@ def run_episode(
         heading_rmse=float(np.sqrt(np.mean(dth**2))),
         waypoints_reached=min(reached, len(route)),
         waypoints=len(route),
+        mean_nees=float(np.mean(nees)),
         trace=trace,
     )
 
@@ -340,21 +354,25 @@ class PlantGap:
                         plant=plant, max_episode_steps=max_steps)
 
 
-def _sim_env(path: Path, mode: str, slip_std: float | None, max_steps: int) -> Any:
+def _sim_env(path: Path, mode: str, slip_std: float | None, max_steps: int,
+             randomize: str | None = None) -> Any:
     """The simulated env of a suite entry: one ``RandomMaze-v0`` for ``RANDOM``, else
-    ``Nav-v0`` on the file; ``slip_std`` replaces the robot's wheel slip."""
+    ``Nav-v0`` on the file; ``slip_std`` replaces the robot's wheel slip; ``randomize`` (a
+    preset or ranges file) draws each episode's simulated robot."""
     import gymnasium as gym
 
     import omni_env  # noqa: F401  (registers the ids)
     from omni_env.robot import default_robot
     from omni_env.world_xml import load_world
 
+    extra = {} if randomize is None else {"randomize": randomize}
     if path == RANDOM:
         return gym.make("OmniEnv/RandomMaze-v0", action_mode=mode,
-                        robot=with_slip(default_robot(), slip_std), max_episode_steps=max_steps)
+                        robot=with_slip(default_robot(), slip_std), max_episode_steps=max_steps,
+                        **extra)
     robot = None if slip_std is None else with_slip(load_world(path).robot, slip_std)
     return gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=mode, robot=robot,
-                    max_episode_steps=max_steps)
+                    max_episode_steps=max_steps, **extra)
 
 
 def _episode_world(path: Path, seed: int) -> Any:
@@ -384,6 +402,7 @@ def evaluate(
     action_mode: str = "wheels",
     slip_std: float | None = None,
     gap: PlantGap | None = None,
+    presets: list[str | None] | None = None,
 ) -> list[EpisodeResult]:
     """Run every agent on every world for ``episodes`` seeds; traces kept for the first seed of
     the first ``record_worlds`` worlds. The envs have ``action_mode`` (``ppo_action_mode`` for
@@ -393,15 +412,18 @@ def evaluate(
     ``RANDOM`` among the worlds (the ``random`` suite): ``episodes`` unseen random mazes, the
     episodes of one ``OmniEnv/RandomMaze-v0`` env with seeds ``seed, seed + 1, ...`` (a new maze
     per seed, labelled ``random/<seed>``; the first ``record_worlds`` recorded).
+    ``presets``: randomization presets or ranges files (``None`` among them: the robot file);
+    every agent runs every world under each.
     """
     from tqdm import tqdm
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     results: list[EpisodeResult] = []
-    bar = tqdm(total=len(agents) * len(worlds) * episodes, desc="evaluate", unit="ep",
-               disable=not progress)
-    for name in agents:
+    presets = [None] if not presets else list(presets)
+    bar = tqdm(total=len(presets) * len(agents) * len(worlds) * episodes, desc="evaluate",
+               unit="ep", disable=not progress)
+    for preset, name in ((p, n) for p in presets for n in agents):
         mode = ppo_action_mode if name == "ppo" and ppo_action_mode is not None else action_mode
         agent, mode = make_agent(name, model, action_mode=mode)
 
@@ -411,25 +433,31 @@ def evaluate(
             ok = np.mean([r.success for r in results if r.agent == name])
             bar.set_postfix(agent=name, ok=f"{ok:.2f}")
 
+        shown = record_worlds if preset == presets[0] else 0  # traces of the first preset
         for wi, path in enumerate(worlds):
             if path == RANDOM:  # every seed a new maze: the first record_worlds recorded
-                record = tuple(range(seed, seed + min(record_worlds, episodes)))
+                record = tuple(range(seed, seed + min(shown, episodes)))
             else:
-                record = (seed,) if wi < record_worlds else ()
+                record = (seed,) if wi < shown else ()
             run_world(agent, mode, path, range(seed, seed + episodes), max_steps, name,
-                      record_seeds=record, on_episode=tick, slip_std=slip_std, gap=gap)
+                      record_seeds=record, on_episode=tick, slip_std=slip_std, gap=gap,
+                      randomize=preset)
     bar.close()
     return results
 
 
 def run_world(agent: Any, mode: str, path: Path, seeds: Any, max_steps: int, name: str,
               record_seeds: tuple[int, ...] = (), on_episode: Any = None,
-              slip_std: float | None = None, gap: PlantGap | None = None) -> list[EpisodeResult]:
+              slip_std: float | None = None, gap: PlantGap | None = None,
+              randomize: str | None = None) -> list[EpisodeResult]:
     """One episode of ``agent`` (driving action mode ``mode``) per seed on the world file
     ``path`` (``RANDOM``: a new unseen maze per seed, labelled ``random/<seed>``); traces kept for
     ``record_seeds``; ``on_episode(result)`` after each episode. ``slip_std`` replaces the
-    robot's wheel slip, ``gap`` gives each episode a plant that differs from the nominal robot."""
-    env = None if gap is not None else _sim_env(path, mode, slip_std, max_steps)
+    robot's wheel slip, ``gap`` gives each episode a plant that differs from the nominal robot,
+    ``randomize`` (a preset or ranges file) draws each episode's simulated robot."""
+    if gap is not None and randomize is not None:
+        raise ValueError("a plant gap and randomize exclude each other")
+    env = None if gap is not None else _sim_env(path, mode, slip_std, max_steps, randomize)
     out = []
     try:
         for s in map(int, seeds):
@@ -438,6 +466,7 @@ def run_world(agent: Any, mode: str, path: Path, seeds: Any, max_steps: int, nam
             label = f"random/{s}" if path == RANDOM else world_label(path)
             try:
                 out.append(run_episode(agent, env, s, name, label, record=s in record_seeds))
+                out[-1].preset = randomize or ""
             finally:
                 if gap is not None:
                     env.close()
@@ -455,14 +484,30 @@ def _nanmean(x: list[float]) -> float:
     return float(a.mean()) if len(a) else math.nan
 
 
+def result_label(r: EpisodeResult) -> str:
+    """The row of an episode in the summary: its agent, and its preset in brackets if any."""
+    return f"{r.agent} [{r.preset}]" if r.preset else r.agent
+
+
+def nees_band(episodes: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``p`` band of the mean NEES over ``episodes`` independent runs of a
+    consistent filter with ``dof`` states: chi2(dof * M) / M (Bar-Shalom's ANEES test)."""
+    from scipy.stats import chi2
+
+    m = max(int(episodes), 1)
+    return (float(chi2.ppf((1 - p) / 2, dof * m) / m), float(chi2.ppf((1 + p) / 2, dof * m) / m))
+
+
 def summarize(results: list[EpisodeResult]) -> dict[str, dict[str, float]]:
-    """Per agent: episodes, success rate, collisions (total and episodes with one), mean time to
-    goal [s] and path ratio over successes, min IR / body clearance [m] (worst episode), mean EKF
-    position RMSE [m] and heading RMSE [rad]."""
+    """Per agent (and preset): episodes, success rate, collisions (total and episodes with one),
+    mean time to goal [s] and path ratio over successes, min IR / body clearance [m] (worst
+    episode), mean EKF position RMSE [m] and heading RMSE [rad], and the mean NEES over the
+    episodes with its 95 % band for a consistent filter (``nees_band``)."""
     out: dict[str, dict[str, float]] = {}
-    for name in dict.fromkeys(r.agent for r in results):
-        rs = [r for r in results if r.agent == name]
+    for name in dict.fromkeys(result_label(r) for r in results):
+        rs = [r for r in results if result_label(r) == name]
         ok = [r for r in rs if r.success]
+        lo, hi = nees_band(len(rs))
         out[name] = {
             "episodes": len(rs),
             "success_rate": len(ok) / len(rs),
@@ -474,6 +519,9 @@ def summarize(results: list[EpisodeResult]) -> dict[str, dict[str, float]]:
             "min_clearance_m": float(np.nanmin([r.min_clearance for r in rs])),
             "pos_rmse_m": _nanmean([r.pos_rmse for r in rs]),
             "heading_rmse_rad": _nanmean([r.heading_rmse for r in rs]),
+            "mean_nees": _nanmean([r.mean_nees for r in rs]),
+            "nees_band_lo": lo,
+            "nees_band_hi": hi,
         }
     return out
 
@@ -488,6 +536,8 @@ COLUMNS = (
     ("min_clearance_m", "min clearance [m]", "{:.3f}"),
     ("pos_rmse_m", "EKF pos RMSE [m]", "{:.4f}"),
     ("heading_rmse_rad", "EKF heading RMSE [rad]", "{:.4f}"),
+    ("mean_nees", "mean NEES", "{:.2f}"),
+    ("nees_band", "NEES 95 % band", "[{:.2f}, {:.2f}]"),
 )
 
 
@@ -499,6 +549,9 @@ def format_table(summary: dict[str, dict[str, float]]) -> str:
     for name, s in summary.items():
         cells = []
         for key, _, fmt in COLUMNS:
+            if key == "nees_band":
+                cells.append(fmt.format(s["nees_band_lo"], s["nees_band_hi"]))
+                continue
             v = s[key]
             cells.append(fmt.format(int(v)) if fmt == "{:d}" else fmt.format(v))
         rows.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -597,6 +650,47 @@ def plot_errors(results: list[EpisodeResult], path: Path) -> Path:
     return path
 
 
+def plot_gap(results: list[EpisodeResult], path: Path) -> Path:
+    """The reality gap at a glance: per preset (x) and agent (bars), success rate, minimum
+    clearance [cm], EKF position RMSE [mm] and mean NEES with its 95 % band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    presets = list(dict.fromkeys(r.preset or "file" for r in results))
+    agents = list(dict.fromkeys(r.agent for r in results))
+    panels = (("success rate", lambda rs: np.mean([r.success for r in rs])),
+              ("min clearance [cm]", lambda rs: 100 * np.nanmin([r.min_clearance for r in rs])),
+              ("EKF position RMSE [mm]", lambda rs: 1000 * _nanmean([r.pos_rmse for r in rs])),
+              ("mean NEES", lambda rs: _nanmean([r.mean_nees for r in rs])))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6))
+    width = 0.8 / len(agents)
+    x = np.arange(len(presets))
+    for ax, (title, stat) in zip(axes, panels):
+        for k, name in enumerate(agents):
+            vals = []
+            for p in presets:
+                rs = [r for r in results if r.agent == name and (r.preset or "file") == p]
+                vals.append(stat(rs) if rs else math.nan)
+            ax.bar(x + (k - (len(agents) - 1) / 2) * width, vals, width, label=name)
+        if title == "mean NEES":
+            for i, p in enumerate(presets):
+                m = len([r for r in results if (r.preset or "file") == p]) // len(agents)
+                lo, hi = nees_band(m)
+                ax.fill_between([i - 0.45, i + 0.45], lo, hi, color="0.8", zorder=0,
+                                label="95 % band" if i == 0 else None)
+        ax.set_xticks(x, presets)
+        ax.set_title(title)
+    axes[0].set_ylim(0, 1.05)
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_outputs(results: list[EpisodeResult], worlds: list[Path], out: Path, meta: dict,
                   plots: bool = True, plot_worlds: int = 6) -> dict[str, Any]:
     """episodes.csv, summary.json, summary.md and (optionally) the two PNGs; returns the summary."""
@@ -613,7 +707,28 @@ def write_outputs(results: list[EpisodeResult], worlds: list[Path], out: Path, m
     if plots:
         plot_trajectories(results, worlds, out / "trajectories.png", plot_worlds)
         plot_errors(results, out / "errors.png")
+        if any(r.preset for r in results):
+            plot_gap(results, out / "gap.png")
     return summary
+
+
+def presets_of(args: Any) -> list[str | None]:
+    """The randomization presets of ``--randomize`` ([None]: the robot file itself)."""
+    text = getattr(args, "randomize", None)
+    names = [s.strip() for s in (text or "").split(",") if s.strip()]
+    return names or [None]
+
+
+def _check_preset(preset: str | None) -> None:
+    if preset is None:
+        return
+    from omni_env.errors import WorldFormatError
+    from omni_env.randomization import resolve_ranges
+
+    try:
+        resolve_ranges(preset)
+    except (ValueError, WorldFormatError) as e:
+        raise UserError(f"--randomize: {e}") from None
 
 
 def check_args(args: Any) -> tuple[list[str], list[Path]]:
@@ -626,6 +741,10 @@ def check_args(args: Any) -> tuple[list[str], list[Path]]:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     if "ppo" in agents:
         check_file(args.model, "model")
+    for preset in presets_of(args):
+        _check_preset(preset)
+    if (args.plant_error or args.ir_latency) and args.randomize:
+        raise UserError("--randomize and --plant-error / --ir-latency exclude each other")
     worlds = suite_worlds(args.suite)
     if args.max_worlds is not None:
         if args.max_worlds < 1:
@@ -642,12 +761,14 @@ def main(argv: list[str] | None = None) -> int:
                        record_worlds=args.plot_worlds if args.plots else 0,
                        action_mode=args.action_mode, slip_std=args.slip_std,
                        gap=(PlantGap(args.plant_error, args.ir_latency)
-                            if args.plant_error or args.ir_latency else None))
+                            if args.plant_error or args.ir_latency else None),
+                       presets=presets_of(args))
     meta = {"agents": agents, "suite": args.suite, "worlds": [world_label(w) for w in worlds],
             "episodes_per_world": args.episodes, "seed": args.seed,
             "model": str(args.model) if "ppo" in agents else None,
             "action_mode": args.action_mode, "slip_std": args.slip_std,
             "plant_error": args.plant_error, "ir_latency": args.ir_latency,
+            "randomize": args.randomize,
             "wall_time_s": round(time.perf_counter() - t0, 1)}
     summary = write_outputs(results, worlds, args.out, meta, args.plots, args.plot_worlds)
     print(format_table(summary))
@@ -656,5 +777,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{len(failed)} failed episodes: " + ", ".join(failed[:20])
               + (" ..." if len(failed) > 20 else ""))
     print(f"\nwrote {args.out}/episodes.csv, summary.json, summary.md"
-          + (", trajectories.png, errors.png" if args.plots else ""))
+          + (", trajectories.png, errors.png" if args.plots else "")
+          + (", gap.png" if args.plots and args.randomize else ""))
     return 0
