@@ -345,8 +345,8 @@ def _first_call(kernel: Any, args: tuple, layout: np.dtype, what: str) -> Iterat
     could not say it during the compile)."""
     key = (kernel, layout)
     if key not in _CALLED and _will_compile(kernel, args):
-        print(f"omni-nav: compiling the simulation engine's {what} for robots with "
-              f"up to {layout['ir'].shape[0]} IR sensors (numba, about a minute, once: cached on "
+        print(f"omni-nav: compiling the simulation engine's {what} for robots with up to "
+              f"{layout['ir'].shape[0]} IR sensors (numba, once per robot layout, cached on "
               f"disk; `python -m omni_env.engine.warm` does it ahead)", file=sys.stderr,
               flush=True)
     yield
@@ -533,7 +533,7 @@ class SimCore:
             noisy, key = True, draw_key(sensor_rng)
         args = (rows, poses, self._S, self._locals[0], self._PP, self._NP, self._T,
                 self.collision, self.done, self.obs, *self._walls.cast, self.route, key, noisy)
-        with _first_call(_reset, args, self._S.dtype, "reset kernel"):
+        with _first_call(_reset, args, self._S.dtype, "reset kernel (about 20 s)"):
             _reset(*args)
 
     def step(
@@ -570,7 +570,7 @@ class SimCore:
         if not self._stepped:  # the first step compiles in this thread, not in the pool
             r0, r1, static = chunks[0]
             args = (r0, r0, actions, skip, *static, *tail)  # no robots: compile or load
-            with _first_call(_period, args, self._S.dtype, "step kernel"):
+            with _first_call(_period, args, self._S.dtype, "step kernel (about a minute)"):
                 _period(*args)
             self._stepped = True
         if len(chunks) > 1:
