@@ -8,7 +8,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[rl,dev,fast,video,ray]"
+	$(PY) -m pip install -q -e ".[rl,dev,video,ray]"
 	$(PY) -m omni_env.engine.warm  # compile the engine once, so the first env starts at once
 	touch $(STAMP)
 

@@ -20,7 +20,8 @@ recorded to ``OUT/traces/``); a rerun with the same ``--out`` skips the (agent, 
 cells already there and trained seeds whose ``model.json`` says done. Without ray installed
 (``pip install 'omni-nav[ray]'``) the same tasks run one after the other in this process.
 
-Later: a fourth axis, domain-randomization presets, once the envs have them.
+``--randomize ideal,realistic,harsh`` adds a fourth axis: every cell runs under each preset
+(or ranges file), as in ``omni-nav evaluate``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,14 @@ import tyro
 
 from .cli import UserError
 from .evaluate import Args as EvaluateArgs
-from .evaluate import EpisodeResult, check_args, format_table, world_label, write_outputs
+from .evaluate import (
+    EpisodeResult,
+    check_args,
+    format_table,
+    presets_of,
+    world_label,
+    write_outputs,
+)
 
 __all__ = ["Args", "Task", "main", "plan_tasks", "run_task", "sweep"]
 
@@ -74,22 +82,35 @@ class Task:
     seeds: tuple[int, ...]
     record_seeds: tuple[int, ...]
     max_steps: int
+    randomize: str | None = None  # the preset (or ranges file) of every episode of the task
+
+Cell = tuple[str, str, int, str]  # (label, world, seed, preset): one episode of a sweep
+
+
+def cell(r: EpisodeResult) -> Cell:
+    """The cell an episode fills."""
+    return (r.agent, r.world, r.seed, r.preset)
 
 
 def plan_tasks(agents: dict[str, tuple[str, Path]], worlds: list[Path], seeds: list[int],
                chunk: int, max_steps: int, record_worlds: int,
-               done: set[tuple[str, str, int]]) -> list[Task]:
-    """The tasks still to run: every (label, world, seed) cell not in ``done``, in chunks of
-    ``chunk`` seeds; traces recorded for the first seed of the first ``record_worlds`` worlds."""
+               done: set[Cell], presets: list[str | None] | None = None) -> list[Task]:
+    """The tasks still to run: every (label, world, seed, preset) cell not in ``done``, in
+    chunks of ``chunk`` seeds; traces recorded for the first seed of the first
+    ``record_worlds`` worlds under the first preset."""
     tasks = []
-    for label, (agent, model) in agents.items():
-        for wi, path in enumerate(worlds):
-            todo = [s for s in seeds if (label, world_label(path), s) not in done]
-            record = (seeds[0],) if wi < record_worlds else ()
-            for k in range(0, len(todo), chunk):
-                part = tuple(todo[k:k + chunk])
-                tasks.append(Task(label, agent, str(model), str(path), part,
-                                  tuple(s for s in record if s in part), max_steps))
+    presets = presets or [None]
+    for pi, preset in enumerate(presets):
+        for label, (agent, model) in agents.items():
+            for wi, path in enumerate(worlds):
+                todo = [s for s in seeds
+                        if (label, world_label(path), s, preset or "") not in done]
+                record = (seeds[0],) if wi < record_worlds and pi == 0 else ()
+                for k in range(0, len(todo), chunk):
+                    part = tuple(todo[k:k + chunk])
+                    tasks.append(Task(label, agent, str(model), str(path), part,
+                                      tuple(s for s in record if s in part), max_steps,
+                                      preset))
     return tasks
 
 
@@ -99,7 +120,7 @@ def run_task(task: Task) -> list[EpisodeResult]:
 
     agent, mode = make_agent(task.agent, Path(task.model))
     results = run_world(agent, mode, Path(task.world), task.seeds, task.max_steps, task.agent,
-                        record_seeds=task.record_seeds)
+                        record_seeds=task.record_seeds, randomize=task.randomize)
     for r in results:
         r.agent = task.label
     return results
@@ -121,7 +142,8 @@ _ROW_FIELDS = [f.name for f in fields(EpisodeResult) if f.name != "trace"]
 
 
 def _trace_path(out: Path, r: EpisodeResult) -> Path:
-    return out / "traces" / f"{r.agent}__{r.world.replace('/', '_')}__{r.seed}.npz"
+    preset = f"__{Path(r.preset).name}" if r.preset else ""
+    return out / "traces" / f"{r.agent}__{r.world.replace('/', '_')}__{r.seed}{preset}.npz"
 
 
 def save_results(out: Path, results: list[EpisodeResult]) -> None:
@@ -140,7 +162,7 @@ def load_results(out: Path) -> list[EpisodeResult]:
     path = out / "cells.jsonl"
     if not path.is_file():
         return []
-    cells: dict[tuple[str, str, int], EpisodeResult] = {}
+    cells: dict[Cell, EpisodeResult] = {}
     for line in path.read_text().splitlines():
         if not line.strip():
             continue
@@ -148,12 +170,12 @@ def load_results(out: Path) -> list[EpisodeResult]:
             row = json.loads(line)
         except json.JSONDecodeError:  # a line cut by an interrupted run: that cell reruns
             continue
-        r = EpisodeResult(**{k: row[k] for k in _ROW_FIELDS})
+        r = EpisodeResult(**{k: row[k] for k in _ROW_FIELDS if k in row})
         trace = _trace_path(out, r)
         if trace.is_file():
             with np.load(trace) as z:
                 r.trace = {k: z[k] for k in z.files}
-        cells[(r.agent, r.world, r.seed)] = r
+        cells[cell(r)] = r
     return list(cells.values())
 
 
@@ -282,11 +304,12 @@ def _run(args: Args, executor: InProcess | RayPool, names: list[str], worlds: li
         bar.close()
 
     done_results = load_results(out)
-    done = {(r.agent, r.world, r.seed) for r in done_results}
+    done = {cell(r) for r in done_results}
     seeds = list(range(args.seed, args.seed + args.episodes))
+    presets = presets_of(args)
     tasks = plan_tasks(agents, worlds, seeds, chunk, args.max_steps,
-                       args.plot_worlds if args.plots else 0, done)
-    n_cells = len(agents) * len(worlds) * len(seeds)
+                       args.plot_worlds if args.plots else 0, done, presets)
+    n_cells = len(presets) * len(agents) * len(worlds) * len(seeds)
     bar = tqdm(total=n_cells, initial=n_cells - sum(len(t.seeds) for t in tasks),
                desc="sweep", unit="ep")
     new: list[EpisodeResult] = []
@@ -297,11 +320,11 @@ def _run(args: Args, executor: InProcess | RayPool, names: list[str], worlds: li
         bar.set_postfix(ok=f"{np.mean([r.success for r in new]):.2f}")
     bar.close()
     wall = time.perf_counter() - t0
-    wanted = {(label, world_label(w), s) for label in agents for w in worlds for s in seeds}
     order = {key: k for k, key in enumerate(
-        (label, world_label(w), s) for label in agents for w in worlds for s in seeds)}
-    results = [r for r in load_results(out) if (r.agent, r.world, r.seed) in wanted]
-    results.sort(key=lambda r: order[(r.agent, r.world, r.seed)])
+        (label, world_label(w), s, p or "") for p in presets for label in agents
+        for w in worlds for s in seeds)}
+    results = [r for r in load_results(out) if cell(r) in order]
+    results.sort(key=lambda r: order[cell(r)])
     facts = {"executor": executor.name, "tasks_run": len(tasks), "episodes_run": len(new),
              "episodes_resumed": len(results) - len(new), "wall_time_s": round(wall, 1),
              "agents": {k: {"agent": a, "model": str(m)} for k, (a, m) in agents.items()}}
