@@ -295,8 +295,15 @@ def adversarial_datagrams(rng: np.random.Generator, n: int) -> list[bytes]:
 
 
 def _blast(sock: socket.socket, intruder: socket.socket, dest, data: list[bytes],
-           rng: np.random.Generator, pace: int = 20) -> tuple[int, int]:
-    """Send ``data`` to ``dest`` from ``sock`` or (a third) the intruder; returns how many each."""
+           rng: np.random.Generator, pace: int = 20, sync: bool = False) -> tuple[int, int]:
+    """Send ``data`` to ``dest`` from ``sock`` or (a third) the intruder; returns how many each.
+
+    Every ``pace`` datagrams the sender lets the receiver catch up, so that its socket buffer
+    never overflows (a datagram the kernel drops never reaches the code under test): with
+    ``sync`` (a lockstep sim-server, which answers every valid control) by one zero control and
+    its reply, in order behind everything sent before (counted among the client's); else by a
+    short sleep.
+    """
     n_client = n_intruder = 0
     for k, d in enumerate(data):
         s = intruder if rng.random() < 1 / 3 else sock
@@ -309,7 +316,10 @@ def _blast(sock: socket.socket, intruder: socket.socket, dest, data: list[bytes]
         else:
             n_intruder += 1
         if k % pace == pace - 1:
-            time.sleep(0.002)  # keep the receiver's socket buffer from overflowing
+            if sync:
+                n_client += _first_reply(sock, dest, timeout=30.0)
+            else:
+                time.sleep(0.002)
     return n_client, n_intruder
 
 
@@ -324,7 +334,7 @@ def _first_reply(sock: socket.socket, addr: tuple[str, int], timeout: float = 18
         sent += 1
         ready, _, _ = select.select([sock], [], [], 2.0)
         if ready:
-            time.sleep(0.2)  # the replies to the controls still queued
+            time.sleep(0.02)  # the replies to the controls still queued
             while True:
                 try:
                     sock.recv(4096)
@@ -358,7 +368,8 @@ def fuzz_sim_server(n: int = 20000, seed: int = 0) -> dict:
         # the first valid sender is pinned: the client; its first state reply says the server
         # is stepping (a cold start may compile first), so no datagram is lost to a busy server
         first = _first_reply(client, ("127.0.0.1", port))
-        sent = _blast(client, intruder, ("127.0.0.1", port), adversarial_datagrams(rng, n), rng)
+        sent = _blast(client, intruder, ("127.0.0.1", port), adversarial_datagrams(rng, n), rng,
+                      sync=True)
         time.sleep(0.5)
         alive = proc.poll() is None
         proc.send_signal(signal.SIGINT)
