@@ -1,14 +1,16 @@
 """The agent interface: stable-baselines3's ``PolicyPredictor`` protocol plus ``reset()``.
 
-Every agent maps observations of the env (the 17-float layout of ``docs/architecture.md``: EKF
-pose, its standard deviations, the six IR distances, the next waypoint in the robot frame) to
-actions in ``[-1, 1]^3``. ``predict`` takes one observation ``(17,)`` or a batch ``(n, 17)`` as a
-vector env gives, and returns actions of shape ``(3,)`` or ``(n, 3)``; SB3's ``evaluate_policy``
+Every agent maps observations of the env (the layout of ``docs/architecture.md``: EKF pose, its
+standard deviations, the robot's n IR distances, the next waypoint in the robot frame; 11 + n
+floats, 17 for the paper's six sensors) to actions in ``[-1, 1]^3``. ``predict`` takes one
+observation ``(11 + n,)`` or a batch ``(k, 11 + n)`` as a vector env gives, and returns actions
+of shape ``(3,)`` or ``(k, 3)``; SB3's ``evaluate_policy``
 and ``omni-nav evaluate`` accept any agent. Agents never see the env's ``info`` (ground truth).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -16,21 +18,47 @@ import numpy as np
 from omni_env.model.action import check_action_mode
 from omni_env.robot import RobotParams
 
-__all__ = ["OBS_SIZE", "Agent", "ObsIndex", "as_batch", "check_agent_env", "env_action_mode",
-           "env_robot"]
-
-OBS_SIZE = 17
+__all__ = ["OBS_SIZE", "Agent", "ObsIndex", "ObsLayout", "as_batch", "check_agent_env",
+           "env_action_mode", "env_robot"]
 
 
-class ObsIndex:
-    """Indices into the vector observation (docs/architecture.md)."""
+@dataclass(frozen=True)
+class ObsLayout:
+    """Indices into the vector observation of a robot with ``n_sensors`` IR sensors
+    (docs/architecture.md; ``ObsIndex`` is the paper robot's, six sensors)."""
 
+    n_sensors: int = 6
     X, Y, COS, SIN = 0, 1, 2, 3  # EKF pose, world frame [m], heading as cos / sin
     STD = slice(4, 7)  # EKF std of x, y [m] and theta [rad]
-    IR = slice(7, 13)  # six IR distances as measured [m]; invalid = d_max
-    WAYPOINT = slice(13, 15)  # next waypoint relative to the EKF pose, robot frame [m]
-    WP_DIST = 15  # distance to the next waypoint [m]
-    PROGRESS = 16  # fraction of the route done [0, 1]
+
+    @property
+    def IR(self) -> slice:
+        """The IR distances as measured [m]; invalid = d_max."""
+        return slice(7, 7 + self.n_sensors)
+
+    @property
+    def WAYPOINT(self) -> slice:
+        """The next waypoint relative to the EKF pose, robot frame [m]."""
+        return slice(7 + self.n_sensors, 9 + self.n_sensors)
+
+    @property
+    def WP_DIST(self) -> int:
+        """Distance to the next waypoint [m]."""
+        return 9 + self.n_sensors
+
+    @property
+    def PROGRESS(self) -> int:
+        """Fraction of the route done [0, 1]."""
+        return 10 + self.n_sensors
+
+    @property
+    def size(self) -> int:
+        """Length of the observation."""
+        return 11 + self.n_sensors
+
+
+ObsIndex = ObsLayout(6)  # the paper robot's layout
+OBS_SIZE = ObsIndex.size
 
 
 @runtime_checkable
@@ -52,17 +80,18 @@ class Agent(Protocol):
         ...
 
 
-def as_batch(observation: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``(n, 17)`` float64 view of one observation or a batch, and whether it was a single one.
+def as_batch(observation: np.ndarray, size: int = OBS_SIZE) -> tuple[np.ndarray, bool]:
+    """``(n, size)`` float64 view of one observation or a batch, and whether it was a single one
+    (``size`` = 11 + the robot's IR sensors, 17 for the paper's robot).
 
     Raises ValueError for a wrong trailing size or non-finite values.
     """
     obs = np.asarray(observation, dtype=np.float64)
     single = obs.ndim == 1
     obs = obs.reshape(1, -1) if single else obs
-    if obs.ndim != 2 or obs.shape[1] != OBS_SIZE:
+    if obs.ndim != 2 or obs.shape[1] != size:
         raise ValueError(
-            f"expected an observation of shape ({OBS_SIZE},) or (n, {OBS_SIZE}), "
+            f"expected an observation of shape ({size},) or (n, {size}), "
             f"got {np.shape(observation)}"
         )
     if not np.all(np.isfinite(obs)):

@@ -172,6 +172,11 @@ class LearnedPolicy:
     def reset(self) -> None:
         """Nothing to forget: the policy is a feed-forward network."""
 
+    @property
+    def _obs_size(self) -> int:
+        """The observation length the model was trained on (11 + its robot's IR sensors)."""
+        return int(self.model.observation_space.shape[0])
+
     def predict(
         self,
         observation: np.ndarray,
@@ -180,8 +185,8 @@ class LearnedPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Actions (3,) or (n, 3) in [-1, 1], of ``action_mode``, for observations (17,) or
-        (n, 17)."""
-        obs, single = as_batch(observation)
+        (n, 17) (11 + the sensors of the robot it was trained on)."""
+        obs, single = as_batch(observation, self._obs_size)
         action, state = self.model.predict(
             obs.astype(np.float32), state=state, episode_start=episode_start,
             deterministic=deterministic,

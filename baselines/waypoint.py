@@ -1,6 +1,6 @@
 """WaypointNavigator: the classical agent, a holonomic follower of the next waypoint.
 
-Reads only the observation (``baselines.agent.ObsIndex``): the next waypoint in the robot frame,
+Reads only the observation (``baselines.agent.ObsLayout``): the next waypoint in the robot frame,
 the EKF heading and the six IR distances. Each control period (T = 0.04 s) it
 
 1. translates toward the waypoint at a cruise speed, slowing inside ``slow_radius`` of it; on the
@@ -41,7 +41,7 @@ from omni_env.model.action import DEFAULT_ACTION_MODE, check_action_mode, wheels
 from omni_env.model.kinematics import clip_wheels, wheel_speeds_robot, wrap_angle
 from omni_env.robot import RobotParams, default_robot
 
-from .agent import ObsIndex, as_batch, env_action_mode, env_robot
+from .agent import ObsLayout, as_batch, env_action_mode, env_robot
 
 __all__ = ["NavigatorParams", "WaypointNavigator"]
 
@@ -121,6 +121,7 @@ class WaypointNavigator:
     ) -> None:
         check_action_mode(action_mode)
         self.robot = default_robot() if robot is None else robot
+        self._obs = ObsLayout(self.robot.n_sensors)  # where the observation holds what
         self.action_mode = action_mode
         self.params = NavigatorParams() if params is None else params
         w = self.robot.wheels
@@ -149,7 +150,7 @@ class WaypointNavigator:
 
     # -- the control law, one step for a batch -------------------------------------------------
     def body_command(self, obs: np.ndarray, segment: np.ndarray | None = None) -> np.ndarray:
-        """Desired robot-frame body velocity (n, 3) [m/s, m/s, rad/s] for observations (n, 17).
+        """Desired robot-frame body velocity (n, 3) [m/s, m/s, rad/s] for observations (n, 11 + sensors).
 
         ``segment`` (n, 4): the previous and the current waypoint in the world frame
         ``(x0, y0, x1, y1)`` [m] (as the EKF sees them); where given and longer than
@@ -158,19 +159,19 @@ class WaypointNavigator:
         straight for the waypoint.
         """
         p = self.params
-        std = obs[:, ObsIndex.STD]
+        std = obs[:, self._obs.STD]
         pos_std = np.maximum(std[:, 0], std[:, 1])  # [m] the EKF's, the worse axis
         # the EKF's doubt slows the cruise (never below min_speed)
         doubt = np.maximum(pos_std / p.sigma_slow, std[:, 2] / p.heading_sigma_slow)
         floor = min(p.min_speed, p.cruise_speed)
         cruise = np.maximum(p.cruise_speed / np.maximum(doubt, 1.0), floor)
-        wp = obs[:, ObsIndex.WAYPOINT]
+        wp = obs[:, self._obs.WAYPOINT]
         dist = np.hypot(wp[:, 0], wp[:, 1])
         speed = np.clip(cruise * dist / p.slow_radius, p.min_speed, cruise)
         speed = np.minimum(speed, dist / self.robot.period)  # never overshoot in one period
         direction = wp / np.maximum(dist, 1e-9)[:, None]
         v = direction * speed[:, None]
-        theta = np.arctan2(obs[:, ObsIndex.SIN], obs[:, ObsIndex.COS])
+        theta = np.arctan2(obs[:, self._obs.SIN], obs[:, self._obs.COS])
         if segment is not None and p.line_gain > 0:
             v = self._follow_line(obs, theta, segment, dist, v, cruise)
 
@@ -205,10 +206,10 @@ class WaypointNavigator:
         parallel to the beams (which could not hit it), or a pair with one valid reading: the
         nearer reading counts, along the pair axis (exact for a square wall).
         """
-        d = obs[:, ObsIndex.IR]
+        d = obs[:, self._obs.IR]
         valid = (d >= self._d_min) & (d < self._d_max)
         along = np.where(valid, self._mount_along + d, np.inf)  # (n, 6) [m]
-        pairs = np.array(self.robot.pairs)
+        pairs = np.array(self.robot.pairs, dtype=np.int64).reshape(-1, 2)
         i, j = pairs[:, 0], pairs[:, 1]
         r = np.minimum(along[:, i], along[:, j])  # (n, pairs)
         axis = self._mount_dir[i]  # (pairs, 2): the two beams of a pair are parallel
@@ -217,7 +218,7 @@ class WaypointNavigator:
             hit_i = self._mount_xy[i] + np.where(valid[:, i], d[:, i], 0.0)[..., None] * axis
             hit_j = self._mount_xy[j] + np.where(valid[:, j], d[:, j], 0.0)[..., None] * axis
             t = hit_i - hit_j  # along the wall (never 0: the beams are 2 Ls apart)
-            theta = np.arctan2(obs[:, ObsIndex.SIN], obs[:, ObsIndex.COS])[:, None]
+            theta = np.arctan2(obs[:, self._obs.SIN], obs[:, self._obs.COS])[:, None]
             seen = theta + np.arctan2(t[..., 0], -t[..., 1])  # a normal of the line, world [rad]
             axis_angle = np.round(seen / (math.pi / 2)) * (math.pi / 2)  # the nearest axis
             n = np.stack([np.cos(axis_angle - theta), np.sin(axis_angle - theta)], axis=-1)
@@ -270,8 +271,8 @@ class WaypointNavigator:
 
     def _segments(self, obs: np.ndarray, seg: np.ndarray, start: np.ndarray) -> np.ndarray:
         """Update the (previous, current) world waypoint pairs (n, 4) from the observations."""
-        c, s = obs[:, ObsIndex.COS], obs[:, ObsIndex.SIN]
-        wp = obs[:, ObsIndex.WAYPOINT]
+        c, s = obs[:, self._obs.COS], obs[:, self._obs.SIN]
+        wp = obs[:, self._obs.WAYPOINT]
         wp_world = obs[:, 0:2] + np.column_stack([c * wp[:, 0] - s * wp[:, 1],
                                                   s * wp[:, 0] + c * wp[:, 1]])
         seg = seg.copy()
@@ -298,7 +299,7 @@ class WaypointNavigator:
         the navigator uses its own copy. ``episode_start`` (n,) restarts them where true.
         The navigator is deterministic; ``deterministic`` is accepted for the protocol.
         """
-        obs, single = as_batch(observation)
+        obs, single = as_batch(observation, self._obs.size)
         n = len(obs)
         if state is not None and len(state) == 2 and np.shape(state[0]) == (n, 3):
             prev, seg = (np.array(x, dtype=np.float64) for x in state)

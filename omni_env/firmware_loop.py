@@ -232,6 +232,9 @@ class FirmwareRobot:
         self.world = world
         self.robot = world.robot
         _warn_if_not_the_firmwares_robot(self.robot)
+        if self.robot.n_sensors > sl.ADC_CHANNELS:
+            raise ValueError(f"robot {self.robot.name!r} has {self.robot.n_sensors} IR sensors: "
+                             f"the firmware has {sl.ADC_CHANNELS} ADC channels")
         self.params = PlantParams.from_robot(self.robot)
         self.wheels = self.robot.wheels
         self._ir_rng, self._slip_rng = rng.spawn(2)
@@ -371,9 +374,12 @@ class FirmwareRobot:
         self._std = np.sqrt(model.samples * var) if self.sensor_noise else np.zeros_like(var)
 
     def _volts(self) -> np.ndarray:
-        """(6, 4) voltages for the step's conversions [V]."""
+        """(6, 4) voltages for the step's conversions [V]: sensor i on ADC channel i, the
+        channels without a sensor at 0 V."""
         v = np.broadcast_to(self._v[:, None], (len(self._v), N_SAMPLES))
         if self.sensor_noise:
             v = v + self._std[:, None] * self._ir_rng.standard_normal(v.shape)
-        return np.clip(v, 0.0, self.params.ir.vref[:, None])  # the pin saturates at the ref
+        out = np.zeros((sl.ADC_CHANNELS, N_SAMPLES))
+        out[: len(v)] = np.clip(v, 0.0, self.params.ir.vref[:, None])  # the pin saturates
+        return out
 

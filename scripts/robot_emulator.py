@@ -154,6 +154,9 @@ class RobotFirmware:
         self.world = world
         self.robot = world.robot
         self.period = self.robot.period
+        if self.robot.n_sensors > sl.ADC_CHANNELS:
+            raise ValueError(f"robot {self.robot.name!r} has {self.robot.n_sensors} IR sensors: "
+                             f"the telemetry frame has {sl.ADC_CHANNELS} ADC channels")
         self.plant = SimPlant(world, plant_rng, sensor_noise=sensor_noise)
         self.frame = self.plant.reset(None if pose is None else np.asarray(pose, float))
         self.faults = faults or Faults()
@@ -220,10 +223,12 @@ class RobotFirmware:
             self.plant.state.wheel[:] = 0.0
         status = (sl.STATUS_WATCHDOG if tripped else 0) | (
             sl.STATUS_MOTORS_ENABLED if self.enabled and not tripped else 0)
+        channels = np.zeros(sl.ADC_CHANNELS, dtype=np.int64)  # unused channels read 0
+        channels[: len(adc)] = np.clip(adc, 0, 0xFFFF)
         tf = sl.TelemetryFrame(
             self.seq, round(now * 1000.0) & 0xFFFFFFFF,
             tuple(int(e) for e in np.clip(enc, -32768, 32767)),
-            tuple(int(a) for a in np.clip(adc, 0, 0xFFFF)), status,
+            tuple(int(a) for a in channels), status,
         )
         self.seq = (self.seq + 1) & 0xFFFF
         return self._inject(sl.encode_frame(tf))

@@ -158,6 +158,10 @@ class SerialPlant:
         self.fill_limit = fill_limit
         self.max_age = 2 * self.period if max_age is None else float(max_age)
         self.vision_gap = 2.5 * self.period if vision_gap is None else float(vision_gap)
+        if self.robot.n_sensors > sl.ADC_CHANNELS:
+            raise ValueError(
+                f"robot {self.robot.name!r} has {self.robot.n_sensors} IR sensors: the serial "
+                f"telemetry frame carries {sl.ADC_CHANNELS} ADC channels (docs/protocol.md)")
         self.model = IRModel.from_params(self.robot.sensors)
         self.port = port
         self.baudrate = baudrate
@@ -365,7 +369,7 @@ class SerialPlant:
                 self.stats.watchdog_frames += 1
         self.stats.merged += len(frames) - 1
         last = frames[-1]
-        adc = np.asarray(last.adc, dtype=np.int64)
+        adc = np.asarray(last.adc[: self.robot.n_sensors], dtype=np.int64)  # sensor i: channel i
         pose = self.vision_pose_at(self.local_time(last)) if self.vision is not None else None
         return RobotFrame(
             t=last.t_ms / 1000.0,
@@ -487,8 +491,8 @@ class SerialPlant:
         good = self.decoder.stats.frames - ok0
         crc_rate = crc / (crc + good) if crc + good else 0.0
         ns = self.robot.n_sensors
-        adc_a = np.array(adc).reshape(-1, ns) if adc else np.zeros((0, ns))
-        valid_a = np.array(valid).reshape(-1, ns) if valid else np.zeros((0, ns), bool)
+        adc_a = np.array(adc, dtype=np.float64).reshape(len(adc), ns)  # (frames, sensors)
+        valid_a = np.array(valid, dtype=bool).reshape(len(valid), ns)
         adc_mean = tuple(float(v) for v in (adc_a.mean(0) if len(adc_a) else np.zeros(ns)))
         valid_share = tuple(float(v) for v in (valid_a.mean(0) if len(valid_a) else
                                                 np.zeros(ns)))
@@ -507,7 +511,7 @@ class SerialPlant:
             dead = [i for i in range(ns) if not np.any(adc_a[:, i] > 0)]
             if dead:
                 problems.append(f"sensors {dead} read 0 (unplugged?)")
-            if not valid_a.any():
+            if ns and not valid_a.any():  # (a robot without IR sensors has none to check)
                 problems.append("no sensor gives a valid reading")
         return PreflightReport(rate, crc_rate, vision_rate, vision_age, adc_mean, valid_share,
                                tuple(problems))

@@ -33,6 +33,7 @@ import numpy as np
 from cobs import cobs
 
 __all__ = [
+    "ADC_CHANNELS",
     "CMD_ENABLE",
     "CMD_STOP",
     "COMMAND",
@@ -53,6 +54,11 @@ __all__ = [
 
 TELEMETRY = 0x54  # 'T'
 COMMAND = 0x43  # 'C'
+# ADC channels of a telemetry frame: the ATmega8's six (PDIP package). Sensor i of the robot file
+# is channel i; a robot with fewer sensors leaves the rest unused (they read 0), one with more
+# cannot be served by this frame.
+ADC_CHANNELS = 6
+
 # The robot's watchdog (docs/protocol.md section 2): no valid command for this long [s] trips
 # it; the wheels brake at once and the rim speeds are below WATCHDOG_STOP_SPEED [m/s] within
 # WATCHDOG_STOP_TIME [s] of the last valid command, from any speed up to the 1 m/s limit.
