@@ -558,6 +558,15 @@ def format_table(summary: dict[str, dict[str, float]]) -> str:
     return "\n".join([head, rule, *rows])
 
 
+def _label_world(label: str, worlds: list[Path]) -> Any:
+    """The World of a result's world label (a trace stored without it, as a sweep's)."""
+    from omni_env.world_xml import load_world
+
+    if label.startswith("random/"):
+        return _episode_world(RANDOM, int(label.split("/", 1)[1]))
+    return load_world(next(w for w in worlds if w != RANDOM and world_label(w) == label))
+
+
 def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Path,
                       max_worlds: int = 6) -> Path:
     """True trajectories of every agent (first recorded seed) over the mazes, with the route."""
@@ -572,7 +581,7 @@ def plot_trajectories(results: list[EpisodeResult], worlds: list[Path], path: Pa
     for label in [world_label(w) for w in worlds if w != RANDOM] + [r.world for r in results]:
         trace = next((r.trace for r in results if r.world == label and r.trace is not None), None)
         if trace is not None and label not in shown and len(shown) < max_worlds:
-            shown[label] = trace["world"]
+            shown[label] = trace.get("world") or _label_world(label, worlds)
     if not shown:
         raise ValueError("no recorded trajectories to plot")
     n = len(shown)

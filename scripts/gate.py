@@ -52,6 +52,8 @@ from omni_env.protocol import serial_link as sl
 from omni_env.protocol import simtwo
 from omni_env.protocol.peer import PeerPin, parse_address
 
+from .cli import UserError
+
 __all__ = ["Args", "Gate", "main"]
 
 
@@ -340,14 +342,12 @@ def main(argv: list[str] | None = None) -> int:
                             vision_host=args.vision_host, vision_limits=limits,
                             vision_peer=vision_peer)
     except (WorldFormatError, ValueError, LinkLost) as e:
-        print(f"gate: {e}", file=sys.stderr)
-        return 2
+        raise UserError(str(e)) from None
     try:
         gate = Gate(plant, args.host, args.udp_port, args.client_port, args.client_host, peer)
     except OSError as e:
         plant.close()
-        print(f"gate: cannot bind {args.host}:{args.udp_port}: {e}", file=sys.stderr)
-        return 2
+        raise UserError(f"cannot bind {args.host}:{args.udp_port}: {e}") from None
 
     def on_sigterm(signum, frame):  # stop frames at once, then leave the loop
         plant.stop()

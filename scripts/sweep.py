@@ -154,7 +154,8 @@ def save_results(out: Path, results: list[EpisodeResult]) -> None:
             if r.trace is not None:
                 path = _trace_path(out, r)
                 path.parent.mkdir(exist_ok=True)
-                np.savez_compressed(path, **r.trace)
+                # the arrays; the World is rebuilt from the results when plotted
+                np.savez_compressed(path, **{k: v for k, v in r.trace.items() if k != "world"})
 
 
 def load_results(out: Path) -> list[EpisodeResult]:

@@ -64,7 +64,9 @@ def test_core_does_not_import_the_env():
 
 def test_the_xml_reader_is_a_leaf():
     local = {d for d in GRAPH["omni_env.xmlio"] if d in MODULES}
-    assert local <= {"omni_env.errors", "omni_env.expr"}, local
+    assert local <= {"omni_env.errors", "omni_env.expr", "omni_env.safe_paths"}, local
+    for leaf in ("omni_env.errors", "omni_env.safe_paths"):
+        assert not {d for d in GRAPH[leaf] if d in MODULES}, leaf
 
 
 def test_no_import_cycles():
