@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .frames import RobotFrame
-from .localization import Estimate, Localizer
+from .localization import Estimate, Localizer, LocalizerConfig
 from .model import observation as obs_lib
 from .model.observation import build_observation
 from .model.task import (
@@ -46,8 +46,10 @@ class PlantCore:
     n = 1
 
     def __init__(self, plant: Any, robot: RobotParams, task: TaskParams,
-                 action_mode: str, to_wheels: Callable[..., np.ndarray]) -> None:
+                 action_mode: str, to_wheels: Callable[..., np.ndarray],
+                 localizer: LocalizerConfig | None = None) -> None:
         self._to_wheels = to_wheels
+        self.config = localizer  # the estimator's stated margins (on the nominal ``robot``)
         self.plant = plant
         self.robot = robot
         self.task = task
@@ -75,7 +77,7 @@ class PlantCore:
     def set_walls(self, walls: WallMap) -> None:
         """The map the localizer matches readings against (builds the Localizer)."""
         if self.localizer is None or walls is not self._walls:
-            self.localizer = Localizer(walls, self.robot)
+            self.localizer = Localizer(walls, self.robot, self.config)
             self._walls = walls
 
     def set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:

@@ -24,7 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from omni_env.localization import LocalizerConfig, LocalizerModel, localize_step, odometry
+from omni_env.localization import (
+    MAX_LATENCY_PERIODS,
+    LocalizerConfig,
+    LocalizerModel,
+    localize_step,
+    odometry,
+)
 from omni_env.model.kinematics import clip_wheels, motion_model, wheel_speeds, wrap_angle
 from omni_env.model.plant import PlantParams, PlantState, plant_step, reset_rows
 from omni_env.robot import RobotParams
@@ -35,6 +41,7 @@ __all__ = [
     "MonteCarloResult",
     "main",
     "nees",
+    "latency_table",
     "nees_band",
     "route_controller",
     "run_monte_carlo",
@@ -102,20 +109,25 @@ def run_monte_carlo(
     config: LocalizerConfig | None = None,
     ctrl: ControllerParams = ControllerParams(),
     progress: bool = False,
+    ir_latency: bool = False,
 ) -> MonteCarloResult:
     """``runs`` independent runs (rows of one batch) of ``steps`` periods on ``world.route``.
 
-    ``slip_std`` (per 10 ms tick) replaces the robot file's for both the simulator and the
-    estimator's Q. Every run starts at ``world.start`` and follows the route cyclically; the
-    estimator starts from the truth plus an error drawn from its initial covariance. Randomness:
-    one SeedSequence(seed) spawns the slip, sensor and initial-error streams.
+    ``slip_std`` (per 10 ms tick) replaces the robot file's for the simulator only: the
+    estimator runs on the world's robot file and ``config`` (its stated slip margin), never on
+    the plant's value. ``ir_latency``: the plant reports the previous period's distances (the
+    estimator compensates only if ``config.ir_latency`` says so). Every run starts at
+    ``world.start`` and follows the route cyclically; the estimator starts from the truth plus
+    an error drawn from its initial covariance. Randomness: one SeedSequence(seed) spawns the
+    slip, sensor and initial-error streams.
     """
-    # one robot description for the simulator and the estimator (its slip sets Q's slip term)
+    # the true robot moves (its slip), the localizer believes the file (model mismatch)
     robot = replace(world.robot, wheels=replace(world.robot.wheels, slip_std=slip_std))
     route = world.route
     if len(route) < 2:
         raise ValueError(f"world {world.name!r} needs a route of at least 2 waypoints")
-    model = LocalizerModel.from_robot(robot, config)
+    model = LocalizerModel.from_robot(world.robot, config)
+    history = np.zeros((runs, MAX_LATENCY_PERIODS, 3))
     params = PlantParams.from_robot(robot)
     slip_rng, sensor_rng, init_rng = [
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
@@ -151,9 +163,9 @@ def run_monte_carlo(
     collisions = 0
     for k in it:
         refs, index = route_controller(state.pose, route, index, robot, ctrl)
-        po = plant_step(state, refs, world.walls, params, slip_rng, sensor_rng)
+        po = plant_step(state, refs, world.walls, params, slip_rng, sensor_rng, ir_latency)
         collisions += int(po.collision.sum())
-        x, P, fix = localize_step(x, P, po.encoders, po.ir, world.walls, model)
+        x, P, fix = localize_step(x, P, po.encoders, po.ir, world.walls, model, history)
         odo = motion_model(odo, odometry(po.encoders, model)[0])
         out.true_pose[:, k] = state.pose
         out.est_pose[:, k] = x
@@ -221,6 +233,32 @@ def summarize(result: MonteCarloResult) -> dict:
     out["nees_time_in_band"] = float(np.mean((avg_t >= lo) & (avg_t <= hi)))
     out["collisions"] = result.collisions
     return out
+
+
+def latency_table(world: World, runs: int = 50, steps: int = 1000, seed: int = 0,
+                  slip_std: float = DEFAULT_SLIP_STD, progress: bool = False) -> list[dict]:
+    """The issue-16 target: one period of IR latency on the plant, the localizer without and
+    with compensation (and no latency, for reference); one summary per case, same seeds."""
+    period = world.robot.period
+    cases = (("no latency", False, 0.0), ("latency, uncompensated", True, 0.0),
+             ("latency, compensated", True, period))
+    rows = []
+    for name, late, stated in cases:
+        cfg = LocalizerConfig(ir_latency=stated)
+        res = run_monte_carlo(world, runs, steps, seed, slip_std, cfg, progress=progress,
+                              ir_latency=late)
+        rows.append({"case": name, **summarize(res)})
+    return rows
+
+
+def print_latency_table(rows: list[dict]) -> None:
+    lo, hi = rows[0]["nees_band"]
+    print(f"{'case':26s} {'pos RMSE [mm]':>13s} {'heading RMSE [deg]':>19s} {'mean NEES':>10s}"
+          f"   (95% band [{lo:.2f}, {hi:.2f}])")
+    for r in rows:
+        inside = "inside" if lo <= r["nees_mean"] <= hi else "OUTSIDE"
+        print(f"{r['case']:26s} {1000 * r['ekf_pos_rmse_m']:13.2f} "
+              f"{r['ekf_heading_rmse_deg']:19.3f} {r['nees_mean']:10.2f}   {inside}")
 
 
 def _figures(result: MonteCarloResult, outdir: Path, summary: dict) -> list[Path]:
@@ -297,6 +335,8 @@ class Args:
     seed: int = 0  # master seed
     slip_std: float = DEFAULT_SLIP_STD  # [-] wheel slip std per 10 ms tick
     out: Path = Path("out/localization")  # output directory for figures and summary.json
+    ir_latency: bool = False  # the IR-latency table: plant one period late, EKF without / with
+    # compensation (issue 16's target), written to OUT/latency.json
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -310,6 +350,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1 or args.steps < 1:
         raise UserError("--runs and --steps must be >= 1")
     world = load_world(check_world(args.world))
+    if args.ir_latency:
+        rows = latency_table(world, args.runs, args.steps, args.seed, args.slip_std, True)
+        print(f"{args.runs} runs x {args.steps} steps on {world.name}, slip {args.slip_std:g} "
+              f"per tick, IR readings one period late on the plant")
+        print_latency_table(rows)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "latency.json").write_text(json.dumps(rows, indent=2))
+        print(f"wrote {args.out / 'latency.json'}")
+        return 0
     result = run_monte_carlo(world, args.runs, args.steps, args.seed, args.slip_std, progress=True)
     s = summarize(result)
     print(f"{args.runs} runs x {args.steps} steps ({s['duration_s']:.0f} s) on {world.name}")

@@ -65,13 +65,20 @@ def _slipping(robot):
     return replace(robot, wheels=replace(robot.wheels, slip_std=DEFAULT_SLIP_STD))
 
 
-def test_q_slip_comes_from_the_robot_file(world):
+def test_q_slip_is_the_stated_margin_never_the_simulators(world):
+    """Model mismatch by construction: Q's slip is what the user states (LocalizerConfig), not
+    the robot file's slip_std, which is the simulator's."""
     from omni_env.localization import LocalizerConfig, LocalizerModel
 
-    assert LocalizerModel.from_robot(world.robot).noise.slip == world.robot.wheels.slip_std / 2
-    assert LocalizerModel.from_robot(_slipping(world.robot)).noise.slip == DEFAULT_SLIP_STD / 2
+    stated = LocalizerConfig().slip
+    assert LocalizerModel.from_robot(world.robot).noise.slip == stated
+    assert LocalizerModel.from_robot(_slipping(world.robot)).noise.slip == stated
+    heavy = replace(world.robot, wheels=replace(world.robot.wheels, slip_std=0.4))
+    assert LocalizerModel.from_robot(heavy).noise.slip == stated
     cfg = LocalizerConfig(slip=0.03)
     assert LocalizerModel.from_robot(world.robot, cfg).noise.slip == 0.03
+    with pytest.raises(ValueError, match="slip"):
+        LocalizerConfig(slip=-0.1)
 
 
 def _frame(mc, run, k, true_pose):

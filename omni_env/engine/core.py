@@ -114,6 +114,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     odo, count, index, reward, terms = _bare(S.odo), _bare(S.count), _bare(S.index), \
         _bare(S.reward), _bare(S.terms)
     grp, prow, nrow = _bare(S.group), _bare(S.plant), _bare(S.nominal)
+    odo_steps, shift = _bare(S.odo_steps), _bare(S.shift)
     (xp, Pp, delta, Q, origins, angles, expected, eline, pz, pvar, pcross, pline, pacc, fz,
      fvar, fcov) = _locals(L, n)
     # the records hold up to the layout's capacity of sensors and pairs (schema.capacity);
@@ -174,8 +175,8 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
         g = grp[r]
         npp = NP[nrow[r]]
         px, py = prev[r, 0], prev[r, 1]
-        cn, sn = lk._predict_row(r, x, P, counts, npp, xp, Pp, delta, Q, origins,
-                                 angles)  # cos, sin of the predicted heading
+        cn, sn = lk._predict_row(r, x, P, counts, npp, xp, Pp, delta, Q, origins, angles,
+                                 odo_steps, shift)  # cos, sin of the rays' heading
         # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
         # readings are valid: a pair with an invalid reading is rejected whatever it expects
         need = 0
@@ -196,7 +197,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
             expected[r, j] = best if bi >= 0 else np.inf
             eline[r, j] = bi
         bad += lk._absolute_row(r, g, xp, Pp, ir, expected, eline, wl, wv, npp, pz, pvar, pacc,
-                                pline, pcross, fz, fvar, fcov, x, P)
+                                pline, pcross, fz, fvar, fcov, x, P, shift, Q)
         if diagnostics:  # dead reckoning alone (model.kinematics.motion_model)
             mid = odo[r, 2] + 0.5 * delta[r, 2]
             cm, sm = np.cos(mid), np.sin(mid)
@@ -245,6 +246,9 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
         for j in range(3):
             counts[r, j] = 0
+            S.shift[r, j] = 0.0
+            for q in range(S.odo_steps.shape[1]):
+                S.odo_steps[r, q, j] = 0.0  # no odometry before the reset
         collision[r] = False
         th = lk._wrap(poses[k, 2])
         for q in range(2):

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL
+from .schema import LATENCY_STEPS
 
 __all__: list[str] = []  # row functions, used by engine.core
 
@@ -111,10 +112,13 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
-def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles):
+def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles, steps,
+                 shift):
     """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
-    with its NOMINAL record npp; returns the cosine and sine of the predicted heading (the core
-    turns the beams with them)."""
+    with its NOMINAL record npp; returns the cosine and sine of the rays' heading (the core
+    turns the beams with them). With an IR latency (localization.localize_step): this period's
+    world step goes first into the history ``steps``, the motion since the sample time into
+    ``shift``, and the rays are at the sample-time pose (predicted pose - shift)."""
     ns = origins.shape[1]
     Minv = npp.wheel_inv
     mpc, c0, slip, qxy2, qth2 = npp.metres_per_count, npp.count_var, npp.slip, npp.q_xy2, \
@@ -142,7 +146,21 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
     _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
-    # section IV.C: the sensors in the world frame at the predicted pose
+    lat = npp.latency_periods
+    if lat > 0.0:  # localization.push_step, latency_shift_batch
+        for j in range(steps.shape[1] - 1, 0, -1):
+            for q in range(3):
+                steps[i, j, q] = steps[i, j - 1, q]
+        steps[i, 0, 0], steps[i, 0, 1], steps[i, 0, 2] = xn - x[i, 0], yn - x[i, 1], d2
+        s0 = s1 = s2 = 0.0
+        for j in range(steps.shape[1]):
+            w = min(max(lat - j, 0.0), 1.0)  # localization.latency_weights
+            s0 += w * steps[i, j, 0]
+            s1 += w * steps[i, j, 1]
+            s2 += w * steps[i, j, 2]
+        shift[i, 0], shift[i, 1], shift[i, 2] = s0, s1, s2
+        xn, yn, tn = xn - s0, yn - s1, _wrap(tn - s2)  # the pose at the sample time
+    # section IV.C: the sensors in the world frame at the predicted (sample-time) pose
     cn, sn = math.cos(tn), math.sin(tn)
     for k in range(ns):
         mx, my = npp.mount_x[k], npp.mount_y[k]
@@ -184,17 +202,20 @@ def _wsum(pvar, i, c):
 
 
 def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pacc, pline,
-                  pcross, fz, fvar, fcov, x_out, P_out):
+                  pcross, fz, fvar, fcov, x_out, P_out, shift, Q):
     """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
     their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
-    (x, P) into (x_out, P_out); returns its count of non-positive variances."""
+    (x, P) into (x_out, P_out); returns its count of non-positive variances. With an IR
+    latency the fused pose is at the sample time and moves forward by ``shift`` with the
+    period's ``Q`` per period of latency added to R (localization.absolute_pose)."""
     npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
     g_angle, g_pos = npp.gate_angle, npp.gate_position
     needs_angle = npp.position_needs_angle != 0
     use_q = npp.quantization_in_r != 0
     cross_terms = npp.cross_terms != 0
     bad = 0
-    ref = x[i, 2]
+    lat = npp.latency_periods
+    ref = x[i, 2] if lat <= 0.0 else _wrap(x[i, 2] - shift[i, 2])  # the readings' heading
     for p in range(npair):
         a, b = npp.pair_first[p], npp.pair_second[p]
         d1, d2 = ir[i, a], ir[i, b]
@@ -282,6 +303,18 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
                 if w1 > 0 and math.isfinite(pvar[i, p, 1]):
                     cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
         R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
+    if lat > 0.0:  # forward to now: z + shift, R + cov(shift) on the measured block
+        wsum = 0.0
+        for j in range(LATENCY_STEPS):
+            wsum += min(max(lat - j, 0.0), 1.0)
+        m0, m1, m2 = math.isfinite(fvar[i, 0]), math.isfinite(fvar[i, 1]), \
+            math.isfinite(fvar[i, 2])
+        Qs = _cols(_rows(_scale(_load(Q, i), wsum), m0, m1, m2), m0, m1, m2)
+        R = _add(R, Qs)
+        fz[i, 0] = fz[i, 0] + shift[i, 0]
+        fz[i, 1] = fz[i, 1] + shift[i, 1]
+        fz[i, 2] = _wrap(fz[i, 2] + shift[i, 2])
+        fvar[i, 0], fvar[i, 1], fvar[i, 2] = R[0], R[4], R[8]
     _store(fcov, i, R)
     _update_one(x, P, i, fz, R, x_out, P_out)
     return bad
@@ -310,13 +343,18 @@ def _update_one(x, P, i, z, Rin, x_out, P_out):
     _store(P_out, i, _sym(Pn))
 
 
+def _scale(A, k):
+    return (k * A[0], k * A[1], k * A[2], k * A[3], k * A[4], k * A[5], k * A[6], k * A[7],
+            k * A[8])
+
+
 def _neg(A):
     return (-A[0], -A[1], -A[2], -A[3], -A[4], -A[5], -A[6], -A[7], -A[8])
 
 
 # the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
 _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg):
+for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg, _scale):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
 # the row functions are inlined into their callers: as calls they re-read their array arguments
 # and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL

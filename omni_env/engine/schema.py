@@ -39,6 +39,9 @@ import numpy as np
 from ..model.motors import lag_gain
 from ..model.task import TERMS
 
+# periods of odometry steps kept per robot (localization.MAX_LATENCY_PERIODS, test_schema)
+LATENCY_STEPS = 4
+
 __all__ = [
     "CAPACITY",
     "LOCAL",
@@ -129,6 +132,9 @@ STATE = _rec(
     ("x", F8, (3,), "EKF mean x, y [m], theta [rad]"),
     ("P", F8, (3, 3), "EKF covariance"),
     ("odo", F8, (3,), "dead-reckoning pose (with diagnostics) [m, m, rad]"),
+    ("odo_steps", F8, (LATENCY_STEPS, 3), "odometry world steps of the last periods, newest "
+     "first [m, m, rad] (IR latency compensation)"),
+    ("shift", F8, (3,), "odometry motion since the IR sample time [m, m, rad]"),
     # the task
     ("count", I8, (), "waypoints of the route"),
     ("index", I8, (), "next waypoint to reach (== count when done)"),
@@ -210,6 +216,7 @@ NOMINAL = _rec(
     ("q_theta2", F8, (), "extra process variance of theta per period [rad^2]"),
     ("wheel_inv", F8, (3, 3), "inverse of eq. 13: body displacement from rim travel"),
     ("init_cov", F8, (3, 3), "initial EKF covariance"),
+    ("latency_periods", F8, (), "IR latency the localizer predicts back over [periods]"),
     # the sensors as the localizer believes them
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),
@@ -316,6 +323,7 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["q_theta2"] = nz.q_theta**2
     r["wheel_inv"] = model.inv_wheel_matrix
     r["init_cov"] = model.init_cov
+    r["latency_periods"] = model.latency_periods
     mounts = np.asarray(model.mounts, dtype=np.float64).reshape(-1, 3)
     n, k = sensors, pairs
     r["mount_x"][:n], r["mount_y"][:n], r["mount_angle"][:n] = mounts.T

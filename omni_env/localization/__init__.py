@@ -20,17 +20,20 @@ from ..model.expected import expected_readings
 from ..model.fusion import fuse
 from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from .localizer import (
+    MAX_LATENCY_PERIODS,
     AbsoluteFix,
     Estimate,
     Localizer,
     LocalizerConfig,
     LocalizerModel,
     absolute_pose,
+    latency_weights,
     localize_step,
     odometry,
 )
 
 __all__ = [
+    "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
     "Estimate",
     "Localizer",
@@ -46,6 +49,7 @@ __all__ = [
     "ekf_update",
     "expected_readings",
     "fuse",
+    "latency_weights",
     "localize_step",
     "odometry",
     "odometry_covariance",

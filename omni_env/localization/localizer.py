@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..frames import RobotFrame
+from ..model.effects import latency_shift
 from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, process_noise
 from ..model.expected import expected_readings
 from ..model.fusion import fuse, fused_covariance
@@ -34,13 +35,19 @@ from ..model.kinematics import motion_model, wheel_matrix_robot, wrap_angle
 from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from ..robot import RobotParams
 
+# periods of odometry steps the localizer keeps to predict a late reading to its sample time (the
+# engine's STATE.odo_steps capacity): IR latencies up to this many periods
+MAX_LATENCY_PERIODS = 4
+
 __all__ = [
     "AbsoluteFix",
     "Estimate",
+    "MAX_LATENCY_PERIODS",
     "Localizer",
     "LocalizerConfig",
     "LocalizerModel",
     "absolute_pose",
+    "latency_weights",
     "localize_step",
     "odometry",
 ]
@@ -48,27 +55,56 @@ __all__ = [
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    """Tunable parts of the estimator (defaults: the model validated by the NEES test).
+    """Tunable parts of the estimator: what the user states about the robot beyond its file.
 
-    ``slip`` is the std of wheel slip relative to a wheel's travel over one period; ``None``
-    derives it from the robot file: ``wheels.slip_std`` is the simulator's independent slip per
-    speed-loop tick, so over the period's ``period / loop_dt`` ticks (4) it is
-    ``slip_std / sqrt(4)``. q_xy, q_theta are the small process noise per period (see
-    :mod:`omni_env.model.ekf` for the Q model).
-    ``init_std`` is the default initial standard deviation of (x, y, theta) [m, m, rad].
+    The localizer runs on the nominal robot file only (what a user calibrated) and these
+    margins; it never reads a plant's true values, nor the file's ``wheels.slip_std`` (the
+    simulator's slip, which a real robot does not report). Q (see :mod:`omni_env.model.ekf`):
+
+    - ``slip``: the std of wheel slip relative to a wheel's travel over one period, as the user
+      states it. The default 0.025 is the per-period slip of the simulator's 5 % per 10 ms tick
+      (independent over the period's 4 ticks: 0.05 / sqrt(4)), the level docs/localization.md
+      argues for a small omni robot on a hard floor;
+    - encoder quantization: one count of the nominal file, uniform (count^2 / 12), always;
+    - ``q_xy``, ``q_theta``: the model-error term per period (speed changes inside the period
+      that the midpoint model leaves out, wheel geometry off its file by the tolerances of
+      docs/localization.md).
+
+    ``ir_latency`` [s] is the IR readings' age at the frame (0: none; one period = the
+    GP2D120's ~38 ms refresh); the measurement is predicted to the sample time (see
+    :func:`absolute_pose_delayed`). ``init_std`` is the initial standard deviation of
+    (x, y, theta) [m, m, rad]; ``init_from_p0``: envs start the estimate at a pose drawn from
+    that P0 around the true start (else at the true start, the paper's "correct initial
+    estimate").
     """
 
     gates: PairGates = field(default_factory=PairGates)
-    slip: float | None = None  # [-] per period; None: from robot.wheels.slip_std (see above)
+    slip: float = 0.025  # [-] per period, stated by the user (see above)
     q_xy: float = 5e-5  # [m] per period
     q_theta: float = 1e-4  # [rad] per period
     quantization_in_r: bool = True  # add the ADC quantization variance to eq. 5's var_v
     cross_terms: bool = True  # R with each pair's position-angle covariance (else diagonal)
     init_std: tuple[float, float, float] = (0.005, 0.005, 0.01)  # [m, m, rad]
+    ir_latency: float = 0.0  # [s] age of the IR readings at the frame
+    init_from_p0: bool = False  # envs: start the estimate at a draw from P0 around the start
 
     def __post_init__(self) -> None:
         if min(self.init_std) <= 0:
             raise ValueError(f"init_std must be positive, got {self.init_std}")
+        if not (self.slip >= 0 and self.q_xy >= 0 and self.q_theta >= 0):
+            raise ValueError(f"slip, q_xy and q_theta must be >= 0, got {self}")
+        if not (np.isfinite(self.ir_latency) and self.ir_latency >= 0.0):
+            raise ValueError(f"ir_latency must be a finite time >= 0 [s], got "
+                             f"{self.ir_latency!r}")
+
+    @classmethod
+    def paper(cls, **kw) -> LocalizerConfig:
+        """The paper's literal gates (section IV.D): 1.2 cm for the angle, 5 cm for the
+        position, independent (a position estimate is kept even when its pair's angle fails).
+        The default instead drops the position with the angle: eq. 10 is evaluated at eq. 9's
+        angle, and an angle off by more than its gate biases the position (heavy-tailed y errors
+        in the NEES test, docs/localization.md)."""
+        return cls(gates=PairGates(position_needs_angle=False), **kw)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,26 +121,31 @@ class LocalizerModel:
     quantization_in_r: bool
     cross_terms: bool
     init_cov: np.ndarray  # (3, 3)
+    latency_periods: float = 0.0  # IR latency in periods (LocalizerConfig.ir_latency / period)
 
     @classmethod
     def from_robot(
         cls, robot: RobotParams, config: LocalizerConfig | None = None
     ) -> LocalizerModel:
         cfg = LocalizerConfig() if config is None else config
-        w = robot.wheels
-        ticks = max(1.0, robot.period / w.loop_dt)
-        slip = w.slip_std / np.sqrt(ticks) if cfg.slip is None else cfg.slip
+        w = robot.wheels  # the nominal file: never its slip_std (the simulator's)
+        latency = cfg.ir_latency / robot.period
+        if latency > MAX_LATENCY_PERIODS + 1e-9:
+            raise ValueError(f"ir_latency {cfg.ir_latency} s is more than the "
+                             f"{MAX_LATENCY_PERIODS} periods of {robot.period} s the localizer "
+                             f"can predict back over")
         return cls(
             mounts=robot.sensor_array(),
             geometry=PairGeometry.from_robot(robot),
             ir=IRModel.from_params(robot.sensors),
             inv_wheel_matrix=np.linalg.inv(wheel_matrix_robot(w.angles_array, w.center_dist)),
             metres_per_count=w.metres_per_count,
-            noise=OdometryNoise(w.metres_per_count, float(slip), cfg.q_xy, cfg.q_theta),
+            noise=OdometryNoise(w.metres_per_count, cfg.slip, cfg.q_xy, cfg.q_theta),
             gates=cfg.gates,
             quantization_in_r=cfg.quantization_in_r,
             cross_terms=cfg.cross_terms,
             init_cov=np.diag(np.square(cfg.init_std)),
+            latency_periods=float(latency),
         )
 
 
@@ -160,29 +201,82 @@ def odometry(encoders: np.ndarray, model: LocalizerModel) -> tuple[np.ndarray, n
     return travel @ model.inv_wheel_matrix.T, travel  # eq. 13 inverse
 
 
+def latency_weights(latency_periods: float) -> np.ndarray:
+    """(MAX_LATENCY_PERIODS,) share of each of the last periods' odometry steps (newest first)
+    that falls inside the latency: ``clip(L - j, 0, 1)`` for step j back; the shift is
+    ``sum_j w_j step_j`` (``model.effects.latency_shift`` in closed form)."""
+    j = np.arange(MAX_LATENCY_PERIODS, dtype=np.float64)
+    return np.clip(latency_periods - j, 0.0, 1.0)
+
+
+def world_step(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """(..., 3) world-frame displacement of one period's odometry ``delta`` from pose ``x``
+    (the motion model's step, eq. 14: position change, heading change ``delta[2]``)."""
+    step = motion_model(x, delta) - x
+    step[..., 2] = delta[..., 2]
+    return step
+
+
 def absolute_pose(
-    prior: np.ndarray, ir: np.ndarray, walls: Walls, model: LocalizerModel
+    prior: np.ndarray,
+    ir: np.ndarray,
+    walls: Walls,
+    model: LocalizerModel,
+    shift: np.ndarray | None = None,
+    shift_cov: np.ndarray | None = None,
 ) -> AbsoluteFix:
     """Steps 3-5: expected readings (eq. 6-8), pair estimates (eq. 9, 10, 12), fusion (eq. 11).
 
     Args:
         prior: (..., 3) predicted pose [m, m, rad].
         ir: (..., n) measured distances [m], NaN = invalid.
+        shift, shift_cov: (..., 3), (..., 3, 3) for late readings: the odometry's world-frame
+            motion [m, m, rad] from the readings' sample time to now and its covariance. The
+            measurement model is evaluated at the sample time (``prior - shift``), and the fused
+            pose moved forward by ``shift`` with ``shift_cov`` added to its covariance (on the
+            measured components). ``expected`` is then from the sample-time pose.
     """
     ir = np.asarray(ir, dtype=np.float64)
     prior = np.asarray(prior, dtype=np.float64)
-    expected, line = expected_readings(prior, model.mounts, walls)  # eq. 6-8
+    at = prior
+    if shift is not None:
+        at = prior - shift  # the pose at the readings' sample time
+        at[..., 2] = wrap_angle(at[..., 2])
+    expected, line = expected_readings(at, model.mounts, walls)  # eq. 6-8
     # a wall expected outside the sensor's valid range cannot give a valid reading of it
     in_range = (expected >= model.ir.d_min) & (expected <= model.ir.d_max)
     exp_gated = np.where(in_range, expected, np.inf)
     var_d = distance_variance(ir, model.ir, include_quantization=model.quantization_in_r)  # eq. 5
     pairs = pair_estimates(ir, var_d, exp_gated, line, walls, model.geometry, model.gates)
-    z, var = fuse(pairs.z, pairs.var, prior[..., 2])  # eq. 11
+    z, var = fuse(pairs.z, pairs.var, at[..., 2])  # eq. 11
     if model.cross_terms:
         cov = fused_covariance(pairs.cov)
     else:
         cov = np.where(np.eye(3, dtype=bool), var[..., :, None], 0.0)
+    if shift is not None:  # forward to now: z + shift, R + cov(shift) on the measured block
+        have = np.isfinite(var)
+        z = z + shift
+        z[..., 2] = wrap_angle(z[..., 2])
+        cov = cov + np.where(have[..., :, None] & have[..., None, :], shift_cov, 0.0)
+        var = np.diagonal(cov, axis1=-2, axis2=-1).copy()
     return AbsoluteFix(z=z, var=var, cov=cov, pairs=pairs, expected=expected, line=line)
+
+
+def latency_shift_batch(
+    steps: np.ndarray, Q: np.ndarray, model: LocalizerModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """The shift (..., 3) over ``model.latency_periods`` of the odometry ``steps``
+    (..., MAX_LATENCY_PERIODS, 3), newest first, and its covariance (..., 3, 3): the period's
+    process noise ``Q`` per period of latency (``sum_j w_j`` periods; the older periods' noise is
+    taken as this period's)."""
+    w = latency_weights(model.latency_periods)
+    return np.einsum("j,...jk->...k", w, steps), w.sum() * Q
+
+
+def push_step(steps: np.ndarray, step: np.ndarray) -> None:
+    """Put this period's world step (..., 3) first in the history (..., K, 3), in place."""
+    steps[..., 1:, :] = steps[..., :-1, :].copy()
+    steps[..., 0, :] = step
 
 
 def localize_step(
@@ -192,6 +286,7 @@ def localize_step(
     ir: np.ndarray,
     walls: Walls,
     model: LocalizerModel,
+    steps: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, AbsoluteFix]:
     """One period for a batch of robots: ``(x (N, 3), P (N, 3, 3), fix)``.
 
@@ -199,11 +294,19 @@ def localize_step(
         x, P: (N, 3), (N, 3, 3) posterior of the previous period.
         encoders: (N, 3) encoder increments [counts]; ir: (N, n) IR distances [m] (NaN invalid).
         walls: one WallMap for all, or a WallBatch (one map per robot).
+        steps: (N, MAX_LATENCY_PERIODS, 3) the last periods' odometry world steps, newest
+            first (zeros after a reset), updated in place; needed with an IR latency.
     """
     delta, travel = odometry(encoders, model)
     Q = process_noise(x, delta, travel, model.inv_wheel_matrix, model.noise)
+    shift = shift_cov = None
+    if model.latency_periods > 0:
+        if steps is None:
+            raise ValueError("an IR latency needs the odometry step history (steps=)")
+        push_step(steps, world_step(x, delta))
+        shift, shift_cov = latency_shift_batch(steps, Q, model)
     x, P = ekf_predict(x, P, delta, Q)  # eq. 14-18
-    fix = absolute_pose(x, ir, walls, model)
+    fix = absolute_pose(x, ir, walls, model, shift, shift_cov)
     x, P = ekf_update(x, P, fix.z, fix.cov)  # eq. 19-21
     return x, P, fix
 
@@ -226,6 +329,7 @@ class Localizer:
         self.model = LocalizerModel.from_robot(robot, config)
         self._ekf: PoseEKF | None = None
         self._odo = np.zeros(3)
+        self._steps = np.zeros((MAX_LATENCY_PERIODS, 3))  # odometry world steps, newest last
 
     def reset(self, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
         """Start from a known pose (the paper gives the robot a correct initial estimate)."""
@@ -236,6 +340,7 @@ class Localizer:
         P0 = self.model.init_cov if cov is None else np.asarray(cov, dtype=np.float64)
         self._ekf = PoseEKF(pose, P0)
         self._odo = pose.copy()
+        self._steps[:] = 0.0
 
     @property
     def ekf(self) -> PoseEKF:
@@ -269,8 +374,15 @@ class Localizer:
         delta, travel = odometry(enc, self.model)
         self._odo = motion_model(self._odo, delta)
         Q = process_noise(ekf.x, delta, travel, self.model.inv_wheel_matrix, self.model.noise)
+        shift = shift_cov = None
+        if self.model.latency_periods > 0:  # late readings: the odometry since their sample
+            self._steps = np.roll(self._steps, -1, axis=0)
+            self._steps[-1] = world_step(ekf.x, delta)
+            shift = latency_shift(self._steps, self.model.latency_periods * self.robot.period,
+                                  self.robot.period)
+            shift_cov = float(latency_weights(self.model.latency_periods).sum()) * Q
         ekf.predict(delta, Q)  # eq. 14-18
-        fix = absolute_pose(ekf.x, ir, self.walls, self.model)  # eq. 6-12
+        fix = absolute_pose(ekf.x, ir, self.walls, self.model, shift, shift_cov)  # eq. 6-12
         ekf.update(fix.z, fix.cov)  # eq. 19-21
         return Estimate(
             pose=ekf.x,
