@@ -89,14 +89,16 @@ class PlantCore:
         self.count[0] = len(route)
 
     def reset_rows(self, rows: np.ndarray, poses: np.ndarray, sensor_rng: Any = None) -> None:
-        """Reset the plant and the localizer at ``poses[0]`` (the plant owns its noise)."""
+        """Reset the plant at ``poses[0]`` (the plant owns its noise) and the localizer there
+        (with ``LocalizerConfig.init_from_p0``: at a draw from P0, from ``sensor_rng``)."""
         pose = np.asarray(poses, dtype=np.float64).reshape(3)
         frame = self.plant.reset(pose)
-        self.localizer.reset(pose)
+        start = self.localizer.model.initial_estimate(pose, sensor_rng)[0]
+        self.localizer.reset(start)
         npair, ns = self.localizer.model.geometry.n_pairs, self.robot.n_sensors
         est = Estimate(pose=self.localizer.pose.copy(), cov=self.localizer.cov.copy(),
                        abs_pose=np.full(3, np.nan), abs_var=np.full(3, np.inf),
-                       pair_accept=np.zeros((npair, 2), dtype=bool), odometry=pose.copy(),
+                       pair_accept=np.zeros((npair, 2), dtype=bool), odometry=start.copy(),
                        pair_pose=np.full((npair, 3), np.nan),
                        pair_var=np.full((npair, 3), np.inf), expected=np.full(ns, np.inf))
         self.index[0] = 0

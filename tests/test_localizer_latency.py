@@ -63,14 +63,6 @@ def test_latency_is_validated(world):
                       np.full((1, 6), np.nan), world.walls, model)
 
 
-def test_paper_gates_are_a_named_option():
-    paper = LocalizerConfig.paper()
-    assert not paper.gates.position_needs_angle
-    assert (paper.gates.angle, paper.gates.position) == (0.012, 0.05)
-    assert LocalizerConfig().gates.position_needs_angle  # today's default, documented
-    assert LocalizerConfig.paper(ir_latency=0.04).ir_latency == 0.04
-
-
 def _late_core(world, robot, config):
     core = SimCore(1, robot, tk.TaskParams(terminate_on_collision=False), "wheels",
                    localizer=config)

@@ -212,11 +212,11 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     return bad
 
 
-def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, idx, off, route,
-                adc_key, noisy):  # pragma: no cover - numba
+def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, c, lo, hi, idx, off,
+                route, adc_key, noisy):  # pragma: no cover - numba
     # SimCore.reset_rows for robots rows[k] at poses[k]: at rest, the first frame (cast at the
-    # pose, the ADC on those distances; its noise numbers the robots by k), the estimator and
-    # task fields, the observation.
+    # pose, the ADC on those distances; its noise numbers the robots by k), the estimator (at
+    # est[k]) and task fields, the observation.
     n = S.shape[0]
     ns, npair = PP[0].n_sensors, NP[0].n_pairs  # the counts within the layout (as _period)
     pose, wheel, enc_rem, t, seq = S.pose, S.wheel, S.enc_rem, S.t, S.seq
@@ -250,9 +250,9 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
             for q in range(S.odo_steps.shape[1]):
                 S.odo_steps[r, q, j] = 0.0  # no odometry before the reset
         collision[r] = False
-        th = lk._wrap(poses[k, 2])
+        th = lk._wrap(est[k, 2])
         for q in range(2):
-            x[r, q] = odo[r, q] = poses[k, q]
+            x[r, q] = odo[r, q] = est[k, q]
         x[r, 2] = odo[r, 2] = th
         for a in range(3):
             for b in range(3):
@@ -517,11 +517,14 @@ class SimCore:
 
     # -- episodes -----------------------------------------------------------------------------
     def reset_rows(
-        self, rows: np.ndarray, poses: np.ndarray, sensor_rng: np.random.Generator | None
+        self, rows: np.ndarray, poses: np.ndarray, sensor_rng: np.random.Generator | None,
+        init_rng: np.random.Generator | None = None,
     ) -> None:
         """Start robots ``rows`` at ``poses`` (k, 3): at rest, EKF at the pose with the initial
-        covariance, route index 0, the first frame's readings (noise from ``sensor_rng``) and
-        observation. Routes are set before (``set_routes``)."""
+        covariance (with ``LocalizerConfig.init_from_p0``: at a draw from it, from ``init_rng``,
+        else from ``sensor_rng`` after the first frame's key), route index 0, the first frame's
+        readings (noise from ``sensor_rng``) and observation. Routes are set before
+        (``set_routes``)."""
         if self._walls is None:
             raise RuntimeError("set_walls before reset_rows")
         self._pending = None  # the step's outputs are out of date
@@ -535,7 +538,9 @@ class SimCore:
         noisy, key = False, np.uint64(0)
         if self.sensor_noise and sensor_rng is not None:  # the first frame's one ADC key
             noisy, key = True, draw_key(sensor_rng)
-        args = (rows, poses, self._S, self._locals[0], self._PP, self._NP, self._T,
+        est = self.model.initial_estimate(poses, sensor_rng if init_rng is None else init_rng)
+        est = np.ascontiguousarray(est, dtype=np.float64)
+        args = (rows, poses, est, self._S, self._locals[0], self._PP, self._NP, self._T,
                 self.collision, self.done, self.obs, *self._walls.cast, self.route, key, noisy)
         with _first_call(_reset, args, self._S.dtype, "reset kernel"):
             _reset(*args)

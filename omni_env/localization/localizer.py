@@ -122,6 +122,7 @@ class LocalizerModel:
     cross_terms: bool
     init_cov: np.ndarray  # (3, 3)
     latency_periods: float = 0.0  # IR latency in periods (LocalizerConfig.ir_latency / period)
+    init_from_p0: bool = False  # start estimates drawn from N(start, init_cov)
 
     @classmethod
     def from_robot(
@@ -146,7 +147,21 @@ class LocalizerModel:
             cross_terms=cfg.cross_terms,
             init_cov=np.diag(np.square(cfg.init_std)),
             latency_periods=float(latency),
+            init_from_p0=cfg.init_from_p0,
         )
+
+    def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """(k, 3) starting estimates for robots starting at ``poses`` (k, 3): the poses
+        themselves, or with ``init_from_p0`` a draw from N(pose, init_cov) (k x 3 standard
+        normals from ``rng``, heading wrapped)."""
+        poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
+        if not self.init_from_p0:
+            return poses
+        if rng is None:
+            raise ValueError("init_from_p0 needs a random generator to draw the start from")
+        out = poses + rng.standard_normal(poses.shape) @ np.linalg.cholesky(self.init_cov).T
+        out[:, 2] = wrap_angle(out[:, 2])
+        return out
 
 
 @dataclass(frozen=True, eq=False)
