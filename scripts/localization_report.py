@@ -41,6 +41,7 @@ __all__ = [
     "MonteCarloResult",
     "main",
     "nees",
+    "latency_markdown",
     "latency_table",
     "nees_band",
     "route_controller",
@@ -261,6 +262,19 @@ def print_latency_table(rows: list[dict]) -> None:
               f"{r['ekf_heading_rmse_deg']:19.3f} {r['nees_mean']:10.2f}   {inside}")
 
 
+def latency_markdown(rows: list[dict]) -> str:
+    """The latency table as the markdown of docs/localization.md and docs/results.md."""
+    lo, hi = rows[0]["nees_band"]
+    names = {"latency, uncompensated": "latency, not compensated (`ir_latency=0`)",
+             "latency, compensated": "latency, compensated (`ir_latency=0.04`)"}
+    out = ["| case | position RMSE | heading RMSE | mean NEES |", "| --- | --- | --- | --- |"]
+    for r in rows:
+        inside = "inside" if lo <= r["nees_mean"] <= hi else "outside"
+        out.append(f"| {names.get(r['case'], r['case'])} | {1000 * r['ekf_pos_rmse_m']:.2f} mm "
+                   f"| {r['ekf_heading_rmse_deg']:.3f} deg | {r['nees_mean']:.2f} ({inside}) |")
+    return "\n".join(out) + "\n"
+
+
 def _figures(result: MonteCarloResult, outdir: Path, summary: dict) -> list[Path]:
     import matplotlib
 
@@ -357,7 +371,8 @@ def main(argv: list[str] | None = None) -> int:
         print_latency_table(rows)
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "latency.json").write_text(json.dumps(rows, indent=2))
-        print(f"wrote {args.out / 'latency.json'}")
+        (args.out / "latency.md").write_text(latency_markdown(rows))
+        print(f"wrote {args.out / 'latency.json'} and {args.out / 'latency.md'}")
         return 0
     result = run_monte_carlo(world, args.runs, args.steps, args.seed, args.slip_std, progress=True)
     s = summarize(result)
