@@ -215,10 +215,14 @@ def summarize(result: MonteCarloResult) -> dict:
         )
     e = _err(result.abs_pose, result.true_pose)
     have = np.isfinite(result.abs_var)
+    def rms(c: int) -> float:  # over the steps with a fix (NaN when none had one)
+        sel = e[..., c][have[..., c]]
+        return float(np.sqrt(np.mean(sel**2))) if sel.size else math.nan
+
     for i, c in enumerate("xy"):
-        out[f"abs_{c}_rmse_m"] = float(np.sqrt(np.mean(e[..., i][have[..., i]] ** 2)))
+        out[f"abs_{c}_rmse_m"] = rms(i)
         out[f"abs_{c}_share"] = float(have[..., i].mean())
-    out["abs_heading_rmse_deg"] = float(np.degrees(np.sqrt(np.mean(e[..., 2][have[..., 2]] ** 2))))
+    out["abs_heading_rmse_deg"] = float(np.degrees(rms(2)))
     out["abs_heading_share"] = float(have[..., 2].mean())
     acc = result.pair_accept.mean(axis=(0, 1))
     out["pair_accept_angle"] = [float(a) for a in acc[:, 0]]

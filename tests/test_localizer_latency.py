@@ -145,3 +145,13 @@ def test_compensation_brings_the_nees_of_a_late_plant_into_its_band(world):
 
 def test_state_keeps_enough_odometry_steps():
     assert schema.LATENCY_STEPS == MAX_LATENCY_PERIODS
+
+
+def test_report_writes_the_latency_table(tmp_path, capsys):
+    """``omni-nav localization-report --ir-latency`` prints and writes the three cases."""
+    from scripts.localization_report import main
+
+    assert main(["--ir-latency", "--runs", "2", "--steps", "30", "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "latency.md").read_text().splitlines()
+    assert len(table) == 5 and "compensated (`ir_latency=0.04`)" in table[-1]
+    assert "latency, compensated" in capsys.readouterr().out
