@@ -51,7 +51,7 @@ import numpy as np
 from .engine.core import SimCore
 from .env_checks import check_action, check_pose
 from .frames import RobotFrame
-from .localization import Estimate
+from .localization import Estimate, LocalizerConfig
 from .model import observation as obs_lib
 from .model.action import (
     DEFAULT_ACTION_MODE,
@@ -173,6 +173,9 @@ class OmniNavEnv(gym.Env):
             ``Localizer`` (``plant_core.PlantCore``). Without it the simulator, localizer and task run
             as ``core.SimCore(1)``, one fused kernel per step.
         task: reward weights and waypoint tolerance (``terminate_on_collision`` overrides its flag).
+        localizer: the estimator's stated margins and options (``LocalizerConfig``: Q's slip,
+            ``ir_latency``, ``init_from_p0``, ``LocalizerConfig.paper()``); the default config when
+            None. The estimator runs on ``robot``, the nominal file.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
@@ -189,6 +192,7 @@ class OmniNavEnv(gym.Env):
         slip: bool = True,
         plant: Any = None,
         task: TaskParams | None = None,
+        localizer: LocalizerConfig | None = None,
     ) -> None:
         check_action_mode(action_mode)
         if obs_mode not in ("vector", "dict"):
@@ -218,9 +222,10 @@ class OmniNavEnv(gym.Env):
         self.render_size = RENDER_SIZE  # (width, height); rgb_array frames are (H, W, 3)
         self.plant: Any = plant
         self._core: SimCore | PlantCore = (
-            SimCore(1, self.robot, self.task, action_mode, self.sensor_noise, self.slip)
+            SimCore(1, self.robot, self.task, action_mode, self.sensor_noise, self.slip,
+                    localizer=localizer)
             if plant is None else PlantCore(plant, self.robot, self.task, action_mode,
-                                            action_to_wheels)
+                                            action_to_wheels, localizer)
         )
         self._action = np.zeros((1, 3))
         self._slip_rng: np.random.Generator | None = None

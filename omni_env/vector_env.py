@@ -46,6 +46,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .engine.core import SimCore
+from .localization import LocalizerConfig
 from .env import (
     MazeSpec,
     resolve_robot,
@@ -72,8 +73,8 @@ class OmniNavVectorEnv(VectorEnv):
 
     Args:
         num_envs: N.
-        world, robot, action_mode, obs_mode, terminate_on_collision, sensor_noise, slip, task:
-            as ``OmniNavEnv``.
+        world, robot, action_mode, obs_mode, terminate_on_collision, sensor_noise, slip, task,
+        localizer: as ``OmniNavEnv``.
         render_mode: None or "rgb_array" (draws env 0).
         max_episode_steps: truncation after this many steps (``gym.make_vec`` passes the
             registration's); None = never.
@@ -100,6 +101,7 @@ class OmniNavVectorEnv(VectorEnv):
         task: TaskParams | None = None,
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        localizer: LocalizerConfig | None = None,
     ) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -129,7 +131,7 @@ class OmniNavVectorEnv(VectorEnv):
                       else self._robot_override or default_robot())
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
         self.core = SimCore(self.num_envs, self.robot, self.task, action_mode, self.sensor_noise,
-                            self.slip)
+                            self.slip, localizer=localizer)
 
         self.single_action_space = action_space()
         self.single_observation_space = (

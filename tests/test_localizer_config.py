@@ -61,3 +61,27 @@ def test_init_from_p0_draws_the_start_from_p0(world):
     assert np.abs(e.mean(0) / np.asarray(config.init_std)).max() < 0.1
     with pytest.raises(ValueError, match="generator"):
         model.initial_estimate(start[:1], None)
+
+
+def test_envs_take_a_localizer_config():
+    """``localizer=`` reaches the envs' estimator; init_from_p0 draws from the env's np_random
+    (the same seed, the same start estimate; another seed, another)."""
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401  (registers the ids)
+    from omni_env.vector_env import OmniNavVectorEnv
+
+    cfg = LocalizerConfig(init_from_p0=True, ir_latency=0.04)
+
+    def start(seed):
+        env = gym.make("OmniEnv/PaperMaze-v0", localizer=cfg).unwrapped
+        env.reset(seed=seed)
+        assert env._core.model.latency_periods == pytest.approx(1.0)
+        return env._core.x[0].copy(), env._core.pose[0].copy()
+
+    (a, truth), (b, _), (c, _) = start(1), start(1), start(2)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - truth).max() > 0 and np.abs(a - c).max() > 0
+    venv = OmniNavVectorEnv(2, localizer=cfg)
+    venv.reset(seed=0)
+    assert venv.core.model.init_from_p0 and np.abs(venv.core.x - venv.core.pose).max() > 0
