@@ -395,7 +395,8 @@ class SimCore:
             not drawn from).
         diagnostics: keep every robot's localizer intermediates (``expected``, the pair
             estimates, the fused fix: ``estimate(i)``); default only for N = 1.
-        localizer: the estimator's options (gates, Q, R); default ``LocalizerConfig()``.
+        localizer: the estimator's options (gates, Q's margins, R, IR latency, init_from_p0);
+            default ``LocalizerConfig()``.
 
     ``set_walls`` before the first ``reset_rows``; ``step`` advances every robot one period.
     """
