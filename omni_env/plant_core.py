@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .frames import RobotFrame
-from .localization import Estimate, Localizer
+from .localization import Estimate, Localizer, LocalizerConfig
 from .model import observation as obs_lib
 from .model.observation import build_observation
 from .model.task import (
@@ -46,8 +46,10 @@ class PlantCore:
     n = 1
 
     def __init__(self, plant: Any, robot: RobotParams, task: TaskParams,
-                 action_mode: str, to_wheels: Callable[..., np.ndarray]) -> None:
+                 action_mode: str, to_wheels: Callable[..., np.ndarray],
+                 localizer: LocalizerConfig | None = None) -> None:
         self._to_wheels = to_wheels
+        self.config = localizer  # the estimator's stated margins (on the nominal ``robot``)
         self.plant = plant
         self.robot = robot
         self.task = task
@@ -75,7 +77,7 @@ class PlantCore:
     def set_walls(self, walls: WallMap) -> None:
         """The map the localizer matches readings against (builds the Localizer)."""
         if self.localizer is None or walls is not self._walls:
-            self.localizer = Localizer(walls, self.robot)
+            self.localizer = Localizer(walls, self.robot, self.config)
             self._walls = walls
 
     def set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
@@ -87,14 +89,16 @@ class PlantCore:
         self.count[0] = len(route)
 
     def reset_rows(self, rows: np.ndarray, poses: np.ndarray, sensor_rng: Any = None) -> None:
-        """Reset the plant and the localizer at ``poses[0]`` (the plant owns its noise)."""
+        """Reset the plant at ``poses[0]`` (the plant owns its noise) and the localizer there
+        (with ``LocalizerConfig.init_from_p0``: at a draw from P0, from ``sensor_rng``)."""
         pose = np.asarray(poses, dtype=np.float64).reshape(3)
         frame = self.plant.reset(pose)
-        self.localizer.reset(pose)
+        start = self.localizer.model.initial_estimate(pose, sensor_rng)[0]
+        self.localizer.reset(start)
         npair, ns = self.localizer.model.geometry.n_pairs, self.robot.n_sensors
         est = Estimate(pose=self.localizer.pose.copy(), cov=self.localizer.cov.copy(),
                        abs_pose=np.full(3, np.nan), abs_var=np.full(3, np.inf),
-                       pair_accept=np.zeros((npair, 2), dtype=bool), odometry=pose.copy(),
+                       pair_accept=np.zeros((npair, 2), dtype=bool), odometry=start.copy(),
                        pair_pose=np.full((npair, 3), np.nan),
                        pair_var=np.full((npair, 3), np.inf), expected=np.full(ns, np.inf))
         self.index[0] = 0
