@@ -31,8 +31,16 @@ Truncation: the step limit of the registration (``TimeLimit``).
 ground truth), ``ir_measured`` (6,) [m] (inf = invalid, no reading in range: inf rather than the
 frame's NaN so that infos compare equal, as gymnasium's checker requires), ``waypoint_index``,
 ``route`` (n, 2), ``collision``, ``reward_terms`` (name -> weighted value), ``is_success`` (the
-route is done and this step had no collision: SB3's ``EvalCallback`` success rate). All arrays are
-fresh every call.
+route is done and this step had no collision: SB3's ``EvalCallback`` success rate). With
+``randomize=`` also ``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``) and
+``clearance`` [m] (from the body's edge to the nearest wall line; negative = overlap). All arrays
+are fresh every call.
+
+Domain randomization (``randomize=``: None, a preset name of ``omni_env.randomization.PRESETS``,
+a ranges file or a ``Ranges``): each reset draws the episode's true robot from ``np_random``
+(``randomization.sample_plant`` on a third child of the plant stream, so the world and the
+noise are those of the same seed without randomization) and the
+simulator moves it; the localizer and the controller keep the nominal robot file.
 
 Randomness: everything is drawn from ``self.np_random``; each reset spawns two child streams
 (``Generator.spawn``), one for the world (the random maze) and one for the plant's noise.
@@ -60,7 +68,9 @@ from .model.action import (
     check_action_mode,
 )
 from .model.task import TERMS, TaskParams
+from .model.geometry import circle_clearance
 from .plant_core import PlantCore
+from .randomization import Ranges, TrueRobot, resolve_ranges, sample_plant
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
 from .world import World
@@ -173,6 +183,8 @@ class OmniNavEnv(gym.Env):
             ``Localizer`` (``plant_core.PlantCore``). Without it the simulator, localizer and task run
             as ``core.SimCore(1)``, one fused kernel per step.
         task: reward weights and waypoint tolerance (``terminate_on_collision`` overrides its flag).
+        randomize: domain randomization (module docstring): None (the plant is the robot file),
+            ``"ideal"``, ``"paper"``, ``"realistic"``, ``"harsh"``, a ranges file or a ``Ranges``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
@@ -189,8 +201,12 @@ class OmniNavEnv(gym.Env):
         slip: bool = True,
         plant: Any = None,
         task: TaskParams | None = None,
+        randomize: str | Path | Ranges | None = None,
     ) -> None:
         check_action_mode(action_mode)
+        self.randomize = resolve_ranges(randomize)
+        if self.randomize is not None and plant is not None:
+            raise ValueError("randomize= needs the simulator: it cannot change a plant= robot")
         if obs_mode not in ("vector", "dict"):
             raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -226,6 +242,7 @@ class OmniNavEnv(gym.Env):
         self._slip_rng: np.random.Generator | None = None
         self._sensor_rng: np.random.Generator | None = None
         self._started = False
+        self._truth: TrueRobot | None = None  # the episode's true robot (with randomize=)
         self._renderer: Renderer | None = None
         self.route = np.zeros((0, 2))
         self._trail_true: list[np.ndarray] = []
@@ -266,8 +283,11 @@ class OmniNavEnv(gym.Env):
         core = self._core
         core.set_walls(self.world.walls)
         core.set_routes(_ROW0, [route])
-        # the plant's two noise streams, in SimPlant's order (sensor, slip)
-        self._sensor_rng, self._slip_rng = plant_rng.spawn(2)
+        # the plant's two noise streams, in SimPlant's order (sensor, slip), and the true robot's
+        self._sensor_rng, self._slip_rng, truth_rng = plant_rng.spawn(3)
+        if self.randomize is not None:
+            self._truth = sample_plant(self.robot, self.randomize, truth_rng)
+            core.set_plant(_ROW0, self._truth)
         core.reset_rows(_ROW0, pose[None], self._sensor_rng)
         self._started = True
         self._action[:] = 0.0
@@ -336,7 +356,13 @@ class OmniNavEnv(gym.Env):
             "reward_terms": dict(zip(TERMS, core.terms[0].tolist())),
             # route done without a collision on this step (SB3's EvalCallback and HER read it)
             "is_success": bool(core.index[0] >= len(self.route) and not core.collision[0]),
-        }
+        } | ({} if self._truth is None else self._randomized_info())
+
+    def _randomized_info(self) -> dict[str, Any]:
+        """``plant_params`` and ``clearance`` (module docstring), with randomize=."""
+        core = self._core
+        edge = circle_clearance(core.pose[0, :2], self.world.walls) - self.robot.body_radius
+        return {"plant_params": self._truth.as_info(), "clearance": float(edge)}
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -1,9 +1,9 @@
 """Domain randomization: the robot a plant really is, drawn around the nominal robot file.
 
 The localizer always runs on the nominal ``RobotParams`` (what a user measured and wrote in the
-robot file). A simulated plant may instead be a *true* robot, ``PlantParams``, whose wheels,
+robot file). A simulated plant may instead be a *true* robot, ``TrueRobot``, whose wheels,
 sensors and effects differ from the file by draws from a ``Ranges``. The true values never reach
-an estimator; they travel in ``info["plant_params"]`` (``PlantParams.as_info()``) for metrics.
+an estimator; they travel in ``info["plant_params"]`` (``TrueRobot.as_info()``) for metrics.
 
 Presets (``PRESETS``, argued in docs/randomization.md):
 
@@ -42,9 +42,9 @@ from .robot import RobotParams
 
 __all__ = [
     "PRESETS",
-    "PlantParams",
     "Ranges",
     "SensorTruth",
+    "TrueRobot",
     "load_ranges",
     "resolve_ranges",
     "sample_plant",
@@ -65,7 +65,7 @@ class SensorTruth:
 
 
 @dataclass(frozen=True)
-class PlantParams:
+class TrueRobot:
     """The true robot of one episode. Per-wheel and per-sensor values, SI units.
 
     ``nominal`` is the robot file this plant was drawn around (what the localizer uses).
@@ -88,7 +88,7 @@ class PlantParams:
     nominal: RobotParams = field(repr=False, compare=False, default_factory=RobotParams)
 
     @classmethod
-    def from_robot(cls, robot: RobotParams) -> PlantParams:
+    def from_robot(cls, robot: RobotParams) -> TrueRobot:
         """The plant that is exactly the robot file (``"ideal"``)."""
         w = robot.wheels
         return cls(
@@ -241,13 +241,13 @@ def resolve_ranges(randomize: str | Path | Ranges | None) -> Ranges | None:
 
 
 def sample_plant(robot: RobotParams, ranges: Ranges | None,
-                 rng: np.random.Generator) -> PlantParams:
+                 rng: np.random.Generator) -> TrueRobot:
     """Draw one true plant around ``robot``. ``ranges=None`` gives the robot file exactly.
 
     Draws come only from ``rng`` (the env's ``np_random``), in a fixed order, so a seed fixes
     the plant.
     """
-    plant = PlantParams.from_robot(robot)
+    plant = TrueRobot.from_robot(robot)
     if ranges is None:
         return plant
     r = ranges

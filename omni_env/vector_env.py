@@ -55,8 +55,9 @@ from .env import (
 from .env_checks import check_pose, check_reset_mask
 from .model import observation as obs_lib
 from .model.action import DEFAULT_ACTION_MODE, action_space, check_action_mode
-from .model.geometry import WallBatch
+from .model.geometry import WallBatch, circle_clearance
 from .model.task import TERMS, TaskParams
+from .randomization import Ranges, TrueRobot, resolve_ranges, sample_plant
 from .render import RENDER_SIZE, Renderer, RenderState
 from .robot import RobotParams, default_robot
 from .world import World
@@ -65,6 +66,7 @@ __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]
 
 _INFO_KEYS = ("true_pose", "pose_estimate", "pose_cov", "ir_true", "ir_measured",
               "waypoint_index", "route", "collision", "reward_terms", "is_success")
+_RANDOMIZED_KEYS = ("plant_params", "clearance")  # with randomize=
 
 
 class OmniNavVectorEnv(VectorEnv):
@@ -78,6 +80,10 @@ class OmniNavVectorEnv(VectorEnv):
         max_episode_steps: truncation after this many steps (``gym.make_vec`` passes the
             registration's); None = never.
         autoreset_mode: ``AutoresetMode.NEXT_STEP`` or ``SAME_STEP``.
+        randomize: domain randomization as ``OmniNavEnv``: env i draws its true robot at each
+            of its resets from its own generator (the plant stream's third child, as the single
+            env with seed + i), into its own row of the core's PLANT table; ``info`` then has
+            ``plant_params`` (a dict of (N, ...) arrays) and ``clearance`` (N,) [m].
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -100,6 +106,7 @@ class OmniNavVectorEnv(VectorEnv):
         task: TaskParams | None = None,
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        randomize: str | Path | Ranges | None = None,
     ) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -114,6 +121,9 @@ class OmniNavVectorEnv(VectorEnv):
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.num_envs = int(num_envs)
+        self.randomize = resolve_ranges(randomize)
+        self.truths: list[TrueRobot | None] = [None] * int(num_envs)  # episodes' true robots
+        self._plant_info: dict[str, np.ndarray] = {}  # their as_info(), stacked (N, ...)
         self.action_mode = action_mode
         self.obs_mode = obs_mode
         self.render_mode = render_mode
@@ -226,7 +236,8 @@ class OmniNavVectorEnv(VectorEnv):
         opt_route = options.get("route")
         core = self.core
         shared = self._shared_world
-        if shared is not None and opt_pose is None and opt_route is None:
+        if shared is not None and opt_pose is None and opt_route is None and \
+                self.randomize is None:
             # the autoreset path: one world, its start and route for every row (no row loop)
             core.set_routes(rows, [task_route(shared)] * len(rows))
             core.reset_rows(rows, np.broadcast_to(shared.start, (len(rows), 3)),
@@ -235,10 +246,17 @@ class OmniNavVectorEnv(VectorEnv):
             return
         changed = False
         for k, i in enumerate(rows):  # per-env draws at reset only, never in the step
-            if self._shared_world is None:  # as OmniNavEnv.reset: (world, plant) child streams
-                world = self._next_world(int(i), self._env_rngs[i].spawn(2)[0])
+            if self._shared_world is None or self.randomize is not None:
+                # as OmniNavEnv.reset: (world, plant) child streams, the true robot from the
+                # plant stream's third child
+                world_rng, plant_rng = self._env_rngs[i].spawn(2)
+            if self._shared_world is None:
+                world = self._next_world(int(i), world_rng)
             else:
                 world = self._shared_world
+            if self.randomize is not None:
+                self._set_truth(int(i), sample_plant(self.robot, self.randomize,
+                                                     plant_rng.spawn(3)[2]))
             poses[k] = world.start if opt_pose is None else check_pose(
                 world, _row(opt_pose, i, n, 3))
             changed |= world is not self.worlds[i]
@@ -255,6 +273,16 @@ class OmniNavVectorEnv(VectorEnv):
         core.set_routes(rows, routes)
         core.reset_rows(rows, poses, self._sensor_rng)
         self._episode_started(rows)
+
+    def _set_truth(self, i: int, truth: TrueRobot) -> None:
+        """Env i's episode runs on the true robot ``truth`` (its own PLANT row)."""
+        self.truths[i] = truth
+        self.core.set_plant(np.array([i]), truth)
+        for k, v in truth.as_info().items():
+            if k not in self._plant_info:
+                self._plant_info[k] = np.zeros((self.num_envs, *np.shape(v)),
+                                               dtype=np.asarray(v).dtype)
+            self._plant_info[k][i] = v
 
     def _episode_started(self, rows: np.ndarray) -> None:
         self.steps[rows] = 0
@@ -350,11 +378,15 @@ class OmniNavVectorEnv(VectorEnv):
             "reward_terms": {k: terms[j] for j, k in enumerate(TERMS)},
             "is_success": (out["index"] >= self.core.count) & ~out["collision"],
         }
+        if self.randomize is not None:  # the episodes' true robots (filled at their resets)
+            info["plant_params"] = {k: v.copy() for k, v in self._plant_info.items()}
+            info["clearance"] = (circle_clearance(out["pose"][:, :2], self.core.walls)
+                                 - self.robot.body_radius)
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
         for k in TERMS:
             info["reward_terms"]["_" + k] = every.copy()
-        for k in _INFO_KEYS:
+        for k in _INFO_KEYS if self.randomize is None else _INFO_KEYS + _RANDOMIZED_KEYS:
             info["_" + k] = every.copy()
         return info
 

@@ -293,8 +293,8 @@ def test_each_robot_may_have_its_own_plant_parameters():
     core = SimCore(n, nominal, tk.TaskParams(terminate_on_collision=False), slip=False)
     core.set_walls(world.walls)
     core.set_routes(np.arange(n), [task_route(world)] * n)
-    core.set_plant(np.array([1, 3]), true)
-    assert core.plant.tolist() == [0, 1, 0, 1] and core.nominal.tolist() == [0, 0, 0, 0]
+    core.set_plant(np.array([1, 3]), true)  # every robot gets its own row; 1 and 3 refilled
+    assert core.plant.tolist() == [1, 2, 3, 4] and core.nominal.tolist() == [0, 0, 0, 0]
     start = np.tile(world.start, (n, 1))
     core.reset_rows(np.arange(n), start, None)
     actions = np.random.default_rng(3).uniform(-1, 1, (40, 3))
@@ -309,7 +309,7 @@ def test_each_robot_may_have_its_own_plant_parameters():
                        world.walls, params)
         np.testing.assert_allclose(core.pose[rows], state.pose, rtol=0, atol=1e-12)
     assert np.abs(core.pose[1] - core.pose[0]).max() > 1e-3  # the true robot moved otherwise
-    assert core._PP["metres_per_count"][1] == true.wheels.metres_per_count
+    assert core._PP["metres_per_count"][2] == true.wheels.metres_per_count
     assert core._NP.shape == (1,)  # one believed robot for all
     assert core._NP["metres_per_count"][0] == nominal.wheels.metres_per_count
 

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from omni_env.errors import WorldFormatError
 from omni_env.randomization import (
     PRESETS,
-    PlantParams,
     Ranges,
+    TrueRobot,
     load_ranges,
     resolve_ranges,
     sample_plant,
@@ -25,7 +25,7 @@ from omni_env.robot import default_robot
 def test_no_ranges_is_the_robot_file_exactly():
     robot = default_robot()
     plant = sample_plant(robot, None, np.random.default_rng(0))
-    assert plant == PlantParams.from_robot(robot)
+    assert plant == TrueRobot.from_robot(robot)
     assert plant.as_robot() == robot
     assert plant.wheel_radius == (0.04, 0.04, 0.04)
     assert plant.ir_latency == 0.0 and plant.cone_rays == 1

@@ -415,7 +415,8 @@ class SimCore:
         self.action_mode = action_mode
         self.sensor_noise = bool(sensor_noise)
         self.params = p = PlantParams.from_robot(robot)
-        self.slipping = bool(slip) and p.slip_std > 0.0
+        self._slip_on = bool(slip)
+        self.slipping = self._slip_on and p.slip_std > 0.0
         self.model = LocalizerModel.from_robot(robot, localizer)
         ns, npair = p.n_sensors, self.model.geometry.n_pairs
         self.d_max = np.array([s.d_max for s in robot.sensors], dtype=np.float64)
@@ -470,20 +471,36 @@ class SimCore:
         if self._scratch.shape[1] < n_lines:
             self._scratch = np.zeros((self.n, n_lines), dtype=np.int64)
 
-    def set_plant(self, rows: np.ndarray, robot: RobotParams) -> None:
-        """Robots ``rows`` move as ``robot`` from now on (its motors, wheels, slip, sensor
-        constants and mounts: a new row of the PLANT table); the localizer and the action
-        scaling keep the core's robot (NOMINAL). ``robot`` must have the same sensors count and
-        pairs."""
-        p = PlantParams.from_robot(robot)
+    def set_plant(self, rows: np.ndarray, plant: Any) -> None:
+        """Robots ``rows`` move as ``plant`` from now on: a ``randomization.TrueRobot`` (true
+        per-wheel kinematics, motors, slip, sensor fits and mounts), a ``RobotParams`` or a
+        ``model.plant.PlantParams``. The localizer and the action scaling keep the core's robot
+        (NOMINAL). The first call gives every robot its own row of the PLANT table (robot i:
+        row i + 1, row 0 stays the file's); a later call refills the rows of ``rows`` in place.
+        ``plant`` must have the core's sensor count and speed-loop ticks per period."""
+        p = plant if isinstance(plant, PlantParams) else (
+            PlantParams.from_robot(plant) if isinstance(plant, RobotParams)
+            else PlantParams.from_truth(plant))
         if p.n_sensors != self.params.n_sensors or p.loop_steps != self.params.loop_steps:
             raise ValueError(f"set_plant needs {self.params.n_sensors} sensors and "
                              f"{self.params.loop_steps} speed-loop ticks per period, got "
                              f"{p.n_sensors} and {p.loop_steps}")
-        row = schema.plant_table(p, p.n_sensors, self.model.geometry.n_pairs)
-        self._PP = np.concatenate([self._PP, row])
-        self.plant[np.asarray(rows, dtype=np.int64)] = len(self._PP) - 1
-        self._chunk_cache = None  # the kernel's arguments hold the table
+        row = schema.plant_table(p, p.n_sensors, self.model.geometry.n_pairs)[0]
+        if len(self._PP) != self.n + 1:  # one row per robot, after the file's
+            self._PP = np.concatenate([self._PP[:1], np.repeat(self._PP[:1], self.n)])
+            self.plant[:] = np.arange(1, self.n + 1)
+            self._chunk_cache = None  # the kernel's arguments hold the table
+        self._PP[self.plant[np.asarray(rows, dtype=np.int64)]] = row
+        self._set_slipping()
+
+    def _set_slipping(self) -> None:
+        """Slip is drawn when switched on and some robot's true slip std is positive."""
+        slipping = self._slip_on and bool(np.any(self._PP["slip_std"][1:] > 0.0)
+                                          if len(self._PP) > 1 else self.params.slip_std > 0.0)
+        if slipping and self._slip.shape != (self.params.loop_steps, self.n, 3):
+            self._slip = np.empty((self.params.loop_steps, self.n, 3))
+            self._chunk_cache = None
+        self.slipping = slipping
 
     def set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
         """Routes (k_i, 2) [m] of robots ``rows``; the padding grows and shrinks as needed."""

@@ -1,6 +1,6 @@
 """The reality-gap effects of a plant, as pure numpy functions (issue 16).
 
-Each function is the reference of one effect that a true plant (``randomization.PlantParams``)
+Each function is the reference of one effect that a true plant (``randomization.TrueRobot``)
 adds to the nominal model; the simulator applies them, the localizer never sees their true values.
 Units: m, rad, s, V; robot frame x forward, y left; world frame x right, y up.
 

@@ -7,7 +7,8 @@ to it (tests/test_engine_equality.py).
 - :class:`PlantParams` (frozen): everything the step needs, derived once from a ``RobotParams``
   (``PlantParams.from_robot(robot, slip_std=None, pose_substeps=1, slide=False,
   fast_adc=False)``; ``fast_adc=True`` draws one normal per reading instead of ten, see
-  ``ir_sensor.adc_sums_fast``).
+  ``ir_sensor.adc_sums_fast``), or ``PlantParams.from_truth(true_robot)`` for a true robot of
+  ``omni_env.randomization`` (true per-wheel kinematics, motors, sensor fits and mounts).
 - :class:`PlantState` (mutable arrays, N robots): ``pose (N, 3)`` true (x, y, theta) world frame
   [m, m, rad]; ``wheel (N, 3)`` actual rim speeds [m/s]; ``enc_rem (N, 3)`` fractional encoder
   counts carried [0, 1); ``t (N,)`` time [s]; ``seq (N,)`` frame counters; ``ir_delay (N, n)``
@@ -56,12 +57,15 @@ measurement, about one period).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..robot import RobotParams, WheelParams
 from ..wallmap import WallMap
+from .effects import true_wheel_matrix
 from .geometry import WallBatch, cast_rays, sensor_rays, sweep_circle
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
 from .kinematics import motion_model, wheel_matrix_robot
@@ -150,6 +154,37 @@ class PlantParams:
             slide=slide,
             fast_adc=fast_adc,
         )
+
+    @classmethod
+    def from_truth(
+        cls,
+        truth: Any,
+        pose_substeps: int = 1,
+        slide: bool = False,
+        fast_adc: bool = False,
+    ) -> PlantParams:
+        """The plant of a true robot (``randomization.TrueRobot``) drawn around its nominal file.
+
+        - Ground motion by the true kinematics: wheel i rolls ``radius_i / radius`` times the
+          nominal rim travel its encoder counts, and the body moves by the inverse of eq. 13
+          with each wheel's true axis angle b_i and contact distance L_i
+          (``effects.true_wheel_matrix``): ``wheel_inv = inv(M_true) diag(radius_i / radius)``.
+        - The speed loop regulates the nominal rim speed (it reads the encoders) with the true
+          motor lag and acceleration limit; the encoders count nominal rim travel.
+        - The sensors are mounted and fitted as they really are (true mounts, k1, k2, var_k,
+          var_d); the slip std is the true one.
+        """
+        nominal = truth.nominal
+        w = nominal.wheels
+        wheels = dataclasses.replace(w, motor_tau=truth.motor_tau, max_accel=truth.max_accel,
+                                     slip_std=truth.slip_std)
+        p = cls.from_robot(dataclasses.replace(truth.as_robot(), wheels=wheels),
+                           pose_substeps=pose_substeps, slide=slide, fast_adc=fast_adc)
+        scale = np.asarray(truth.wheel_radius, dtype=np.float64) / w.radius
+        inv = np.linalg.inv(true_wheel_matrix(truth.wheel_angles, truth.center_dist))
+        inv = inv * scale[None, :]  # column i: wheel i's rim travel, nominal radius
+        inv.setflags(write=False)
+        return dataclasses.replace(p, wheel_inv=inv)
 
 
 @dataclass(eq=False)
