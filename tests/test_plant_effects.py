@@ -27,6 +27,25 @@ def world():
     return load_world(WORLDS_DIR / "paper_maze.xml")
 
 
+def _both_tiers(world, truths, start, slip=True):
+    """A core of len(truths) robots, robot i on true robot i, reset at ``start`` (k, 3), and
+    the model tier's (params, state) of each true robot for the same robots."""
+    n = len(truths)
+    core = SimCore(n, world.robot, tk.TaskParams(terminate_on_collision=False), slip=slip)
+    core.set_walls(world.walls)
+    core.set_routes(np.arange(n), [task_route(world)] * n)
+    for i, t in enumerate(truths):
+        core.set_plant(np.array([i]), t)
+    core.reset_rows(np.arange(n), start, None)
+    models = []
+    for t in truths:
+        p = PlantParams.from_truth(t)
+        s = PlantState.zeros(n, p.n_sensors)
+        reset_rows(s, slice(None), start, world.walls, p)
+        models.append((p, s))
+    return core, models
+
+
 def test_from_truth_of_the_file_is_the_file(world):
     """An ideal true robot gives the nominal plant's numbers."""
     robot = world.robot
@@ -63,22 +82,10 @@ def test_engine_equals_model_tier_on_true_robots(world, preset):
     n, steps = 3, 120
     rng = np.random.default_rng(11)
     truths = [sample_plant(nominal, PRESETS[preset], rng) for _ in range(n)]
-    core = SimCore(n, nominal, tk.TaskParams(terminate_on_collision=False))
-    core.set_walls(world.walls)
-    core.set_routes(np.arange(n), [task_route(world)] * n)
-    for i, t in enumerate(truths):
-        core.set_plant(np.array([i]), t)
-    assert core.slipping
-    start = np.tile(world.start, (n, 1))
-    core.reset_rows(np.arange(n), start, None)
+    core, models = _both_tiers(world, truths, np.tile(world.start, (n, 1)))
+    assert core.slipping and core.faulty
     actions = np.random.default_rng(5).uniform(-1, 1, (steps, 3))
     refs = np.array([action_to_wheels(a, "wheels", nominal) for a in actions])
-    models = []
-    for t in truths:
-        p = PlantParams.from_truth(t)
-        s = PlantState.zeros(n, p.n_sensors)
-        reset_rows(s, slice(None), start, world.walls, p)
-        models.append((p, s))
     core_slip, core_sense = np.random.default_rng(1), np.random.default_rng(2)
     rngs = [(np.random.default_rng(1), np.random.default_rng(2)) for _ in range(n)]
     moved = 0.0
@@ -156,3 +163,127 @@ def test_randomize_rejects_unknown_presets():
 
     with pytest.raises(ValueError, match="realistic"):
         OmniNavEnv(randomize="realstic")
+
+
+def test_counter_uniforms_equal_the_kernel_and_are_uniform():
+    import numba
+
+    from omni_env.engine.noise import uniform
+    from omni_env.model.noise import STREAM_FAULTS, counter_uniforms
+
+    @numba.njit
+    def kernel(key, n):
+        out = np.empty(n)
+        for f in range(n):
+            out[f] = uniform(key, STREAM_FAULTS, f)
+        return out
+
+    key = np.uint64(0x1234_5678_9ABC_DEF0)
+    u = counter_uniforms(key, (20000,), STREAM_FAULTS)
+    np.testing.assert_array_equal(kernel(key, 20000), u)
+    assert 0.0 <= u.min() and u.max() < 1.0
+    assert abs(u.mean() - 0.5) < 0.01 and abs(u.var() - 1 / 12) < 0.003
+    counts = np.histogram(u, bins=10, range=(0, 1))[0]
+    assert counts.min() > 1800 and counts.max() < 2200
+
+
+def test_dropouts_and_outliers_in_both_tiers(world):
+    """With 30 % dropouts and 20 % outliers, the engine's readings equal the model tier's, and
+    the rates show in the readings: about 30 % of in-range beams read invalid, outliers read
+    far from the true distance."""
+    import dataclasses
+
+    nominal = world.robot
+    truth = dataclasses.replace(sample_plant(nominal, None, np.random.default_rng(0)),
+                                dropout_rate=0.3, outlier_rate=0.2)
+    n, steps = 4, 200
+    core, models = _both_tiers(world, [truth] * n, np.tile(world.start, (n, 1)))
+    p, s = models[0]  # every robot is the same true robot
+    assert core.faulty
+    rc, rm = np.random.default_rng(2), np.random.default_rng(2)
+    invalid = in_range = far = 0
+    for k in range(steps):
+        a = np.array([0.3 * np.sin(0.1 * k), 0.3, -0.3])
+        core.step(np.tile(a, (n, 1)), None, rc)
+        out = plant_step(s, np.tile(action_to_wheels(a, "wheels", nominal), (n, 1)), world.walls,
+                         p, None, rm)
+        np.testing.assert_array_equal(core.ir_adc, out.ir_adc)
+        np.testing.assert_allclose(core.pose, s.pose, rtol=0, atol=1e-9)
+        ok = (out.ir_true > 0.08) & (out.ir_true < 0.2)  # well inside the valid range
+        in_range += ok.sum()
+        invalid += (ok & np.isnan(out.ir)).sum()
+        far += (ok & (np.abs(out.ir - out.ir_true) > 0.05)).sum()
+    assert in_range > 150
+    assert 0.2 < invalid / in_range < 0.42  # the dropouts (outliers land in range)
+    assert 0.05 < far / in_range < 0.25  # outliers: 0.2 * 0.7 of them, most far from the truth
+
+
+@pytest.mark.parametrize("stall", [False, True])
+def test_stall_on_contact_in_both_tiers(world, stall):
+    """Driven into a wall: without stall the encoders go on counting the free rim travel; with
+    it they stop (the body does not move, so neither do the wheels), and both tiers agree."""
+    import dataclasses
+
+    nominal = world.robot
+    truth = dataclasses.replace(sample_plant(nominal, None, np.random.default_rng(0)),
+                                stall_on_contact=stall)
+    n, steps = 2, 80
+    start = np.tile(world.start, (n, 1))
+    start[1, 2] += 0.5  # the second robot meets the wall at an angle
+    core, models = _both_tiers(world, [truth] * n, start, slip=False)
+    p, s = models[0]
+    body = np.array([0.3, 0.1, 0.0])  # forward into the wall ahead, slightly left
+    a = np.clip(wheel_matrix_robot(nominal.wheels.angles_array, nominal.wheels.center_dist)
+                @ body / nominal.wheels.max_speed, -1, 1)
+    refs = np.tile(action_to_wheels(a, "wheels", nominal), (n, 1))
+    late = np.zeros((n, 3))
+    for k in range(steps):
+        core.step(np.tile(a, (n, 1)), None, None)
+        out = plant_step(s, refs, world.walls, p)
+        np.testing.assert_allclose(core.pose, s.pose, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(core.encoders, out.encoders)
+        if k >= steps - 10:
+            assert out.collision.all()
+            late += np.abs(out.encoders)
+    free = 10 * np.abs(refs[0]) * nominal.period / nominal.wheels.metres_per_count
+    if stall:
+        assert (late.sum(axis=1) < 0.3 * free.sum()).all()
+    else:
+        assert (late.sum(axis=1) > 0.9 * free.sum()).all()
+
+
+@pytest.mark.parametrize("hold", [0.5, 1.0])
+def test_held_adc_output_in_both_tiers(world, hold):
+    """The ten samples of a period share the held output's noise: the tiers agree sum for sum;
+    with hold = 1 every sample reads one value, so every sum is a multiple of the sample count
+    (quantization does not average out), and the sums keep the variance of the period's mean."""
+    import dataclasses
+
+    truth = dataclasses.replace(sample_plant(world.robot, None, np.random.default_rng(0)),
+                                adc_hold=hold)
+    n, steps = 3, 40
+    core, models = _both_tiers(world, [truth] * n, np.tile(world.start, (n, 1)))
+    p, s = models[0]
+    rc, rm = np.random.default_rng(9), np.random.default_rng(9)
+    sums = []
+    for _ in range(steps):  # at rest: the same distances every period
+        core.step(np.zeros((n, 3)), None, rc)
+        out = plant_step(s, np.zeros((n, 3)), world.walls, p, None, rm)
+        np.testing.assert_array_equal(core.ir_adc, out.ir_adc)
+        sums.append(out.ir_adc.copy())
+    sums = np.array(sums)
+    samples = int(p.ir.samples[0])
+    if hold == 1.0:
+        assert np.all(sums % samples == 0)
+    else:
+        assert np.any(sums % samples != 0)
+    # the period mean's voltage variance stays the paper's var_v (eq. 5 input): compare the
+    # spread of the sums of a sensor in range with var_v from the model
+    from omni_env.model.ir_sensor import voltage_variance
+
+    d = out.ir_true[0]
+    j = int(np.argmin(np.where((d > 0.06) & (d < 0.2), d, np.inf)))
+    var_v = voltage_variance(d, p.ir)[j]
+    counts_per_volt = p.ir.adc_max[j] / p.ir.vref[j]
+    measured = np.var(sums[:, :, j] / samples / counts_per_volt)
+    assert 0.3 * var_v < measured < 3.0 * var_v + (1 / counts_per_volt) ** 2

@@ -92,7 +92,7 @@ def _locals_impl(L, n):  # pragma: no cover - numba
 
 def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, lines, sel, nsel,
                  c, lo, hi, idx, off, wl, wv, route, scratch, slip, keys, has_slip, noisy,
-                 gather, outs):  # pragma: no cover - numba
+                 faults, gather, outs):  # pragma: no cover - numba
     # One period of robots r0..r1-1. S: STATE records (N,), L: LOCAL, PP / NP: the PLANT and
     # NOMINAL tables, T: the TASK record (engine.schema). Every array the robots share is
     # viewed without a reference count: with one, each inlined row would count references on
@@ -130,9 +130,9 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     body = tk.action_mode == 1
     tolerance, near_distance = tk.tolerance, tk.near_distance
     term_on_collision = tk.terminate_on_collision != 0
-    slip_key, adc_key = keys[0], keys[1]  # this period's noise keys (draw_key)
+    slip_key, adc_key, fault_key = keys[0], keys[1], keys[2]  # the period's keys (draw_key)
     p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
-    p_noise = (slip, slip_key, adc_key)
+    p_noise = (slip, slip_key, adc_key, fault_key, noisy and faults)
     p_walls = (lines, sel, nsel, c, lo, hi, idx, off)
     p_out = (counts, ir_true, ir_adc, ir, collision)
     bad = 0
@@ -240,7 +240,8 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
         seq[r] = 0
         mode = pp.adc_mode if noisy else 0
         _readings_row(r, S[r].group, pose, pp, cast, mode, adc_key,
-                      (k - r) * ns * pp.adc_stride, ir_true, ir_delay, ir_adc, ir)
+                      (k - r) * ns * pp.adc_stride, ir_true, ir_delay, ir_adc, ir, False,
+                      adc_key)  # no dropouts in the first frame
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
         for j in range(3):
@@ -450,7 +451,8 @@ class SimCore:
         self._walls: _Walls | None = None
         self._chunk_cache: tuple | None = None
         self._scratch = z((n, 1), dtype=np.int64)
-        self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
+        self._keys = np.zeros(3, dtype=np.uint64)  # slip, ADC, fault keys of the period
+        self.faulty = False  # some robot's plant has dropouts or outliers
         self._no_skip = z(n, dtype=bool)  # step's default: every robot advances
         self._no_outputs = self._new_outputs(0)  # step without gather: nothing to fill
         self._pending: dict[str, np.ndarray] | None = None  # filled by step(gather=True)
@@ -492,6 +494,8 @@ class SimCore:
             self._chunk_cache = None  # the kernel's arguments hold the table
         self._PP[self.plant[np.asarray(rows, dtype=np.int64)]] = row
         self._set_slipping()
+        self.faulty = bool(np.any(self._PP["dropout_rate"] > 0.0)
+                           or np.any(self._PP["outlier_rate"] > 0.0))
 
     def _set_slipping(self) -> None:
         """Slip is drawn when switched on and some robot's true slip std is positive."""
@@ -580,9 +584,12 @@ class SimCore:
         noisy = self.sensor_noise and sensor_rng is not None
         if noisy:
             keys[1] = sensor_rng.bit_generator.random_raw()
+        faults = noisy and self.faulty
+        if faults:  # after the ADC key, as model.plant.plant_step
+            keys[2] = sensor_rng.bit_generator.random_raw()
         self._pending = None
         out = self._new_outputs() if gather else self._no_outputs
-        tail = (has_slip, noisy, gather, tuple(out.values()))
+        tail = (has_slip, noisy, faults, gather, tuple(out.values()))
         chunks = self._chunks()
         if not self._stepped:  # the first step compiles in this thread, not in the pool
             r0, r1, static = chunks[0]

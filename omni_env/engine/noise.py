@@ -12,7 +12,7 @@ import numpy as np
 
 from ..model.noise import _GAMMA, _MIX1, _MIX2, _U53, _ZIG_R, ZIGGURAT
 
-__all__ = ["normal"]
+__all__ = ["normal", "uniform"]
 
 _ZIG_K, _ZIG_W, _ZIG_F = ZIGGURAT
 
@@ -25,6 +25,12 @@ def _mix_impl(z):  # pragma: no cover - numba twin of _mix_np (uint64 in, uint64
 
 def _bits_impl(key, c):  # pragma: no cover - numba twin of _bits_np
     return _mix(key ^ _mix((c + np.uint64(1)) * _GAMMA))
+
+
+def _uniform_impl(key, stream, f):  # pragma: no cover
+    # numba twin of counter_uniforms: uniform number f in [0, 1) of the stream under key
+    c = (np.uint64(stream) << np.uint64(58)) | (np.uint64(f) << np.uint64(6))
+    return np.float64(_bits(key, c) >> np.uint64(11)) * _U53
 
 
 def _normal_impl(key, stream, f):  # pragma: no cover
@@ -77,3 +83,4 @@ _mix = _inline(_mix_impl)
 _bits = _inline(_bits_impl)
 _normal_slow = numba.njit(cache=True)(_normal_slow_impl)
 normal = _inline(_normal_impl)
+uniform = _inline(_uniform_impl)

@@ -20,9 +20,10 @@ import numpy as np
 
 from ..model.geometry import CONTACT_SKIN
 from ..model.kinematics import wrap_angle_scalar
-from ..model.noise import STREAM_ADC, STREAM_SLIP
+from ..model.noise import STREAM_ADC, STREAM_FAULTS, STREAM_HOLD, STREAM_SLIP
 from .geometry import _cast_one, _sweep_sel
 from .noise import normal as _normal
+from .noise import uniform as _uniform
 
 __all__: list[str] = []  # row functions, used by engine.core
 
@@ -76,13 +77,17 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
     tr1 = 0.0
     tr2 = 0.0
     hit = False
+    stall = pp.stall != 0
+    fwd = pp.wheel_fwd
     for k in range(ticks):
         u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
         u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
         u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
-        tr0 += u0
-        tr1 += u1
-        tr2 += u2
+        v0, v1, v2 = u0, u1, u2  # the rim travel, before slip
+        if not stall:
+            tr0 += u0
+            tr1 += u1
+            tr2 += u2
         if has_slip:
             u0 *= slip[k, r, 0]
             u1 *= slip[k, r, 1]
@@ -99,6 +104,7 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
             t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
             if t < 1.0:
                 hit = True
+            x_0, y_0 = x, y
             x += t * dpx
             y += t * dpy
             if slide and t < 1.0:
@@ -110,6 +116,19 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
                 t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
                 x += t2 * rx
                 y += t2 * ry
+            if stall:  # model.plant.advance_motion: blocked wheels roll as far as the body
+                if t < 1.0:
+                    ax = x - x_0
+                    ay = y - y_0
+                    e0 = c * ax + s * ay
+                    e1 = -s * ax + c * ay
+                    tr0 += fwd[0, 0] * e0 + fwd[0, 1] * e1 + fwd[0, 2] * d2
+                    tr1 += fwd[1, 0] * e0 + fwd[1, 1] * e1 + fwd[1, 2] * d2
+                    tr2 += fwd[2, 0] * e0 + fwd[2, 1] * e1 + fwd[2, 2] * d2
+                else:
+                    tr0 += v0 / substeps
+                    tr1 += v1 / substeps
+                    tr2 += v2 / substeps
             a = th + d2
             th = _wrap(a)  # wrap_angle, bit for bit, without fmod on (-3 pi, 3 pi)
     pose[r, 0] = x
@@ -129,11 +148,12 @@ def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
             slip[k, r, j] = 1.0 + slip_std * _normal(key, STREAM_SLIP, base + 3 * k + j)
 
 
-def _adc_one_impl(d, pp, j, key, base, mode):  # pragma: no cover
+def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
     """numba twin of model.ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
     normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
     (mode 0) for one reading of sensor j (PLANT record pp) at true distance d [m]; returns (sum, distance [m] or
-    NaN). The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
+    NaN). With ``pp.adc_hold`` (mode 1) the samples share the held output's normal hold_f of
+    the hold stream. The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
     arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
     may differ by an ulp, which moves a sum only on an exact rounding tie."""
     k1 = pp.k1[j]
@@ -159,7 +179,18 @@ def _adc_one_impl(d, pp, j, key, base, mode):  # pragma: no cover
     else:
         df = d if np.isfinite(d) else 0.0
         var_v = pp.var_d[j] * df + pp.var_k[j]  # voltage_variance
-        if mode == 1:
+        if mode == 1 and pp.adc_hold > 0.0:  # the held output (model.plant.sense)
+            h = pp.adc_hold
+            sd = np.sqrt(ns * var_v) * scale
+            vs = v * scale
+            g = 1.0 / np.sqrt(ns * h + 1.0 - h)
+            zc = np.sqrt(h) * _normal(key, STREAM_HOLD, hold_f)
+            b = np.sqrt(1.0 - h)
+            total = 0.0
+            for k in range(int(ns)):
+                x = g * (zc + b * _normal(key, STREAM_ADC, base + k)) * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+        elif mode == 1:
             sd = np.sqrt(ns * var_v) * scale
             vs = v * scale
             # two running sums of whole counts (exact in any order below 2^53): half the chain
@@ -200,14 +231,15 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
 
     - state ``(pose, wheel, enc_rem, seq, t, ir_delay)`` (N, ...) views, updated; refs (N, 3)
       [m/s]; has_slip: slip on this period; mode: ADC noise as in _adc_one;
-    - noise ``(slip, slip_key, adc_key)``: with has_slip the slip factors of robot r are written
-      into slip[:, r] (its own slice) from slip_key first; the ADC noise comes from adc_key;
+    - noise ``(slip, slip_key, adc_key, fault_key, faults)``: with has_slip the slip factors of
+      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
+      comes from adc_key, with ``faults`` the dropouts and outliers from fault_key;
     - walls ``(lines, sel, nsel, c, lo, hi, idx, off)`` (sweep selection, cast sets);
     - cand: (L,) int64 scratch for the candidate lines;
     - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
     """
     pose, wheel, enc_rem, seq, t, ir_delay = state
-    slip, slip_key, adc_key = noise
+    slip, slip_key, adc_key, fault_key, faults = noise
     lines, sel, nsel, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
     if has_slip:
@@ -225,16 +257,18 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
     seq[r] += 1
     t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
     _readings_row(r, g, pose, pp, (c, lo, hi, idx, off), mode, adc_key, 0, ir_true, ir_delay,
-                  ir_adc, ir)
+                  ir_adc, ir, faults, fault_key)
 
 
 def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_delay, ir_adc,
-                       ir):  # pragma: no cover
+                       ir, faults, fault_key):  # pragma: no cover
     """Robot r's IR readings at its pose: the ray cast (eq. 6-8) against cast sets
     ``(c, lo, hi, idx, off)`` of group g, then the ADC chain (eq. 1-2; mode as in _adc_one) on
     those distances, or with ``pp.ir_latency`` on the previous period's (ir_delay, then set to
     these). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
-    (shift != 0: robot r numbered as another row)."""
+    (shift != 0: robot r numbered as another row). With ``faults`` the distance the ADC sees
+    first has its dropout (no return) or outlier (uniform over [d_min, d_max]): the twin of
+    model.effects.dropouts_and_outliers with uniforms (r n + j) 3 + c of the fault stream."""
     c, lo, hi, idx, off = cast
     ns = ir_true.shape[1]
     stride = pp.adc_stride
@@ -259,7 +293,16 @@ def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_d
         if latency:
             d = ir_delay[r, j]
             ir_delay[r, j] = ir_true[r, j]
-        total, dist = _adc_one(d, pp, j, adc_key, (r * ns + j) * stride + shift, mode)
+        if faults:
+            f = (r * ns + j) * 3
+            drop = _uniform(fault_key, STREAM_FAULTS, f) < pp.dropout_rate
+            if drop:
+                d = np.inf
+            elif _uniform(fault_key, STREAM_FAULTS, f + 1) < pp.outlier_rate:
+                d = pp.d_min[j] + _uniform(fault_key, STREAM_FAULTS, f + 2) * (pp.d_max[j]
+                                                                                 - pp.d_min[j])
+        total, dist = _adc_one(d, pp, j, adc_key, (r * ns + j) * stride + shift, mode,
+                               r * ns + j + shift // max(stride, 1))
         ir_adc[r, j] = np.int64(total)
         ir[r, j] = dist
 

@@ -195,6 +195,11 @@ PLANT = _rec(
     ("adc_stride", I8, (), "ADC-stream normals per reading (samples; 1 with fast_adc)"),
     ("adc_mode", I8, (), "noise model when noise is on: 1 exact chain, 2 one normal (fast_adc)"),
     ("ir_latency", I8, (), "1: a frame reports the previous period's distances"),
+    ("dropout_rate", F8, (), "probability a reading has no return [-]"),
+    ("outlier_rate", F8, (), "probability a reading is a spurious return in range [-]"),
+    ("adc_hold", F8, (), "correlation of two ADC samples of a period (held output) [0, 1]"),
+    ("stall", I8, (), "1: blocked wheels roll only as far as the body moved (encoders too)"),
+    ("wheel_fwd", F8, (3, 3), "rim travel of a robot-frame displacement, inv(wheel_inv)"),
     ("n_sensors", I8, (), "IR sensors of the robot (the per-sensor fields may hold more)"),
 )
 
@@ -296,6 +301,10 @@ def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     s_max = int(m.samples.max()) if sensors else 1
     r["adc_stride"] = 1 if params.fast_adc else s_max
     r["adc_mode"] = 2 if params.fast_adc else 1
+    r["dropout_rate"], r["outlier_rate"] = params.dropout_rate, params.outlier_rate
+    r["stall"] = int(params.stall_on_contact)
+    r["adc_hold"] = 0.0 if params.fast_adc else params.adc_hold
+    r["wheel_fwd"] = params.wheel_fwd
     return t
 
 

@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-__all__ = ["STREAM_ADC", "STREAM_SLIP", "ZIGGURAT", "counter_normals", "draw_key"]
+__all__ = ["STREAM_ADC", "STREAM_FAULTS", "STREAM_HOLD", "STREAM_SLIP", "ZIGGURAT", "counter_normals",
+           "counter_uniforms", "draw_key"]
 
 # Normal number f of a stream (f = flat C-order index into the period's (N, n, S) ADC noise or
 # (N, loop_steps, 3) slip noise, S = the largest sample count, 1 with fast_adc) is a pure
@@ -31,6 +32,8 @@ __all__ = ["STREAM_ADC", "STREAM_SLIP", "ZIGGURAT", "counter_normals", "draw_key
 
 STREAM_ADC = 0  # counter stream of the ADC sample noise
 STREAM_SLIP = 1  # counter stream of the wheel-slip noise
+STREAM_FAULTS = 2  # counter stream of the IR dropouts and outliers (uniforms)
+STREAM_HOLD = 3  # counter stream of the held ADC output's own noise (one normal per reading)
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)  # splitmix64 increment (golden ratio)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)  # splitmix64 finalizer multipliers (Stafford mix 13)
 _MIX2 = np.uint64(0x94D049BB133111EB)
@@ -141,3 +144,13 @@ def _tail_np(key: np.uint64, base: np.ndarray, s: np.ndarray, pos: np.ndarray) -
         todo, base, s, pos = todo[~ok], base[~ok], s[~ok], pos[~ok]
     return out
 
+
+def counter_uniforms(key: int | np.uint64, shape: tuple[int, ...], stream: int) -> np.ndarray:
+    """Uniforms in [0, 1) of ``shape``: element f is the top 53 bits of h(stream << 58 | f << 6)
+    times 2^-53 (the bits a normal's first draw uses; a stream holds normals or uniforms, not
+    both). The fused kernel computes the same numbers in place (``engine.noise.uniform``)."""
+    if not 0 <= stream < 64:
+        raise ValueError(f"stream must be in [0, 64), got {stream}")
+    f = np.arange(math.prod(shape), dtype=np.uint64)
+    c = (np.uint64(stream) << np.uint64(58)) | (f << np.uint64(6))
+    return ((_bits_np(np.uint64(key), c) >> np.uint64(11)).astype(np.float64) * _U53).reshape(shape)

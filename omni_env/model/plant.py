@@ -46,11 +46,18 @@ One period, per robot (``loop_steps`` = period / loop_dt = 4 speed-loop ticks of
    (``slide=True``, one extra sweep). Rotation is never blocked (the body is a circle). The wheels
    keep turning against the floor while the robot is blocked, so the encoders go on counting:
    odometry drifts at a wall, as on the real robot, and the frame's ``collision`` flag is set.
+   With ``stall_on_contact`` a blocked substep's wheels roll only as far as the body moved: the
+   encoders count ``wheel_fwd`` times the achieved robot-frame displacement (midpoint heading)
+   instead of the free rim travel (``effects.stalled_rim_travel``).
 
 After the ticks: encoder increments (``motors.encoder_counts``, remainder carried), ``seq += 1``,
 ``t = seq * period``, then the IR: exact distances by ``raycast.cast_rays`` from the true pose,
 ADC sums by ``ir_sensor.adc_sums`` (noise keyed from ``sensor_rng``), distances by
 ``ir_sensor.adc_to_distance``.
+With ``dropout_rate`` / ``outlier_rate`` (and sensor noise on) each reading's distance is first
+replaced by no return (inf) or a spurious one uniform over [d_min, d_max]
+(``effects.dropouts_and_outliers``) from uniforms (r n + j) 3 + c of ``STREAM_FAULTS`` under a key
+drawn from ``sensor_rng`` after the ADC key (only when a rate is positive).
 With ``ir_latency`` the reading is of the previous frame's distances (the GP2D120 needs ~38 ms per
 measurement, about one period).
 """
@@ -65,12 +72,20 @@ import numpy as np
 
 from ..robot import RobotParams, WheelParams
 from ..wallmap import WallMap
-from .effects import true_wheel_matrix
+from .effects import dropouts_and_outliers, true_wheel_matrix
 from .geometry import WallBatch, cast_rays, sensor_rays, sweep_circle
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
 from .kinematics import motion_model, wheel_matrix_robot
 from .motors import encoder_counts, motor_step, slip_factors
-from .noise import STREAM_ADC, STREAM_SLIP, counter_normals, draw_key
+from .noise import (
+    STREAM_ADC,
+    STREAM_FAULTS,
+    STREAM_HOLD,
+    STREAM_SLIP,
+    counter_normals,
+    counter_uniforms,
+    draw_key,
+)
 
 __all__ = [
     "PlantOutput",
@@ -102,6 +117,15 @@ class PlantParams:
         slide: keep the motion along a wall after contact instead of stopping.
         fast_adc: draw the ADC noise with ``ir_sensor.adc_sums_fast`` (one normal per reading,
             moment-matched) instead of the exact 10-sample chain.
+        dropout_rate: probability that a reading has no return (its ADC sees no wall) [-].
+        outlier_rate: probability that a reading is of a spurious return, uniform over the
+            sensor's valid range [-] (``effects.dropouts_and_outliers``; with sensor noise on).
+        adc_hold: correlation of two ADC samples of one period in [0, 1] (the GP2D120 holds its
+            output between measurements): sample k's normal is g (sqrt(h) z_r + sqrt(1 - h)
+            z_k), z_r one normal per reading, g = 1 / sqrt(S h + 1 - h) keeping the variance of
+            the period's mean (``effects.adc_sample_noise``); the exact chain only.
+        stall_on_contact: while the body is blocked, the wheels roll only as far as it moved,
+            so the encoders count that (``effects.stalled_rim_travel``) instead of free turning.
     """
 
     wheels: WheelParams
@@ -116,6 +140,21 @@ class PlantParams:
     slip_std: float
     slide: bool = False
     fast_adc: bool = False
+    dropout_rate: float = 0.0
+    outlier_rate: float = 0.0
+    stall_on_contact: bool = False
+    adc_hold: float = 0.0
+
+    @property
+    def wheel_fwd(self) -> np.ndarray:
+        """(3, 3) rim travel (nominal radius) of a robot-frame displacement: inv(wheel_inv),
+        i.e. diag(radius / radius_i) M_true (``effects.stalled_rim_travel``)."""
+        return np.linalg.inv(self.wheel_inv)
+
+    @property
+    def read_faults(self) -> bool:
+        """Dropouts or outliers are on."""
+        return self.dropout_rate > 0.0 or self.outlier_rate > 0.0
 
     @property
     def n_sensors(self) -> int:
@@ -184,7 +223,10 @@ class PlantParams:
         inv = np.linalg.inv(true_wheel_matrix(truth.wheel_angles, truth.center_dist))
         inv = inv * scale[None, :]  # column i: wheel i's rim travel, nominal radius
         inv.setflags(write=False)
-        return dataclasses.replace(p, wheel_inv=inv)
+        return dataclasses.replace(p, wheel_inv=inv, dropout_rate=float(truth.dropout_rate),
+                                   outlier_rate=float(truth.outlier_rate),
+                                   stall_on_contact=bool(truth.stall_on_contact),
+                                   adc_hold=float(truth.adc_hold))
 
 
 @dataclass(eq=False)
@@ -238,10 +280,12 @@ def sense(
     params: PlantParams,
     rng: np.random.Generator | None,
     true_dist: np.ndarray | None = None,
+    key: np.uint64 | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """IR readings at poses (N, 3): (exact distances, ADC sums, distances) each (N, n).
 
-    ``true_dist`` replaces the ray cast (used for the delayed reading); rng None = noise-free.
+    ``true_dist`` replaces the ray cast (used for the delayed reading); rng None = noise-free;
+    ``key``: the ADC noise key already drawn from ``rng``.
     The noise: one key from ``rng``, then ``counter_normals(key, (N, n, samples), STREAM_ADC)``
     (``(N, n)`` with ``fast_adc``) into ``ir_sensor.adc_sums``; the engine computes the same
     normals inside the fused kernel that casts and runs the ADC chain.
@@ -250,7 +294,13 @@ def sense(
     z = None
     if rng is not None:  # the kernel's normals: (N, n, samples), (N, n) with fast_adc
         shape = d.shape if params.fast_adc else d.shape + (int(params.ir.samples.max(initial=1)),)
-        z = counter_normals(draw_key(rng), shape, STREAM_ADC)
+        key = draw_key(rng) if key is None else key
+        z = counter_normals(key, shape, STREAM_ADC)
+        h = params.adc_hold
+        if h > 0.0 and not params.fast_adc:  # the held output: one more normal per reading
+            zc = counter_normals(key, d.shape, STREAM_HOLD)
+            g = 1.0 / np.sqrt(params.ir.samples * h + 1.0 - h)
+            z = g[:, None] * (np.sqrt(h) * zc[..., None] + np.sqrt(1.0 - h) * z)
     sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, None, normals=z)
     return d, sums, adc_to_distance(sums, params.ir)
 
@@ -339,14 +389,27 @@ def advance_motion(
     travel = np.zeros((n, 3))
     collision = np.zeros(n, dtype=bool)
     inv_t = (params.wheel_inv / params.pose_substeps).T
+    stall = params.stall_on_contact
+    fwd = params.wheel_fwd if stall else None
     for k in range(params.loop_steps):
         motor_step(state.wheel, refs, params.wheels, out=state.wheel)
         rim = state.wheel * dt
-        travel += rim  # what the encoders see
+        if not stall:
+            travel += rim  # what the encoders see
         ground = rim * slip[k] if slip is not None else rim
         delta = ground @ inv_t  # inverse of eq. 13, robot frame, per substep
         for _ in range(params.pose_substeps):
-            collision |= move_robots(state.pose, delta, walls, params.body_radius, params.slide)
+            before, th = state.pose[:, :2].copy(), state.pose[:, 2].copy()
+            hit = move_robots(state.pose, delta, walls, params.body_radius, params.slide)
+            collision |= hit
+            if stall:  # blocked: the wheels roll as far as the body moved (robot frame)
+                ax, ay = (state.pose[:, :2] - before).T
+                mid = th + 0.5 * delta[:, 2]
+                c, s = np.cos(mid), np.sin(mid)
+                done = (c * ax + s * ay, -s * ax + c * ay, delta[:, 2])
+                moved = np.stack([fwd[j, 0] * done[0] + fwd[j, 1] * done[1]
+                                  + fwd[j, 2] * done[2] for j in range(3)], axis=1)
+                travel += np.where(hit[:, None], moved, rim / params.pose_substeps)
     return travel, collision
 
 
@@ -394,6 +457,11 @@ def plant_step(
         state.ir_delay[:] = d_now
     else:
         d_read = d_now
-    _, sums, dist = sense(state.pose, walls, params, sensor_rng, true_dist=d_read)
+    adc_key = None if sensor_rng is None else draw_key(sensor_rng)
+    if sensor_rng is not None and params.read_faults:  # their key after the ADC's
+        u = counter_uniforms(draw_key(sensor_rng), d_read.shape + (3,), STREAM_FAULTS)
+        d_read = dropouts_and_outliers(d_read, u, params.dropout_rate, params.outlier_rate,
+                                       params.ir.d_min, params.ir.d_max)
+    _, sums, dist = sense(state.pose, walls, params, sensor_rng, true_dist=d_read, key=adc_key)
     return PlantOutput(counts, d_now, sums, dist, collision)
 
