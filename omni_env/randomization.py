@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import WorldFormatError
+from .model.plant import MAX_CONE_RAYS
 from .robot import RobotParams
 
 __all__ = [
@@ -203,8 +204,8 @@ class Ranges:
             raise ValueError(f"Ranges.adc_hold must be in [0, 1], got {self.adc_hold!r}")
         if self.var_scale_max < 1.0:
             raise ValueError(f"Ranges.var_scale_max must be >= 1, got {self.var_scale_max!r}")
-        if self.cone_rays < 1 or int(self.cone_rays) != self.cone_rays:
-            raise ValueError(f"Ranges.cone_rays must be a whole number >= 1, "
+        if not 1 <= self.cone_rays <= MAX_CONE_RAYS or int(self.cone_rays) != self.cone_rays:
+            raise ValueError(f"Ranges.cone_rays must be a whole number in [1, {MAX_CONE_RAYS}], "
                              f"got {self.cone_rays!r}")
 
 

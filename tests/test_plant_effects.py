@@ -287,3 +287,77 @@ def test_held_adc_output_in_both_tiers(world, hold):
     counts_per_volt = p.ir.adc_max[j] / p.ir.vref[j]
     measured = np.var(sums[:, :, j] / samples / counts_per_volt)
     assert 0.3 * var_v < measured < 3.0 * var_v + (1 / counts_per_volt) ** 2
+
+
+@pytest.mark.parametrize("periods", [0.5, 1.3, 2.5])
+def test_sample_latency_in_both_tiers(world, periods):
+    """The ADC reads the beams of the true pose ``latency`` ago (at most two periods): the tiers
+    agree, and the distances read are those cast at effects.pose_at of the recorded true
+    trajectory."""
+    import dataclasses
+
+    from omni_env.model.geometry import cast_rays, sensor_rays
+
+    nominal = world.robot
+    truth = dataclasses.replace(sample_plant(nominal, None, np.random.default_rng(0)),
+                                ir_latency=periods * nominal.period)
+    n, steps = 2, 50
+    start = np.tile(world.start, (n, 1))
+    start[1, 2] += 3.0  # headings across +-pi
+    core, models = _both_tiers(world, [truth] * n, start)
+    p, s = models[0]
+    times, poses = [0.0], [start.copy()]
+    rc, rm = np.random.default_rng(4), np.random.default_rng(4)
+    for k in range(steps):
+        a = np.array([0.4, -0.2, 0.6 * np.cos(0.2 * k)])
+        core.step(np.tile(a, (n, 1)), None, rc)
+        out = plant_step(s, np.tile(action_to_wheels(a, "wheels", nominal), (n, 1)), world.walls,
+                         p, None, rm)
+        np.testing.assert_allclose(core.pose, s.pose, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(core.ir_adc, out.ir_adc)
+        np.testing.assert_allclose(core.ir_delay, s.ir_delay, rtol=0, atol=1e-9)
+        times.append((k + 1) * nominal.period)
+        poses.append(s.pose.copy())
+        if k >= 3:  # the reference: the recorded trajectory, interpolated
+            hist = np.array(poses)
+            t_sample = times[-1] - min(truth.ir_latency, 2 * nominal.period)  # clamped
+            past = np.array([effects.pose_at(np.array(times), hist[:, i], t_sample)
+                             for i in range(n)])
+            o, ang = sensor_rays(past, p.mounts)
+            np.testing.assert_allclose(s.ir_delay, cast_rays(o, ang, world.walls)[0], rtol=0,
+                                       atol=1e-9)
+    assert np.abs(out.ir_true - s.ir_delay)[np.isfinite(out.ir_true)].max() > 1e-3
+
+
+def test_beam_cone_in_both_tiers(world):
+    """A cone of 5 rays over +-3 deg: the tiers agree; one ray reads the beam axis exactly; the
+    mix differs from the axis where the rays see different walls."""
+    import dataclasses
+
+    nominal = world.robot
+    base = sample_plant(nominal, None, np.random.default_rng(0))
+    truth = dataclasses.replace(base, cone_rays=5, cone_half_angle=np.radians(3.0),
+                                ir_latency=0.02)
+    n, steps = 2, 60
+    start = np.tile(world.start, (n, 1))
+    start[1, 2] += 0.7
+    core, models = _both_tiers(world, [truth] * n, start)
+    p, s = models[0]
+    rc, rm = np.random.default_rng(6), np.random.default_rng(6)
+    differs = 0
+    for k in range(steps):
+        a = np.array([0.5, 0.1, 0.5 * np.sin(0.15 * k)])
+        core.step(np.tile(a, (n, 1)), None, rc)
+        out = plant_step(s, np.tile(action_to_wheels(a, "wheels", nominal), (n, 1)), world.walls,
+                         p, None, rm)
+        np.testing.assert_allclose(core.pose, s.pose, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(core.ir_delay, s.ir_delay, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(core.ir_adc, out.ir_adc)
+        differs += int(np.sum(np.abs(s.ir_delay - out.ir_true) > 0.01))
+    assert differs > 0
+    one = PlantParams.from_truth(dataclasses.replace(base, cone_rays=1))
+    assert not one.coned
+    d = np.array([[0.1, 0.2, np.inf]])
+    assert effects.mix_cone(d[:, :1], np.ones(1))[0] == 0.1
+    np.testing.assert_allclose(effects.mix_cone(d, np.full(3, 1 / 3)),
+                               (1 / 0.01 + 1 / 0.04) / (1 / 0.001 + 1 / 0.008), rtol=1e-15)

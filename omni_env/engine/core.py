@@ -131,7 +131,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     tolerance, near_distance = tk.tolerance, tk.near_distance
     term_on_collision = tk.terminate_on_collision != 0
     slip_key, adc_key, fault_key = keys[0], keys[1], keys[2]  # the period's keys (draw_key)
-    p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
+    p_state = (pose, wheel, enc_rem, seq, t, ir_delay, _bare(S.pose_hist))
     p_noise = (slip, slip_key, adc_key, fault_key, noisy and faults)
     p_walls = (lines, sel, nsel, c, lo, hi, idx, off)
     p_out = (counts, ir_true, ir_adc, ir, collision)
@@ -241,9 +241,11 @@ def _reset_impl(rows, poses, S, L, PP, NP, T, collision, done, obs, c, lo, hi, i
         mode = pp.adc_mode if noisy else 0
         _readings_row(r, S[r].group, pose, pp, cast, mode, adc_key,
                       (k - r) * ns * pp.adc_stride, ir_true, ir_delay, ir_adc, ir, False,
-                      adc_key)  # no dropouts in the first frame
+                      adc_key, False)  # no dropouts or latency in the first frame
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
+        for q in range(3):  # at rest since ever: the sample latency's history
+            S.pose_hist[r, 0, q] = S.pose_hist[r, 1, q] = pose[r, q]
         for j in range(3):
             counts[r, j] = 0
         collision[r] = False
@@ -650,7 +652,8 @@ class SimCore:
                     view = view[:, :counts[f.shape[0]]]
                 setattr(self, f.name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
-                                t=self.t, seq=self.seq, ir_delay=self.ir_delay)
+                                t=self.t, seq=self.seq, ir_delay=self.ir_delay,
+                                pose_hist=self.pose_hist)
 
     # -- views for one robot (fresh objects) ----------------------------------------------------
     def frame(self, i: int = 0) -> RobotFrame:

@@ -229,7 +229,7 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
     chain (eq. 1-2). The arguments come in groups (a call of more than 30 arguments compiles to
     a ``*args`` call, which numba cannot inline):
 
-    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)`` (N, ...) views, updated; refs (N, 3)
+    - state ``(pose, wheel, enc_rem, seq, t, ir_delay, pose_hist)`` (N, ...) views, updated; refs (N, 3)
       [m/s]; has_slip: slip on this period; mode: ADC noise as in _adc_one;
     - noise ``(slip, slip_key, adc_key, fault_key, faults)``: with has_slip the slip factors of
       robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
@@ -238,7 +238,12 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
     - cand: (L,) int64 scratch for the candidate lines;
     - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
     """
-    pose, wheel, enc_rem, seq, t, ir_delay = state
+    pose, wheel, enc_rem, seq, t, ir_delay, hist = state
+    lagged = pp.latency > 0.0
+    if lagged:  # the pose history of the sample latency (model.plant.plant_step)
+        for q in range(3):
+            hist[r, 1, q] = hist[r, 0, q]
+            hist[r, 0, q] = pose[r, q]
     slip, slip_key, adc_key, fault_key, faults = noise
     lines, sel, nsel, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
@@ -256,41 +261,102 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
         enc_rem[r, j] = acc - whole
     seq[r] += 1
     t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
+    coned = pp.cone_rays > 1
+    if lagged or coned:  # what the ADC reads into ir_delay: the sample pose's beams or cones
+        if lagged:
+            qx, qy, qth = _past_pose(r, pose, hist, pp.latency / pp.period)
+        else:
+            qx, qy, qth = pose[r, 0], pose[r, 1], pose[r, 2]
+        if coned:
+            _cone_row(r, g, qx, qy, qth, pp, (c, lo, hi, idx, off), ir_delay)
+        else:
+            _cast_row(r, g, qx, qy, qth, pp, (c, lo, hi, idx, off), ir_delay)
     _readings_row(r, g, pose, pp, (c, lo, hi, idx, off), mode, adc_key, 0, ir_true, ir_delay,
-                  ir_adc, ir, faults, fault_key)
+                  ir_adc, ir, faults, fault_key, lagged or coned)
+
+
+def _past_pose_impl(r, pose, hist, k):  # pragma: no cover
+    # numba twin of model.plant.past_pose: the pose k periods ago (k >= 0) by linear
+    # interpolation of (two periods ago, one period ago, now), the heading along the shorter
+    # arc, clamped at two periods
+    if k >= 2.0:
+        return hist[r, 1, 0], hist[r, 1, 1], hist[r, 1, 2]
+    if k >= 1.0:
+        ax, ay, ath = hist[r, 1, 0], hist[r, 1, 1], hist[r, 1, 2]
+        bx, by, bth = hist[r, 0, 0], hist[r, 0, 1], hist[r, 0, 2]
+        f = 2.0 - k
+    else:
+        ax, ay, ath = hist[r, 0, 0], hist[r, 0, 1], hist[r, 0, 2]
+        bx, by, bth = pose[r, 0], pose[r, 1], pose[r, 2]
+        f = 1.0 - k
+    dth = _wrap(bth - ath)
+    return ax + f * (bx - ax), ay + f * (by - ay), _wrap(ath + f * dth)
+
+
+def _beam_impl(x, y, ct, st, pp, j):  # pragma: no cover
+    # sensor j's beam origin (world) and direction (cos, sin)(theta + mount angle) at pose
+    # (x, y) with heading cos, sin (ct, st) (model.geometry.sensor_rays), the direction by the
+    # angle sum from the mount's cos and sin: no trigonometry per beam
+    mx, my = pp.mount_x[j], pp.mount_y[j]
+    ux = ct * pp.mount_cos[j] - st * pp.mount_sin[j]
+    uy = st * pp.mount_cos[j] + ct * pp.mount_sin[j]
+    return x + ct * mx - st * my, y + st * mx + ct * my, ux, uy
+
+
+def _cast_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
+    # the exact beam distances of robot r at pose (x, y, th) into dist[r] (model.geometry
+    # sensor_rays + cast_rays): the beam (cos, sin)(theta + mount angle) by the angle sum
+    c, lo, hi, idx, off = cast
+    ct = np.cos(th)
+    st = np.sin(th)
+    for j in range(dist.shape[1]):
+        ox, oy, ux, uy = _beam(x, y, ct, st, pp, j)
+        best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
+        dist[r, j] = best
+
+
+def _cone_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
+    # numba twin of model.plant._cone_distances: each sensor's beam cone at pose (x, y, th),
+    # its rays' distances mixed as a triangulation sensor reads them (effects.mix_cone: the
+    # power-weighted harmonic mean, inf when no ray returns), into dist[r]
+    c, lo, hi, idx, off = cast
+    ct = np.cos(th)
+    st = np.sin(th)
+    m = pp.cone_rays
+    w = 1.0 / m
+    for j in range(dist.shape[1]):
+        ox, oy, ux, uy = _beam(x, y, ct, st, pp, j)
+        total = 0.0
+        centroid = 0.0
+        for q in range(m):  # the ray at offset o_q: the axis turned by (cos, sin)(o_q)
+            rx = ux * pp.cone_cos[q] - uy * pp.cone_sin[q]
+            ry = uy * pp.cone_cos[q] + ux * pp.cone_sin[q]
+            d, _bi = _cast_one(ox, oy, rx, ry, c, lo, hi, idx, off, g)
+            if np.isfinite(d) and d > 0.0:
+                power = w / (d * d)
+                total += power
+                centroid += power / d
+        dist[r, j] = total / centroid if total > 0.0 else np.inf
 
 
 def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_delay, ir_adc,
-                       ir, faults, fault_key):  # pragma: no cover
+                       ir, faults, fault_key, lagged):  # pragma: no cover
     """Robot r's IR readings at its pose: the ray cast (eq. 6-8) against cast sets
     ``(c, lo, hi, idx, off)`` of group g, then the ADC chain (eq. 1-2; mode as in _adc_one) on
     those distances, or with ``pp.ir_latency`` on the previous period's (ir_delay, then set to
-    these). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
+    these), or with ``lagged`` on ir_delay as it is (the sample pose's, cast by the caller). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
     (shift != 0: robot r numbered as another row). With ``faults`` the distance the ADC sees
     first has its dropout (no return) or outlier (uniform over [d_min, d_max]): the twin of
     model.effects.dropouts_and_outliers with uniforms (r n + j) 3 + c of the fault stream."""
-    c, lo, hi, idx, off = cast
     ns = ir_true.shape[1]
     stride = pp.adc_stride
     latency = pp.ir_latency != 0
-    x = pose[r, 0]  # model.geometry.sensor_rays + cast_rays
-    y = pose[r, 1]
-    th = pose[r, 2]
-    ct = np.cos(th)
-    st = np.sin(th)
-    for j in range(ns):
-        mx, my = pp.mount_x[j], pp.mount_y[j]
-        ox = x + ct * mx - st * my
-        oy = y + st * mx + ct * my
-        # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's cos and
-        # sin: no trigonometry per beam
-        ux = ct * pp.mount_cos[j] - st * pp.mount_sin[j]
-        uy = st * pp.mount_cos[j] + ct * pp.mount_sin[j]
-        best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
-        ir_true[r, j] = best
+    _cast_row(r, g, pose[r, 0], pose[r, 1], pose[r, 2], pp, cast, ir_true)
     for j in range(ns):
         d = ir_true[r, j]
-        if latency:
+        if lagged:
+            d = ir_delay[r, j]
+        elif latency:
             d = ir_delay[r, j]
             ir_delay[r, j] = ir_true[r, j]
         if faults:
@@ -316,4 +382,8 @@ _motion_row = _inline(_motion_row_impl)
 _adc_one = _inline(_adc_one_impl)
 _slip_row = _inline(_slip_row_impl)
 _readings_row = _inline(_readings_row_impl)
+_past_pose = _inline(_past_pose_impl)
+_beam = _inline(_beam_impl)
+_cast_row = _inline(_cast_row_impl)
+_cone_row = _inline(_cone_row_impl)
 _plant_row = _inline(_plant_row_impl)

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from ..model.effects import cone_rays
 from ..model.motors import lag_gain
 from ..model.task import TERMS
 
@@ -121,7 +122,9 @@ STATE = _rec(
     ("refs", F8, (3,), "rim speed references of the last period [m/s]"),
     ("encoders", I8, (3,), "encoder increments of the last period [counts]"),
     ("ir_true", F8, ("sensors",), "exact beam distances [m], inf = nothing hit"),
-    ("ir_delay", F8, ("sensors",), "the previous frame's exact distances [m] (IR latency)"),
+    ("ir_delay", F8, ("sensors",), "the previous frame's exact distances [m] (IR latency), or "
+     "with a sample latency the distances at the sample pose"),
+    ("pose_hist", F8, (2, 3), "true pose one and two periods ago (sample latency) [m, m, rad]"),
     ("ir_adc", I8, ("sensors",), "ADC sums of the last frame [counts]"),
     ("ir", F8, ("sensors",), "measured distances [m], NaN = invalid"),
     ("prev_xy", F8, (2,), "true position before the last period [m]"),
@@ -197,6 +200,10 @@ PLANT = _rec(
     ("ir_latency", I8, (), "1: a frame reports the previous period's distances"),
     ("dropout_rate", F8, (), "probability a reading has no return [-]"),
     ("outlier_rate", F8, (), "probability a reading is a spurious return in range [-]"),
+    ("latency", F8, (), "IR sample latency: the ADC reads the beam of the pose this long ago [s]"),
+    ("cone_rays", I8, (), "rays across the beam cone (1: the beam axis)"),
+    ("cone_cos", F8, (8,), "cos of each cone ray's offset from the beam axis"),
+    ("cone_sin", F8, (8,), "sin of each cone ray's offset"),
     ("adc_hold", F8, (), "correlation of two ADC samples of a period (held output) [0, 1]"),
     ("stall", I8, (), "1: blocked wheels roll only as far as the body moved (encoders too)"),
     ("wheel_fwd", F8, (3, 3), "rim travel of a robot-frame displacement, inv(wheel_inv)"),
@@ -304,6 +311,10 @@ def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     r["dropout_rate"], r["outlier_rate"] = params.dropout_rate, params.outlier_rate
     r["stall"] = int(params.stall_on_contact)
     r["adc_hold"] = 0.0 if params.fast_adc else params.adc_hold
+    r["latency"] = params.sample_latency
+    r["cone_rays"] = params.cone_rays
+    offsets = cone_rays(params.cone_half_angle, params.cone_rays)[0]
+    r["cone_cos"][:len(offsets)], r["cone_sin"][:len(offsets)] = np.cos(offsets), np.sin(offsets)
     r["wheel_fwd"] = params.wheel_fwd
     return t
 

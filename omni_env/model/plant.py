@@ -72,10 +72,10 @@ import numpy as np
 
 from ..robot import RobotParams, WheelParams
 from ..wallmap import WallMap
-from .effects import dropouts_and_outliers, true_wheel_matrix
+from .effects import cone_rays, dropouts_and_outliers, mix_cone, true_wheel_matrix
 from .geometry import WallBatch, cast_rays, sensor_rays, sweep_circle
 from .ir_sensor import IRModel, adc_sums, adc_sums_fast, adc_to_distance
-from .kinematics import motion_model, wheel_matrix_robot
+from .kinematics import motion_model, wheel_matrix_robot, wrap_angle_scalar
 from .motors import encoder_counts, motor_step, slip_factors
 from .noise import (
     STREAM_ADC,
@@ -93,6 +93,7 @@ __all__ = [
     "PlantState",
     "advance_motion",
     "move_robots",
+    "past_pose",
     "plant_step",
     "reset_rows",
     "sense",
@@ -124,6 +125,14 @@ class PlantParams:
             output between measurements): sample k's normal is g (sqrt(h) z_r + sqrt(1 - h)
             z_k), z_r one normal per reading, g = 1 / sqrt(S h + 1 - h) keeping the variance of
             the period's mean (``effects.adc_sample_noise``); the exact chain only.
+        sample_latency: age of the IR output at the ADC sample [s]: the ADC reads the beams of
+            the true pose that long ago, interpolated over the last two periods
+            (:func:`past_pose`; clamped at two periods). 0 = none; it takes the place of
+            ``plant_step``'s one-period ``ir_latency`` switch.
+        cone_half_angle, cone_rays: the beam cone [rad] and the rays across it: the ADC reads
+            the distance a triangulation sensor gives for the rays' mix
+            (``effects.cone_rays``, ``effects.mix_cone``); 1 ray = the beam axis. At most
+            ``MAX_CONE_RAYS``.
         stall_on_contact: while the body is blocked, the wheels roll only as far as it moved,
             so the encoders count that (``effects.stalled_rim_travel``) instead of free turning.
     """
@@ -144,6 +153,14 @@ class PlantParams:
     outlier_rate: float = 0.0
     stall_on_contact: bool = False
     adc_hold: float = 0.0
+    sample_latency: float = 0.0
+    cone_half_angle: float = 0.0
+    cone_rays: int = 1
+
+    @property
+    def coned(self) -> bool:
+        """The ADC reads a cone of rays, not the beam axis."""
+        return self.cone_rays > 1
 
     @property
     def wheel_fwd(self) -> np.ndarray:
@@ -226,7 +243,10 @@ class PlantParams:
         return dataclasses.replace(p, wheel_inv=inv, dropout_rate=float(truth.dropout_rate),
                                    outlier_rate=float(truth.outlier_rate),
                                    stall_on_contact=bool(truth.stall_on_contact),
-                                   adc_hold=float(truth.adc_hold))
+                                   adc_hold=float(truth.adc_hold),
+                                   sample_latency=float(truth.ir_latency),
+                                   cone_half_angle=float(truth.cone_half_angle),
+                                   cone_rays=_cone_count(truth.cone_rays))
 
 
 @dataclass(eq=False)
@@ -239,6 +259,11 @@ class PlantState:
     t: np.ndarray  # (N,) [s]
     seq: np.ndarray  # (N,) int64 frame counter
     ir_delay: np.ndarray  # (N, n) [m] true distances of the previous frame (ir_latency)
+    pose_hist: np.ndarray | None = None  # (N, 2, 3) true pose 1 and 2 periods ago (latency)
+
+    def __post_init__(self) -> None:
+        if self.pose_hist is None:
+            self.pose_hist = np.repeat(self.pose[:, None, :], 2, axis=1)
 
     @classmethod
     def zeros(cls, n_envs: int, n_sensors: int) -> PlantState:
@@ -267,11 +292,33 @@ class PlantOutput:
     collision: np.ndarray  # (N,) bool, touched a wall during the period
 
 
+MAX_CONE_RAYS = 8  # rays of a beam cone (the PLANT table's room)
+
+
+def _cone_count(n: int) -> int:
+    if not 1 <= int(n) <= MAX_CONE_RAYS:
+        raise ValueError(f"cone_rays must be in [1, {MAX_CONE_RAYS}], got {n}")
+    return int(n)
+
+
 def _true_distances(
     pose: np.ndarray, walls: WallMap | WallBatch, params: PlantParams
 ) -> np.ndarray:
     origins, angles = sensor_rays(pose, params.mounts)
     return cast_rays(origins, angles, walls)[0]
+
+
+def _cone_distances(
+    pose: np.ndarray, walls: WallMap | WallBatch, params: PlantParams
+) -> np.ndarray:
+    """The distances (N, n) [m] the sensors read for their beam cones at poses (N, 3)."""
+    offsets, weights = cone_rays(params.cone_half_angle, params.cone_rays)
+    origins, angles = sensor_rays(pose, params.mounts)
+    m = len(offsets)
+    o = np.repeat(origins[..., None, :], m, axis=-2).reshape(len(pose), -1, 2)
+    a = (angles[..., None] + offsets).reshape(len(pose), -1)
+    d = cast_rays(o, a, walls)[0]
+    return mix_cone(d.reshape(angles.shape + (m,)), weights)
 
 
 def sense(
@@ -331,6 +378,22 @@ def reset_rows(
     if batch and len(idx) != state.n_envs:
         walls = WallBatch(walls.lines[idx], walls.visible_from_low[idx], walls.valid[idx])
     state.ir_delay[idx] = _true_distances(state.pose[idx], walls, params)
+    state.pose_hist[idx] = state.pose[idx, None, :]  # at rest since ever
+
+
+def past_pose(pose: np.ndarray, hist: np.ndarray, k: float) -> np.ndarray:
+    """The true poses (N, 3) ``k`` periods ago (k >= 0) from the poses now (N, 3) and one and
+    two periods ago (``hist`` (N, 2, 3)): linear in x, y, the heading along the shorter arc
+    (``effects.pose_at`` on that history), clamped at two periods."""
+    if k >= 2.0:
+        return hist[:, 1].copy()
+    a, b, f = (hist[:, 1], hist[:, 0], 2.0 - k) if k >= 1.0 else (hist[:, 0], pose, 1.0 - k)
+    out = np.empty_like(pose)
+    out[:, :2] = a[:, :2] + f * (b[:, :2] - a[:, :2])
+    for i in range(len(pose)):  # the scalar wrap, as the kernel's
+        dth = wrap_angle_scalar(b[i, 2] - a[i, 2])
+        out[i, 2] = wrap_angle_scalar(a[i, 2] + f * dth)
+    return out
 
 
 def move_robots(
@@ -447,12 +510,21 @@ def plant_step(
         z = counter_normals(draw_key(slip_rng), (n, params.loop_steps, 3), STREAM_SLIP)
         slip = slip_factors(None, (params.loop_steps, n, 3), params.slip_std,
                             normals=z.transpose(1, 0, 2))
+    lagged = params.sample_latency > 0.0
+    if lagged:
+        state.pose_hist[:, 1] = state.pose_hist[:, 0]
+        state.pose_hist[:, 0] = state.pose
     travel, collision = advance_motion(state, refs, walls, params, slip)
     counts, state.enc_rem[:] = encoder_counts(travel, state.enc_rem, params.metres_per_count)
     state.seq += 1
     state.t[:] = state.seq * params.period  # after seq += 1: no drift from summing T
     d_now = _true_distances(state.pose, walls, params)
-    if ir_latency:
+    if lagged or params.coned:  # the beams of the pose at the sample time, or their cones
+        past = (past_pose(state.pose, state.pose_hist, params.sample_latency / params.period)
+                if lagged else state.pose)
+        d_read = (_cone_distances if params.coned else _true_distances)(past, walls, params)
+        state.ir_delay[:] = d_read
+    elif ir_latency:
         d_read = state.ir_delay.copy()
         state.ir_delay[:] = d_now
     else:
