@@ -361,3 +361,18 @@ def test_beam_cone_in_both_tiers(world):
     assert effects.mix_cone(d[:, :1], np.ones(1))[0] == 0.1
     np.testing.assert_allclose(effects.mix_cone(d, np.full(3, 1 / 3)),
                                (1 / 0.01 + 1 / 0.04) / (1 / 0.001 + 1 / 0.008), rtol=1e-15)
+
+
+@pytest.mark.parametrize("env_id", ["OmniEnv/PaperMaze-v0", "OmniEnv/RandomMaze-v0",
+                                    "OmniEnv/Nav-v0", "OmniEnv/NavGoal-v0"])
+def test_every_simulated_id_takes_randomize(env_id):
+    import gymnasium as gym
+
+    import omni_env  # noqa: F401  (registers the ids)
+
+    env = gym.make(env_id, randomize="harsh")
+    _, info = env.reset(seed=1)
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert 0.04 <= info["plant_params"]["slip_std"] <= 0.10
+    assert np.isfinite(info["clearance"])
+    env.close()
