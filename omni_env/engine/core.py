@@ -92,7 +92,7 @@ def _locals_impl(L, n):  # pragma: no cover - numba
 
 def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, lines, sel, nsel,
                  c, lo, hi, idx, off, wl, wv, route, scratch, slip, keys, has_slip, noisy,
-                 gather, outs):  # pragma: no cover - numba
+                 faults, gather, outs):  # pragma: no cover - numba
     # One period of robots r0..r1-1. S: STATE records (N,), L: LOCAL, PP / NP: the PLANT and
     # NOMINAL tables, T: the TASK record (engine.schema). Every array the robots share is
     # viewed without a reference count: with one, each inlined row would count references on
@@ -131,9 +131,9 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     body = tk.action_mode == 1
     tolerance, near_distance = tk.tolerance, tk.near_distance
     term_on_collision = tk.terminate_on_collision != 0
-    slip_key, adc_key = keys[0], keys[1]  # this period's noise keys (draw_key)
-    p_state = (pose, wheel, enc_rem, seq, t, ir_delay)
-    p_noise = (slip, slip_key, adc_key)
+    slip_key, adc_key, fault_key = keys[0], keys[1], keys[2]  # the period's keys (draw_key)
+    p_state = (pose, wheel, enc_rem, seq, t, ir_delay, _bare(S.pose_hist))
+    p_noise = (slip, slip_key, adc_key, fault_key, noisy and faults)
     p_walls = (lines, sel, nsel, c, lo, hi, idx, off)
     p_out = (counts, ir_true, ir_adc, ir, collision)
     bad = 0
@@ -241,9 +241,12 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, c, lo, 
         seq[r] = 0
         mode = pp.adc_mode if noisy else 0
         _readings_row(r, S[r].group, pose, pp, cast, mode, adc_key,
-                      (k - r) * ns * pp.adc_stride, ir_true, ir_delay, ir_adc, ir)
+                      (k - r) * ns * pp.adc_stride, ir_true, ir_delay, ir_adc, ir, False,
+                      adc_key, False)  # no dropouts or latency in the first frame
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
+        for q in range(3):  # at rest since ever: the sample latency's history
+            S.pose_hist[r, 0, q] = S.pose_hist[r, 1, q] = pose[r, q]
         for j in range(3):
             counts[r, j] = 0
             S.shift[r, j] = 0.0
@@ -420,7 +423,8 @@ class SimCore:
         self.action_mode = action_mode
         self.sensor_noise = bool(sensor_noise)
         self.params = p = PlantParams.from_robot(robot)
-        self.slipping = bool(slip) and p.slip_std > 0.0
+        self._slip_on = bool(slip)
+        self.slipping = self._slip_on and p.slip_std > 0.0
         self.model = LocalizerModel.from_robot(robot, localizer)
         ns, npair = p.n_sensors, self.model.geometry.n_pairs
         self.d_max = np.array([s.d_max for s in robot.sensors], dtype=np.float64)
@@ -454,7 +458,8 @@ class SimCore:
         self._walls: _Walls | None = None
         self._chunk_cache: tuple | None = None
         self._scratch = z((n, 1), dtype=np.int64)
-        self._keys = np.zeros(2, dtype=np.uint64)  # slip, ADC keys of the period
+        self._keys = np.zeros(3, dtype=np.uint64)  # slip, ADC, fault keys of the period
+        self.faulty = False  # some robot's plant has dropouts or outliers
         self._no_skip = z(n, dtype=bool)  # step's default: every robot advances
         self._no_outputs = self._new_outputs(0)  # step without gather: nothing to fill
         self._pending: dict[str, np.ndarray] | None = None  # filled by step(gather=True)
@@ -475,20 +480,38 @@ class SimCore:
         if self._scratch.shape[1] < n_lines:
             self._scratch = np.zeros((self.n, n_lines), dtype=np.int64)
 
-    def set_plant(self, rows: np.ndarray, robot: RobotParams) -> None:
-        """Robots ``rows`` move as ``robot`` from now on (its motors, wheels, slip, sensor
-        constants and mounts: a new row of the PLANT table); the localizer and the action
-        scaling keep the core's robot (NOMINAL). ``robot`` must have the same sensors count and
-        pairs."""
-        p = PlantParams.from_robot(robot)
+    def set_plant(self, rows: np.ndarray, plant: Any) -> None:
+        """Robots ``rows`` move as ``plant`` from now on: a ``randomization.TrueRobot`` (true
+        per-wheel kinematics, motors, slip, sensor fits and mounts), a ``RobotParams`` or a
+        ``model.plant.PlantParams``. The localizer and the action scaling keep the core's robot
+        (NOMINAL). The first call gives every robot its own row of the PLANT table (robot i:
+        row i + 1, row 0 stays the file's); a later call refills the rows of ``rows`` in place.
+        ``plant`` must have the core's sensor count and speed-loop ticks per period."""
+        p = plant if isinstance(plant, PlantParams) else (
+            PlantParams.from_robot(plant) if isinstance(plant, RobotParams)
+            else PlantParams.from_truth(plant))
         if p.n_sensors != self.params.n_sensors or p.loop_steps != self.params.loop_steps:
             raise ValueError(f"set_plant needs {self.params.n_sensors} sensors and "
                              f"{self.params.loop_steps} speed-loop ticks per period, got "
                              f"{p.n_sensors} and {p.loop_steps}")
-        row = schema.plant_table(p, p.n_sensors, self.model.geometry.n_pairs)
-        self._PP = np.concatenate([self._PP, row])
-        self.plant[np.asarray(rows, dtype=np.int64)] = len(self._PP) - 1
-        self._chunk_cache = None  # the kernel's arguments hold the table
+        row = schema.plant_table(p, p.n_sensors, self.model.geometry.n_pairs)[0]
+        if len(self._PP) != self.n + 1:  # one row per robot, after the file's
+            self._PP = np.concatenate([self._PP[:1], np.repeat(self._PP[:1], self.n)])
+            self.plant[:] = np.arange(1, self.n + 1)
+            self._chunk_cache = None  # the kernel's arguments hold the table
+        self._PP[self.plant[np.asarray(rows, dtype=np.int64)]] = row
+        self._set_slipping()
+        self.faulty = bool(np.any(self._PP["dropout_rate"] > 0.0)
+                           or np.any(self._PP["outlier_rate"] > 0.0))
+
+    def _set_slipping(self) -> None:
+        """Slip is drawn when switched on and some robot's true slip std is positive."""
+        slipping = self._slip_on and bool(np.any(self._PP["slip_std"][1:] > 0.0)
+                                          if len(self._PP) > 1 else self.params.slip_std > 0.0)
+        if slipping and self._slip.shape != (self.params.loop_steps, self.n, 3):
+            self._slip = np.empty((self.params.loop_steps, self.n, 3))
+            self._chunk_cache = None
+        self.slipping = slipping
 
     def set_routes(self, rows: np.ndarray, routes: list[np.ndarray]) -> None:
         """Routes (k_i, 2) [m] of robots ``rows``; the padding grows and shrinks as needed."""
@@ -573,9 +596,12 @@ class SimCore:
         noisy = self.sensor_noise and sensor_rng is not None
         if noisy:
             keys[1] = sensor_rng.bit_generator.random_raw()
+        faults = noisy and self.faulty
+        if faults:  # after the ADC key, as model.plant.plant_step
+            keys[2] = sensor_rng.bit_generator.random_raw()
         self._pending = None
         out = self._new_outputs() if gather else self._no_outputs
-        tail = (has_slip, noisy, gather, tuple(out.values()))
+        tail = (has_slip, noisy, faults, gather, tuple(out.values()))
         chunks = self._chunks()
         if not self._stepped:  # the first step compiles in this thread, not in the pool
             r0, r1, static = chunks[0]
@@ -636,7 +662,8 @@ class SimCore:
                     view = view[:, :counts[f.shape[0]]]
                 setattr(self, f.name, view)
         self.state = PlantState(pose=self.pose, wheel=self.wheel, enc_rem=self.enc_rem,
-                                t=self.t, seq=self.seq, ir_delay=self.ir_delay)
+                                t=self.t, seq=self.seq, ir_delay=self.ir_delay,
+                                pose_hist=self.pose_hist)
 
     # -- views for one robot (fresh objects) ----------------------------------------------------
     def frame(self, i: int = 0) -> RobotFrame:

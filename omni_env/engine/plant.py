@@ -20,9 +20,10 @@ import numpy as np
 
 from ..model.geometry import CONTACT_SKIN
 from ..model.kinematics import wrap_angle_scalar
-from ..model.noise import STREAM_ADC, STREAM_SLIP
+from ..model.noise import STREAM_ADC, STREAM_FAULTS, STREAM_HOLD, STREAM_SLIP
 from .geometry import _cast_one, _sweep_sel
 from .noise import normal as _normal
+from .noise import uniform as _uniform
 
 __all__: list[str] = []  # row functions, used by engine.core
 
@@ -76,13 +77,17 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
     tr1 = 0.0
     tr2 = 0.0
     hit = False
+    stall = pp.stall != 0
+    fwd = pp.wheel_fwd
     for k in range(ticks):
         u0 = _wheel_tick(wheel, refs, r, 0, vmax, dv_max, gain) * dt
         u1 = _wheel_tick(wheel, refs, r, 1, vmax, dv_max, gain) * dt
         u2 = _wheel_tick(wheel, refs, r, 2, vmax, dv_max, gain) * dt
-        tr0 += u0
-        tr1 += u1
-        tr2 += u2
+        v0, v1, v2 = u0, u1, u2  # the rim travel, before slip
+        if not stall:
+            tr0 += u0
+            tr1 += u1
+            tr2 += u2
         if has_slip:
             u0 *= slip[k, r, 0]
             u1 *= slip[k, r, 1]
@@ -99,6 +104,7 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
             t, nx, ny = _sweep_sel(x, y, dpx, dpy, radius, lines, g, cand, ncand)
             if t < 1.0:
                 hit = True
+            x_0, y_0 = x, y
             x += t * dpx
             y += t * dpy
             if slide and t < 1.0:
@@ -110,6 +116,19 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
                 t2, _nx2, _ny2 = _sweep_sel(x, y, rx, ry, radius, lines, g, cand, ncand)
                 x += t2 * rx
                 y += t2 * ry
+            if stall:  # model.plant.advance_motion: blocked wheels roll as far as the body
+                if t < 1.0:
+                    ax = x - x_0
+                    ay = y - y_0
+                    e0 = c * ax + s * ay
+                    e1 = -s * ax + c * ay
+                    tr0 += fwd[0, 0] * e0 + fwd[0, 1] * e1 + fwd[0, 2] * d2
+                    tr1 += fwd[1, 0] * e0 + fwd[1, 1] * e1 + fwd[1, 2] * d2
+                    tr2 += fwd[2, 0] * e0 + fwd[2, 1] * e1 + fwd[2, 2] * d2
+                else:
+                    tr0 += v0 / substeps
+                    tr1 += v1 / substeps
+                    tr2 += v2 / substeps
             a = th + d2
             th = _wrap(a)  # wrap_angle, bit for bit, without fmod on (-3 pi, 3 pi)
     pose[r, 0] = x
@@ -129,11 +148,12 @@ def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
             slip[k, r, j] = 1.0 + slip_std * _normal(key, STREAM_SLIP, base + 3 * k + j)
 
 
-def _adc_one_impl(d, pp, j, key, base, mode):  # pragma: no cover
+def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
     """numba twin of model.ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
     normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
     (mode 0) for one reading of sensor j (PLANT record pp) at true distance d [m]; returns (sum, distance [m] or
-    NaN). The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
+    NaN). With ``pp.adc_hold`` (mode 1) the samples share the held output's normal hold_f of
+    the hold stream. The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
     arithmetic in the same order; only the fold-back exp (below d_min) is libm's where numpy
     may differ by an ulp, which moves a sum only on an exact rounding tie."""
     k1 = pp.k1[j]
@@ -159,7 +179,18 @@ def _adc_one_impl(d, pp, j, key, base, mode):  # pragma: no cover
     else:
         df = d if np.isfinite(d) else 0.0
         var_v = pp.var_d[j] * df + pp.var_k[j]  # voltage_variance
-        if mode == 1:
+        if mode == 1 and pp.adc_hold > 0.0:  # the held output (model.plant.sense)
+            h = pp.adc_hold
+            sd = np.sqrt(ns * var_v) * scale
+            vs = v * scale
+            g = 1.0 / np.sqrt(ns * h + 1.0 - h)
+            zc = np.sqrt(h) * _normal(key, STREAM_HOLD, hold_f)
+            b = np.sqrt(1.0 - h)
+            total = 0.0
+            for k in range(int(ns)):
+                x = g * (zc + b * _normal(key, STREAM_ADC, base + k)) * sd + vs
+                total += min(max(np.rint(x), 0.0), amax)
+        elif mode == 1:
             sd = np.sqrt(ns * var_v) * scale
             vs = v * scale
             # two running sums of whole counts (exact in any order below 2^53): half the chain
@@ -198,16 +229,22 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
     chain (eq. 1-2). The arguments come in groups (a call of more than 30 arguments compiles to
     a ``*args`` call, which numba cannot inline):
 
-    - state ``(pose, wheel, enc_rem, seq, t, ir_delay)`` (N, ...) views, updated; refs (N, 3)
+    - state ``(pose, wheel, enc_rem, seq, t, ir_delay, pose_hist)`` (N, ...) views, updated; refs (N, 3)
       [m/s]; has_slip: slip on this period; mode: ADC noise as in _adc_one;
-    - noise ``(slip, slip_key, adc_key)``: with has_slip the slip factors of robot r are written
-      into slip[:, r] (its own slice) from slip_key first; the ADC noise comes from adc_key;
+    - noise ``(slip, slip_key, adc_key, fault_key, faults)``: with has_slip the slip factors of
+      robot r are written into slip[:, r] (its own slice) from slip_key first; the ADC noise
+      comes from adc_key, with ``faults`` the dropouts and outliers from fault_key;
     - walls ``(lines, sel, nsel, c, lo, hi, idx, off)`` (sweep selection, cast sets);
     - cand: (L,) int64 scratch for the candidate lines;
     - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
     """
-    pose, wheel, enc_rem, seq, t, ir_delay = state
-    slip, slip_key, adc_key = noise
+    pose, wheel, enc_rem, seq, t, ir_delay, hist = state
+    lagged = pp.latency > 0.0
+    if lagged:  # the pose history of the sample latency (model.plant.plant_step)
+        for q in range(3):
+            hist[r, 1, q] = hist[r, 0, q]
+            hist[r, 0, q] = pose[r, q]
+    slip, slip_key, adc_key, fault_key, faults = noise
     lines, sel, nsel, c, lo, hi, idx, off = walls
     counts, ir_true, ir_adc, ir, collision = out
     if has_slip:
@@ -224,42 +261,114 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
         enc_rem[r, j] = acc - whole
     seq[r] += 1
     t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
+    coned = pp.cone_rays > 1
+    if lagged or coned:  # what the ADC reads into ir_delay: the sample pose's beams or cones
+        if lagged:
+            qx, qy, qth = _past_pose(r, pose, hist, pp.latency / pp.period)
+        else:
+            qx, qy, qth = pose[r, 0], pose[r, 1], pose[r, 2]
+        if coned:
+            _cone_row(r, g, qx, qy, qth, pp, (c, lo, hi, idx, off), ir_delay)
+        else:
+            _cast_row(r, g, qx, qy, qth, pp, (c, lo, hi, idx, off), ir_delay)
     _readings_row(r, g, pose, pp, (c, lo, hi, idx, off), mode, adc_key, 0, ir_true, ir_delay,
-                  ir_adc, ir)
+                  ir_adc, ir, faults, fault_key, lagged or coned)
+
+
+def _past_pose_impl(r, pose, hist, k):  # pragma: no cover
+    # numba twin of model.plant.past_pose: the pose k periods ago (k >= 0) by linear
+    # interpolation of (two periods ago, one period ago, now), the heading along the shorter
+    # arc, clamped at two periods
+    if k >= 2.0:
+        return hist[r, 1, 0], hist[r, 1, 1], hist[r, 1, 2]
+    if k >= 1.0:
+        ax, ay, ath = hist[r, 1, 0], hist[r, 1, 1], hist[r, 1, 2]
+        bx, by, bth = hist[r, 0, 0], hist[r, 0, 1], hist[r, 0, 2]
+        f = 2.0 - k
+    else:
+        ax, ay, ath = hist[r, 0, 0], hist[r, 0, 1], hist[r, 0, 2]
+        bx, by, bth = pose[r, 0], pose[r, 1], pose[r, 2]
+        f = 1.0 - k
+    dth = _wrap(bth - ath)
+    return ax + f * (bx - ax), ay + f * (by - ay), _wrap(ath + f * dth)
+
+
+def _beam_impl(x, y, ct, st, pp, j):  # pragma: no cover
+    # sensor j's beam origin (world) and direction (cos, sin)(theta + mount angle) at pose
+    # (x, y) with heading cos, sin (ct, st) (model.geometry.sensor_rays), the direction by the
+    # angle sum from the mount's cos and sin: no trigonometry per beam
+    mx, my = pp.mount_x[j], pp.mount_y[j]
+    ux = ct * pp.mount_cos[j] - st * pp.mount_sin[j]
+    uy = st * pp.mount_cos[j] + ct * pp.mount_sin[j]
+    return x + ct * mx - st * my, y + st * mx + ct * my, ux, uy
+
+
+def _cast_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
+    # the exact beam distances of robot r at pose (x, y, th) into dist[r] (model.geometry
+    # sensor_rays + cast_rays): the beam (cos, sin)(theta + mount angle) by the angle sum
+    c, lo, hi, idx, off = cast
+    ct = np.cos(th)
+    st = np.sin(th)
+    for j in range(dist.shape[1]):
+        ox, oy, ux, uy = _beam(x, y, ct, st, pp, j)
+        best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
+        dist[r, j] = best
+
+
+def _cone_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
+    # numba twin of model.plant._cone_distances: each sensor's beam cone at pose (x, y, th),
+    # its rays' distances mixed as a triangulation sensor reads them (effects.mix_cone: the
+    # power-weighted harmonic mean, inf when no ray returns), into dist[r]
+    c, lo, hi, idx, off = cast
+    ct = np.cos(th)
+    st = np.sin(th)
+    m = pp.cone_rays
+    w = 1.0 / m
+    for j in range(dist.shape[1]):
+        ox, oy, ux, uy = _beam(x, y, ct, st, pp, j)
+        total = 0.0
+        centroid = 0.0
+        for q in range(m):  # the ray at offset o_q: the axis turned by (cos, sin)(o_q)
+            rx = ux * pp.cone_cos[q] - uy * pp.cone_sin[q]
+            ry = uy * pp.cone_cos[q] + ux * pp.cone_sin[q]
+            d, _bi = _cast_one(ox, oy, rx, ry, c, lo, hi, idx, off, g)
+            if np.isfinite(d) and d > 0.0:
+                power = w / (d * d)
+                total += power
+                centroid += power / d
+        dist[r, j] = total / centroid if total > 0.0 else np.inf
 
 
 def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_delay, ir_adc,
-                       ir):  # pragma: no cover
+                       ir, faults, fault_key, lagged):  # pragma: no cover
     """Robot r's IR readings at its pose: the ray cast (eq. 6-8) against cast sets
     ``(c, lo, hi, idx, off)`` of group g, then the ADC chain (eq. 1-2; mode as in _adc_one) on
     those distances, or with ``pp.ir_latency`` on the previous period's (ir_delay, then set to
-    these). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
-    (shift != 0: robot r numbered as another row)."""
-    c, lo, hi, idx, off = cast
+    these), or with ``lagged`` on ir_delay as it is (the sample pose's, cast by the caller). Reading j takes the ADC-stream normals from ``(r n + j) stride + shift`` on
+    (shift != 0: robot r numbered as another row). With ``faults`` the distance the ADC sees
+    first has its dropout (no return) or outlier (uniform over [d_min, d_max]): the twin of
+    model.effects.dropouts_and_outliers with uniforms (r n + j) 3 + c of the fault stream."""
     ns = ir_true.shape[1]
     stride = pp.adc_stride
     latency = pp.ir_latency != 0
-    x = pose[r, 0]  # model.geometry.sensor_rays + cast_rays
-    y = pose[r, 1]
-    th = pose[r, 2]
-    ct = np.cos(th)
-    st = np.sin(th)
-    for j in range(ns):
-        mx, my = pp.mount_x[j], pp.mount_y[j]
-        ox = x + ct * mx - st * my
-        oy = y + st * mx + ct * my
-        # the beam (cos, sin)(theta + mount angle) by the angle sum, from the mount's cos and
-        # sin: no trigonometry per beam
-        ux = ct * pp.mount_cos[j] - st * pp.mount_sin[j]
-        uy = st * pp.mount_cos[j] + ct * pp.mount_sin[j]
-        best, _bi = _cast_one(ox, oy, ux, uy, c, lo, hi, idx, off, g)
-        ir_true[r, j] = best
+    _cast_row(r, g, pose[r, 0], pose[r, 1], pose[r, 2], pp, cast, ir_true)
     for j in range(ns):
         d = ir_true[r, j]
-        if latency:
+        if lagged:
+            d = ir_delay[r, j]
+        elif latency:
             d = ir_delay[r, j]
             ir_delay[r, j] = ir_true[r, j]
-        total, dist = _adc_one(d, pp, j, adc_key, (r * ns + j) * stride + shift, mode)
+        if faults:
+            f = (r * ns + j) * 3
+            drop = _uniform(fault_key, STREAM_FAULTS, f) < pp.dropout_rate
+            if drop:
+                d = np.inf
+            elif _uniform(fault_key, STREAM_FAULTS, f + 1) < pp.outlier_rate:
+                d = pp.d_min[j] + _uniform(fault_key, STREAM_FAULTS, f + 2) * (pp.d_max[j]
+                                                                                 - pp.d_min[j])
+        total, dist = _adc_one(d, pp, j, adc_key, (r * ns + j) * stride + shift, mode,
+                               r * ns + j + shift // max(stride, 1))
         ir_adc[r, j] = np.int64(total)
         ir[r, j] = dist
 
@@ -273,4 +382,8 @@ _motion_row = _inline(_motion_row_impl)
 _adc_one = _inline(_adc_one_impl)
 _slip_row = _inline(_slip_row_impl)
 _readings_row = _inline(_readings_row_impl)
+_past_pose = _inline(_past_pose_impl)
+_beam = _inline(_beam_impl)
+_cast_row = _inline(_cast_row_impl)
+_cone_row = _inline(_cone_row_impl)
 _plant_row = _inline(_plant_row_impl)

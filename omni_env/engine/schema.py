@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from ..model.effects import cone_rays
 from ..model.motors import lag_gain
 from ..model.task import TERMS
 
@@ -124,7 +125,9 @@ STATE = _rec(
     ("refs", F8, (3,), "rim speed references of the last period [m/s]"),
     ("encoders", I8, (3,), "encoder increments of the last period [counts]"),
     ("ir_true", F8, ("sensors",), "exact beam distances [m], inf = nothing hit"),
-    ("ir_delay", F8, ("sensors",), "the previous frame's exact distances [m] (IR latency)"),
+    ("ir_delay", F8, ("sensors",), ("the previous frame's exact distances [m] (IR latency), or "
+     "with a sample latency the distances at the sample pose")),
+    ("pose_hist", F8, (2, 3), "true pose one and two periods ago (sample latency) [m, m, rad]"),
     ("ir_adc", I8, ("sensors",), "ADC sums of the last frame [counts]"),
     ("ir", F8, ("sensors",), "measured distances [m], NaN = invalid"),
     ("prev_xy", F8, (2,), "true position before the last period [m]"),
@@ -132,8 +135,8 @@ STATE = _rec(
     ("x", F8, (3,), "EKF mean x, y [m], theta [rad]"),
     ("P", F8, (3, 3), "EKF covariance"),
     ("odo", F8, (3,), "dead-reckoning pose (with diagnostics) [m, m, rad]"),
-    ("odo_steps", F8, (LATENCY_STEPS, 3), "odometry world steps of the last periods, newest "
-     "first [m, m, rad] (IR latency compensation)"),
+    ("odo_steps", F8, (LATENCY_STEPS, 3), ("odometry world steps of the last periods, newest "
+     "first [m, m, rad] (IR latency compensation)")),
     ("shift", F8, (3,), "odometry motion since the IR sample time [m, m, rad]"),
     # the task
     ("count", I8, (), "waypoints of the route"),
@@ -201,6 +204,15 @@ PLANT = _rec(
     ("adc_stride", I8, (), "ADC-stream normals per reading (samples; 1 with fast_adc)"),
     ("adc_mode", I8, (), "noise model when noise is on: 1 exact chain, 2 one normal (fast_adc)"),
     ("ir_latency", I8, (), "1: a frame reports the previous period's distances"),
+    ("dropout_rate", F8, (), "probability a reading has no return [-]"),
+    ("outlier_rate", F8, (), "probability a reading is a spurious return in range [-]"),
+    ("latency", F8, (), "IR sample latency: the ADC reads the beam of the pose this long ago [s]"),
+    ("cone_rays", I8, (), "rays across the beam cone (1: the beam axis)"),
+    ("cone_cos", F8, (8,), "cos of each cone ray's offset from the beam axis"),
+    ("cone_sin", F8, (8,), "sin of each cone ray's offset"),
+    ("adc_hold", F8, (), "correlation of two ADC samples of a period (held output) [0, 1]"),
+    ("stall", I8, (), "1: blocked wheels roll only as far as the body moved (encoders too)"),
+    ("wheel_fwd", F8, (3, 3), "rim travel of a robot-frame displacement, inv(wheel_inv)"),
     ("n_sensors", I8, (), "IR sensors of the robot (the per-sensor fields may hold more)"),
 )
 
@@ -303,6 +315,14 @@ def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     s_max = int(m.samples.max()) if sensors else 1
     r["adc_stride"] = 1 if params.fast_adc else s_max
     r["adc_mode"] = 2 if params.fast_adc else 1
+    r["dropout_rate"], r["outlier_rate"] = params.dropout_rate, params.outlier_rate
+    r["stall"] = int(params.stall_on_contact)
+    r["adc_hold"] = 0.0 if params.fast_adc else params.adc_hold
+    r["latency"] = params.sample_latency
+    r["cone_rays"] = params.cone_rays
+    offsets = cone_rays(params.cone_half_angle, params.cone_rays)[0]
+    r["cone_cos"][:len(offsets)], r["cone_sin"][:len(offsets)] = np.cos(offsets), np.sin(offsets)
+    r["wheel_fwd"] = params.wheel_fwd
     return t
 
 

@@ -40,9 +40,9 @@ from ..robot import RobotParams
 MAX_LATENCY_PERIODS = 4
 
 __all__ = [
+    "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
     "Estimate",
-    "MAX_LATENCY_PERIODS",
     "Localizer",
     "LocalizerConfig",
     "LocalizerModel",
