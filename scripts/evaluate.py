@@ -689,6 +689,7 @@ def plot_gap(results: list[EpisodeResult], path: Path) -> Path:
                 lo, hi = nees_band(m)
                 ax.fill_between([i - 0.45, i + 0.45], lo, hi, color="0.8", zorder=0,
                                 label="95 % band" if i == 0 else None)
+            ax.set_yscale("log")  # a consistent filter sits near 3, an overconfident one far above
         ax.set_xticks(x, presets)
         ax.set_title(title)
     axes[0].set_ylim(0, 1.05)
