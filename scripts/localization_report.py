@@ -39,10 +39,10 @@ from omni_env.world import World
 __all__ = [
     "ControllerParams",
     "MonteCarloResult",
-    "main",
-    "nees",
     "latency_markdown",
     "latency_table",
+    "main",
+    "nees",
     "nees_band",
     "route_controller",
     "run_monte_carlo",

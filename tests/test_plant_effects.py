@@ -114,10 +114,10 @@ def test_randomize_ideal_is_the_file_and_realistic_differs():
     runs = {}
     for randomize in (None, "ideal", "realistic"):
         env = gym.make("OmniEnv/PaperMaze-v0", randomize=randomize)
-        obs, info = env.reset(seed=4)
+        _, info = env.reset(seed=4)
         poses = [info["true_pose"]]
         for _ in range(30):
-            obs, _, term, trunc, info = env.step(np.array([0.5, -0.5, 0.1]))
+            *_, info = env.step(np.array([0.5, -0.5, 0.1]))
             poses.append(info["true_pose"])
         runs[randomize] = (np.array(poses), info)
         env.close()
