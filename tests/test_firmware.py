@@ -26,22 +26,12 @@ from hypothesis import strategies as st
 
 from omni_env.protocol import serial_link as sl
 from omni_env.world_xml import load_world
+from tests.test_hardware import ROOM  # the test room the hardware tests drive
 
 ROOT = Path(__file__).resolve().parents[1]
 WORLDS = ROOT / "worlds"
 CONFIG_H = ROOT / "firmware" / "config.h"
 T = 0.04
-ROOM = """<scene name="room">
-  <obstacles>
-    <cuboid><size x="2.0" y="0.02" z="0.15"/><pos x="1.0" y="0.0" z="0.075"/></cuboid>
-    <cuboid><size x="2.0" y="0.02" z="0.15"/><pos x="1.0" y="1.2" z="0.075"/></cuboid>
-    <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="0.0" y="0.6" z="0.075"/></cuboid>
-    <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="2.0" y="0.6" z="0.075"/></cuboid>
-  </obstacles>
-  <robot><pos x="0.4" y="0.4"/><rot_deg z="0"/></robot>
-  <route><waypoint x="0.9" y="0.4"/><waypoint x="0.9" y="0.7"/></route>
-</scene>
-"""
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +222,8 @@ def test_speed_loop_follows_the_reference_like_the_simulated_motor(elf, maze):
     lag = np.max(np.abs(ours - theirs))
     print(f"\nspeed loop: largest speed gap to the simulator {lag * 1e3:.0f} mm/s, "
           f"travel gap {np.max(np.abs(enc - sim_enc))} counts of {np.max(np.abs(sim_enc))}")
-    # up to ~20 ms behind (the next 10 ms tick, and the simulator's zero-order hold)
+    # the firmware acts on a reference at its next 10 ms tick and the simulator holds it over
+    # the period: at most 25 ms of the 4 m/s^2 ramp apart
     assert lag < 4.0 * 0.025
     for k in (8, 9, 18, 19):  # settled on the reference
         assert np.max(np.abs(ours[k] - np.array(refs[k]) / 1000.0)) < 0.02
