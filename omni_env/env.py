@@ -184,8 +184,10 @@ class OmniNavEnv(gym.Env):
             as ``core.SimCore(1)``, one fused kernel per step.
         task: reward weights and waypoint tolerance (``terminate_on_collision`` overrides its flag).
         localizer: the estimator's stated margins and options (``LocalizerConfig``: Q's slip,
-            ``ir_latency``, ``init_from_p0``, ``LocalizerConfig.paper()``); the default config when
-            None. The estimator runs on ``robot``, the nominal file.
+            ``ir_latency``, ``init_from_p0``, ``LocalizerConfig.paper()``). None: the default
+            config, or with ``randomize=`` the margins of its tolerances
+            (``LocalizerConfig.from_tolerances``: what a user who knows them would state; never
+            the episode's true draw). The estimator runs on ``robot``, the nominal file.
         randomize: domain randomization (module docstring): None (the plant is the robot file),
             ``"ideal"``, ``"paper"``, ``"realistic"``, ``"harsh"``, a ranges file or a ``Ranges``.
     """
@@ -229,6 +231,10 @@ class OmniNavEnv(gym.Env):
             self._robot_override or default_robot()
         )
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
+        if localizer is None and self.randomize is not None:
+            # the margins of the randomization's tolerances (LocalizerConfig.from_tolerances)
+            localizer = LocalizerConfig.from_tolerances(self.randomize, self.robot)
+        self.localizer_config = localizer or LocalizerConfig()
         self.action_space = action_space()
         self.observation_space = (
             obs_lib.vector_space(self._d_max)

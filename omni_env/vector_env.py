@@ -140,6 +140,10 @@ class OmniNavVectorEnv(VectorEnv):
         self.robot = (self._shared_world.robot if self._shared_world is not None
                       else self._robot_override or default_robot())
         self._d_max = np.array([s.d_max for s in self.robot.sensors], dtype=np.float64)
+        if localizer is None and self.randomize is not None:
+            # the margins of the randomization's tolerances (LocalizerConfig.from_tolerances)
+            localizer = LocalizerConfig.from_tolerances(self.randomize, self.robot)
+        self.localizer_config = localizer or LocalizerConfig()
         self.core = SimCore(self.num_envs, self.robot, self.task, action_mode, self.sensor_noise,
                             self.slip, localizer=localizer)
 

@@ -193,10 +193,13 @@ def test_fused_core_equals_component_path_with_slip_on_a_random_maze():
 @pytest.mark.parametrize("config", [
     {"cross_terms": False, "gates": {"position_needs_angle": False}},
     {"quantization_in_r": False, "slip": 0.01, "gates": {"angle": 0.02, "position": 0.03}},
+    {"wheel_rel": 0.01, "range_std": 0.0015, "range_rel": 0.02, "bias_periods": 9.0,
+     "gates": {}},
 ])
 def test_fused_core_equals_component_path_for_each_localizer_option(config):
     """The options of the estimator (NOMINAL fields: R's cross terms, the literal gates, the
-    quantization in eq. 5, Q's slip) reach the engine as they reach the filterpy Localizer."""
+    quantization in eq. 5, Q's slip, the stated wheel and range margins) reach the engine as
+    they reach the filterpy Localizer."""
     from omni_env.localization import LocalizerConfig, PairGates
 
     kw = dict(config)

@@ -72,13 +72,14 @@ def _late_core(world, robot, config):
     return core
 
 
-@pytest.mark.parametrize("latency", [0.04, 0.06])
-def test_engine_equals_localizer_and_batch_with_latency(world, latency):
-    """A plant one period late, the localizer told ``latency``: the fused engine, filterpy's
-    Localizer and the batched numpy pipeline give the same estimate to 1e-9."""
+@pytest.mark.parametrize(("latency", "latency_std"), [(0.04, 0.0), (0.06, 0.0), (0.035, 0.01)])
+def test_engine_equals_localizer_and_batch_with_latency(world, latency, latency_std):
+    """A plant one period late, the localizer told ``latency`` (+- ``latency_std``): the fused
+    engine, filterpy's Localizer and the batched numpy pipeline give the same estimate to
+    1e-9."""
     robot = dataclasses.replace(world.robot, wheels=dataclasses.replace(world.robot.wheels,
                                                                         slip_std=0.05))
-    config = LocalizerConfig(ir_latency=latency)
+    config = LocalizerConfig(ir_latency=latency, ir_latency_std=latency_std)
     seed, steps = 5, 300
     sensor_rng, slip_rng = np.random.default_rng(seed).spawn(2)
     core = _late_core(world, robot, config)

@@ -197,7 +197,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
             expected[r, j] = best if bi >= 0 else np.inf
             eline[r, j] = bi
         bad += lk._absolute_row(r, g, xp, Pp, ir, expected, eline, wl, wv, npp, pz, pvar, pacc,
-                                pline, pcross, fz, fvar, fcov, x, P, shift, Q)
+                                pline, pcross, fz, fvar, fcov, x, P, shift, Q, odo_steps)
         if diagnostics:  # dead reckoning alone (model.kinematics.motion_model)
             mid = odo[r, 2] + 0.5 * delta[r, 2]
             cm, sm = np.cos(mid), np.sin(mid)

@@ -177,13 +177,14 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
 
 
 def _var_d(d, npp, k, use_q):
-    """Eq. 5 at the measured distance d [m] (model.ir_sensor.distance_variance); inf if
-    invalid."""
+    """Eq. 5 at the measured distance d [m] (model.ir_sensor.distance_variance) plus the stated
+    margins (localization.absolute_pose); inf if invalid."""
     vv = npp.var_d[k] * d + npp.var_k[k]
     if use_q:
         vv = vv + npp.var_q[k]
     m = -npp.k2[k] / (d * npp.k2[k] + npp.k1[k]) ** 2  # eq. 4
-    return vv / m**2 if math.isfinite(d) else np.inf
+    margin = npp.range_var + (npp.range_rel * d) ** 2
+    return vv / m**2 + margin if math.isfinite(d) else np.inf
 
 
 def _exp_gated(e, npp, k):
@@ -202,12 +203,13 @@ def _wsum(pvar, i, c):
 
 
 def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pacc, pline,
-                  pcross, fz, fvar, fcov, x_out, P_out, shift, Q):
+                  pcross, fz, fvar, fcov, x_out, P_out, shift, Q, steps):
     """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
     their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
     (x, P) into (x_out, P_out); returns its count of non-positive variances. With an IR
     latency the fused pose is at the sample time and moves forward by ``shift`` with the
-    period's ``Q`` per period of latency added to R (localization.absolute_pose)."""
+    period's ``Q`` per period of latency and the latency's own variance times this period's
+    world step ``steps[i, 0]`` squared added to R (localization.shift_covariance)."""
     npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
     g_angle, g_pos = npp.gate_angle, npp.gate_position
     needs_angle = npp.position_needs_angle != 0
@@ -309,7 +311,11 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
             wsum += min(max(lat - j, 0.0), 1.0)
         m0, m1, m2 = math.isfinite(fvar[i, 0]), math.isfinite(fvar[i, 1]), \
             math.isfinite(fvar[i, 2])
-        Qs = _cols(_rows(_scale(_load(Q, i), wsum), m0, m1, m2), m0, m1, m2)
+        v0, v1, v2 = steps[i, 0, 0], steps[i, 0, 1], steps[i, 0, 2]
+        Qs = _add(_scale(_load(Q, i), wsum),
+                  _scale((v0 * v0, v0 * v1, v0 * v2, v1 * v0, v1 * v1, v1 * v2, v2 * v0,
+                          v2 * v1, v2 * v2), npp.latency_var))
+        Qs = _cols(_rows(Qs, m0, m1, m2), m0, m1, m2)
         R = _add(R, Qs)
         fz[i, 0] = fz[i, 0] + shift[i, 0]
         fz[i, 1] = fz[i, 1] + shift[i, 1]

@@ -229,6 +229,9 @@ NOMINAL = _rec(
     ("wheel_inv", F8, (3, 3), "inverse of eq. 13: body displacement from rim travel"),
     ("init_cov", F8, (3, 3), "initial EKF covariance"),
     ("latency_periods", F8, (), "IR latency the localizer predicts back over [periods]"),
+    ("latency_var", F8, (), "variance of the stated IR latency [periods^2]"),
+    ("range_var", F8, (), "R margin of a reading, constant part [m^2]"),
+    ("range_rel", F8, (), "R margin of a reading, relative to the distance [-]"),
     # the sensors as the localizer believes them
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),
@@ -344,6 +347,8 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["wheel_inv"] = model.inv_wheel_matrix
     r["init_cov"] = model.init_cov
     r["latency_periods"] = model.latency_periods
+    r["latency_var"] = model.latency_var
+    r["range_var"], r["range_rel"] = model.range_var, model.range_rel
     mounts = np.asarray(model.mounts, dtype=np.float64).reshape(-1, 3)
     n, k = sensors, pairs
     r["mount_x"][:n], r["mount_y"][:n], r["mount_angle"][:n] = mounts.T

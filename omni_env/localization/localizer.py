@@ -21,6 +21,7 @@ numba-free model tier (``omni_env.model``); the envs run the same equations in t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -70,9 +71,23 @@ class LocalizerConfig:
       that the midpoint model leaves out, wheel geometry off its file by the tolerances of
       docs/localization.md).
 
+    - ``wheel_rel``: the stated tolerance of the wheel geometry (radius, centre distance, axis
+      angle) as a relative error of each wheel's travel [-] (a std); it enters W like slip,
+      independent per wheel, so Q's slip term is ``hypot(slip, wheel_rel sqrt(bias_periods))``.
+
+    R (eq. 5 plus margins): ``range_std`` [m] and ``range_rel`` [-] are the stated std of a
+    reading's error that eq. 5's noise leaves out, a constant part (mount position along the
+    beam, the fit's offset k1) and a part proportional to the distance (the fit's gain k2, the
+    beam angle at an oblique wall); var(d) = eq. 5 + bias_periods (range_std^2 +
+    (range_rel d)^2). ``bias_periods`` (default 1) is how many periods these systematic errors
+    stay correlated (see :meth:`from_tolerances`).
+
     ``ir_latency`` [s] is the IR readings' age at the frame (0: none; one period = the
     GP2D120's ~38 ms refresh); the measurement is predicted to the sample time (see
-    :func:`absolute_pose_delayed`). ``init_std`` is the initial standard deviation of
+    :func:`absolute_pose`). ``ir_latency_std`` [s] is the stated uncertainty of that age: R
+    gains ``(ir_latency_std / period)^2 step step^T`` (``step``: this period's world-frame
+    odometry step), the error of moving the fix forward by a wrong time. ``init_std`` is the
+    initial standard deviation of
     (x, y, theta) [m, m, rad]; ``init_from_p0``: envs start the estimate at a pose drawn from
     that P0 around the true start (else at the true start, the paper's "correct initial
     estimate").
@@ -87,15 +102,24 @@ class LocalizerConfig:
     init_std: tuple[float, float, float] = (0.005, 0.005, 0.01)  # [m, m, rad]
     ir_latency: float = 0.0  # [s] age of the IR readings at the frame
     init_from_p0: bool = False  # envs: start the estimate at a draw from P0 around the start
+    wheel_rel: float = 0.0  # [-] wheel geometry tolerance, relative travel error (std)
+    range_std: float = 0.0  # [m] reading error beyond eq. 5, constant part (std)
+    range_rel: float = 0.0  # [-] reading error beyond eq. 5, relative to the distance (std)
+    ir_latency_std: float = 0.0  # [s] uncertainty of ir_latency (std)
+    bias_periods: float = 1.0  # [periods] how long the systematic margins stay correlated
 
     def __post_init__(self) -> None:
         if min(self.init_std) <= 0:
             raise ValueError(f"init_std must be positive, got {self.init_std}")
-        if not (self.slip >= 0 and self.q_xy >= 0 and self.q_theta >= 0):
-            raise ValueError(f"slip, q_xy and q_theta must be >= 0, got {self}")
-        if not (np.isfinite(self.ir_latency) and self.ir_latency >= 0.0):
-            raise ValueError(f"ir_latency must be a finite time >= 0 [s], got "
-                             f"{self.ir_latency!r}")
+        for name in ("slip", "q_xy", "q_theta", "ir_latency", "wheel_rel", "range_std",
+                     "range_rel", "ir_latency_std", "bias_periods"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"LocalizerConfig.{name} must be finite and >= 0, got "
+                                 f"{value!r}")
+        if self.ir_latency_std > 0.0 and self.ir_latency == 0.0:
+            raise ValueError("LocalizerConfig.ir_latency_std needs a stated ir_latency > 0 "
+                             "(the fix is moved forward only over a stated latency)")
 
     @classmethod
     def paper(cls, **kw) -> LocalizerConfig:
@@ -105,6 +129,45 @@ class LocalizerConfig:
         angle, and an angle off by more than its gate biases the position (heavy-tailed y errors
         in the NEES test, docs/localization.md)."""
         return cls(gates=PairGates(position_needs_angle=False), **kw)
+
+    @classmethod
+    def from_tolerances(cls, tolerances: Any, robot: RobotParams, **kw: Any) -> LocalizerConfig:
+        """The margins a user states from the tolerances of their robot: ``tolerances`` is a
+        ``randomization.Ranges`` (uniform half-widths, as a datasheet or a calibration gives
+        them), ``robot`` the nominal file. A uniform error of half-width h has std h / sqrt(3);
+        the plant's true draw stays unknown. ``kw`` overrides any field.
+
+        - ``wheel_rel``: radius, centre distance and axis angle tolerances combined;
+        - ``range_std``: the mount position along the beam and the offset k1 (a k1 error e k1
+          shifts a reading by e k1 / k2, eq. 2); ``range_rel``: the gain k2 and the beam angle
+          at a wall 45 deg oblique (the error d tan(45 deg) dphi);
+        - ``ir_latency`` the middle of the latency range and ``ir_latency_std`` its spread;
+        - ``slip``: the top of the slip range per loop tick, per period (ticks independent);
+          kept at the default when the ranges keep the file's slip;
+        - ``bias_periods`` 16: these errors are per unit, constant over an episode, but the
+          filter takes R and Q as white. Fusing N fixes with one bias divides a white R by N
+          while the bias stays, and a per-period bias summed over N periods grows as N, not
+          sqrt(N); scaling the margins' variances by N makes them honest over N periods. 16
+          periods (0.64 s, about 22 cm at 0.35 m/s: the robot meets new walls about that
+          often) is the smallest power of two that keeps the mean NEES inside its 95 % band
+          on the "realistic" preset (docs/localization.md, "Stated margins").
+        """
+        t = tolerances
+        root3 = np.sqrt(3.0)
+        k1_over_k2 = max((s.k1 / s.k2 for s in robot.sensors), default=0.0)
+        values: dict[str, float] = {
+            "wheel_rel": float(np.sqrt(t.radius_rel**2 + t.center_dist_rel**2
+                                       + np.radians(t.angle_deg) ** 2) / root3),
+            "range_std": float(np.hypot(t.mount_m, t.k1_rel * k1_over_k2) / root3),
+            "range_rel": float(np.hypot(t.k2_rel, np.radians(t.mount_deg)) / root3),
+            "ir_latency": 0.5 * float(t.latency_min + t.latency_max),
+            "ir_latency_std": float(t.latency_max - t.latency_min) / np.sqrt(12.0),
+            "bias_periods": 16.0,
+        }
+        if t.slip_max is not None and t.slip_max > 0.0:
+            ticks = max(1, round(robot.period / robot.wheels.loop_dt))
+            values["slip"] = float(t.slip_max / np.sqrt(ticks))
+        return cls(**(values | kw))
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +186,9 @@ class LocalizerModel:
     init_cov: np.ndarray  # (3, 3)
     latency_periods: float = 0.0  # IR latency in periods (LocalizerConfig.ir_latency / period)
     init_from_p0: bool = False  # start estimates drawn from N(start, init_cov)
+    range_var: float = 0.0  # [m^2] R margin of a reading, constant part (range_std^2)
+    range_rel: float = 0.0  # [-] R margin of a reading, relative to the distance
+    latency_var: float = 0.0  # [periods^2] variance of the IR latency (ir_latency_std / period)^2
 
     @classmethod
     def from_robot(
@@ -131,6 +197,7 @@ class LocalizerModel:
         cfg = LocalizerConfig() if config is None else config
         w = robot.wheels  # the nominal file: never its slip_std (the simulator's)
         latency = cfg.ir_latency / robot.period
+        bias_scale = float(np.sqrt(cfg.bias_periods))
         if latency > MAX_LATENCY_PERIODS + 1e-9:
             raise ValueError(f"ir_latency {cfg.ir_latency} s is more than the "
                              f"{MAX_LATENCY_PERIODS} periods of {robot.period} s the localizer "
@@ -141,13 +208,18 @@ class LocalizerModel:
             ir=IRModel.from_params(robot.sensors),
             inv_wheel_matrix=np.linalg.inv(wheel_matrix_robot(w.angles_array, w.center_dist)),
             metres_per_count=w.metres_per_count,
-            noise=OdometryNoise(w.metres_per_count, cfg.slip, cfg.q_xy, cfg.q_theta),
+            noise=OdometryNoise(w.metres_per_count,
+                                float(np.hypot(cfg.slip, cfg.wheel_rel * bias_scale)),
+                                cfg.q_xy, cfg.q_theta),
             gates=cfg.gates,
             quantization_in_r=cfg.quantization_in_r,
             cross_terms=cfg.cross_terms,
             init_cov=np.diag(np.square(cfg.init_std)),
             latency_periods=float(latency),
             init_from_p0=cfg.init_from_p0,
+            range_var=(cfg.range_std * bias_scale) ** 2,
+            range_rel=cfg.range_rel * bias_scale,
+            latency_var=(cfg.ir_latency_std / robot.period) ** 2,
         )
 
     def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
@@ -262,6 +334,7 @@ def absolute_pose(
     in_range = (expected >= model.ir.d_min) & (expected <= model.ir.d_max)
     exp_gated = np.where(in_range, expected, np.inf)
     var_d = distance_variance(ir, model.ir, include_quantization=model.quantization_in_r)  # eq. 5
+    var_d = var_d + model.range_var + (model.range_rel * np.where(np.isfinite(ir), ir, 0.0)) ** 2
     pairs = pair_estimates(ir, var_d, exp_gated, line, walls, model.geometry, model.gates)
     z, var = fuse(pairs.z, pairs.var, at[..., 2])  # eq. 11
     if model.cross_terms:
@@ -277,15 +350,22 @@ def absolute_pose(
     return AbsoluteFix(z=z, var=var, cov=cov, pairs=pairs, expected=expected, line=line)
 
 
+def shift_covariance(Q: np.ndarray, step: np.ndarray, model: LocalizerModel) -> np.ndarray:
+    """(..., 3, 3) covariance of the latency shift: the period's process noise ``Q`` per period
+    of latency (``sum_j w_j`` periods; the older periods' noise is taken as this period's), plus
+    the stated latency's uncertainty, ``latency_var step step^T`` for this period's world step
+    ``step`` (..., 3) (a latency off by dL periods moves the fix by about dL steps)."""
+    w = float(latency_weights(model.latency_periods).sum())
+    return w * Q + model.latency_var * (step[..., :, None] * step[..., None, :])
+
+
 def latency_shift_batch(
     steps: np.ndarray, Q: np.ndarray, model: LocalizerModel
 ) -> tuple[np.ndarray, np.ndarray]:
     """The shift (..., 3) over ``model.latency_periods`` of the odometry ``steps``
-    (..., MAX_LATENCY_PERIODS, 3), newest first, and its covariance (..., 3, 3): the period's
-    process noise ``Q`` per period of latency (``sum_j w_j`` periods; the older periods' noise is
-    taken as this period's)."""
+    (..., MAX_LATENCY_PERIODS, 3), newest first, and its covariance (:func:`shift_covariance`)."""
     w = latency_weights(model.latency_periods)
-    return np.einsum("j,...jk->...k", w, steps), w.sum() * Q
+    return np.einsum("j,...jk->...k", w, steps), shift_covariance(Q, steps[..., 0, :], model)
 
 
 def push_step(steps: np.ndarray, step: np.ndarray) -> None:
@@ -395,7 +475,7 @@ class Localizer:
             self._steps[-1] = world_step(ekf.x, delta)
             shift = latency_shift(self._steps, self.model.latency_periods * self.robot.period,
                                   self.robot.period)
-            shift_cov = float(latency_weights(self.model.latency_periods).sum()) * Q
+            shift_cov = shift_covariance(Q, self._steps[-1], self.model)
         ekf.predict(delta, Q)  # eq. 14-18
         fix = absolute_pose(ekf.x, ir, self.walls, self.model, shift, shift_cov)  # eq. 6-12
         ekf.update(fix.z, fix.cov)  # eq. 19-21
