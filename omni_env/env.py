@@ -67,7 +67,6 @@ from .model.action import (
     action_to_wheels,
     check_action_mode,
 )
-from .model.geometry import circle_clearance
 from .model.task import TERMS, TaskParams
 from .plant_core import PlantCore
 from .randomization import Ranges, TrueRobot, resolve_ranges, sample_plant
@@ -365,9 +364,8 @@ class OmniNavEnv(gym.Env):
 
     def _randomized_info(self) -> dict[str, Any]:
         """``plant_params`` and ``clearance`` (module docstring), with randomize=."""
-        core = self._core
-        edge = circle_clearance(core.pose[0, :2], self.world.walls) - self.robot.body_radius
-        return {"plant_params": self._truth.as_info(), "clearance": float(edge)}
+        return {"plant_params": self._truth.as_info(),
+                "clearance": float(self._core.clearance[0])}
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -15,6 +15,7 @@ import numpy as np
 from .frames import RobotFrame
 from .localization import Estimate, Localizer, LocalizerConfig
 from .model import observation as obs_lib
+from .model.geometry import circle_clearance
 from .model.observation import build_observation
 from .model.task import (
     TERMS,
@@ -40,7 +41,8 @@ class PlantCore:
     ``model.observation``. ``to_wheels(action, mode, robot)`` turns a clipped action into rim
     speed references (the env's action convention). A plant without ground truth
     (``frame.true_pose`` None) is judged on the estimate; ``ir_true`` is the plant's ``ir_true``
-    attribute, NaN when it has none.
+    attribute, NaN when it has none, and so is ``clearance`` (the true body's, from
+    ``model.geometry.circle_clearance`` against the map).
     """
 
     n = 1
@@ -63,6 +65,7 @@ class PlantCore:
         self.refs = z((1, 3))
         self.ir, self.ir_true = np.full((1, ns), np.nan), np.full((1, ns), np.nan)
         self.collision = z(1, dtype=bool)
+        self.clearance = np.full(1, np.nan)  # body edge to the nearest wall [m]
         self.route = np.full((1, 1, 2), np.nan)
         self.count, self.index = np.ones(1, dtype=np.int64), z(1, dtype=np.int64)
         self.obs = z((1, obs_lib.obs_dim(ns)), dtype=np.float32)
@@ -119,7 +122,7 @@ class PlantCore:
                                                  self.task.waypoint_tolerance)
         self.index[0] = index
         terms, reward = reward_terms(progress, reached, self.collision[0], self.task,
-                                     self.ir_true[0])
+                                     self.ir_true[0], self.clearance[0])
         self.terms[0] = [terms[k] for k in TERMS]
         self.reward[0] = reward
         self.done[0] = terminated(index, self.count[0], self.collision[0], self.task)
@@ -138,6 +141,9 @@ class PlantCore:
         self.collision[0] = bool(frame.collision)
         ir_true = getattr(self.plant, "ir_true", None)
         self.ir_true[0] = np.nan if ir_true is None else ir_true
+        # the model tier's clearance of the true body (NaN without ground truth)
+        self.clearance[0] = np.nan if frame.true_pose is None else float(
+            circle_clearance(frame.true_pose[:2], self._walls) - self.robot.body_radius)
 
     def frame(self, i: int = 0) -> RobotFrame | None:
         return self.last_frame

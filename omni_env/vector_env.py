@@ -56,7 +56,7 @@ from .env_checks import check_pose, check_reset_mask
 from .localization import LocalizerConfig
 from .model import observation as obs_lib
 from .model.action import DEFAULT_ACTION_MODE, action_space, check_action_mode
-from .model.geometry import WallBatch, circle_clearance
+from .model.geometry import WallBatch
 from .model.task import TERMS, TaskParams
 from .randomization import Ranges, TrueRobot, resolve_ranges, sample_plant
 from .render import RENDER_SIZE, Renderer, RenderState
@@ -382,8 +382,7 @@ class OmniNavVectorEnv(VectorEnv):
         }
         if self.randomize is not None:  # the episodes' true robots (filled at their resets)
             info["plant_params"] = {k: v.copy() for k, v in self._plant_info.items()}
-            info["clearance"] = (circle_clearance(out["pose"][:, :2], self.core.walls)
-                                 - self.robot.body_radius)
+            info["clearance"] = out["clearance"]  # the engine's, per period
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
         for k in TERMS:

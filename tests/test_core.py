@@ -24,6 +24,7 @@ from omni_env.localization import Localizer
 from omni_env.maze import generate_maze
 from omni_env.model import observation as ob
 from omni_env.model import task as tk
+from omni_env.model.geometry import circle_clearance
 from omni_env.plant_core import PlantCore
 from omni_env.robot import IRParams, RobotParams
 from omni_env.sim_plant import SimPlant
@@ -75,6 +76,8 @@ def test_observation_row_by_hand():
     tk.TaskParams(w_near=-0.05, terminate_on_collision=False),
     tk.TaskParams(w_progress=0.0, w_time=0.0, w_near=-1.0, near_distance=0.1),
     tk.TaskParams(w_waypoint=0.0, w_collision=0.0),
+    tk.TaskParams(w_clear=-0.1),
+    tk.TaskParams(w_progress=0.0, w_near=-0.05, w_clear=-1.0, clear_margin=0.02),
 ])
 def test_task_row_equals_batched(params):
     rng = np.random.default_rng(1)
@@ -90,17 +93,22 @@ def test_task_row_equals_batched(params):
             xy = rng.uniform(-1, 1, 2)
         collision = bool(rng.random() < 0.3)
         ir_true = rng.choice([0.01, 0.03, 0.069, 0.07, 0.2, np.inf, np.nan], 6)
+        clearance = rng.choice([-0.001, 0.0, 0.01, 0.02, 0.039, 0.04, 0.2, np.inf])
         if rng.random() < 0.1:
             ir_true[:] = np.nan  # no ground truth
+            clearance = np.nan
         want_index, reached, progress = tk.advance_route(prev, xy, route, n, index, 0.1)
-        want_terms, want_reward = tk.reward_terms(progress, reached, collision, params, ir_true)
+        want_terms, want_reward = tk.reward_terms(progress, reached, collision, params, ir_true,
+                                                  clearance)
         want_done = tk.terminated(want_index, n, collision, params)
 
         idx = np.array([index])
-        terms, reward, done = np.zeros((1, 5)), np.zeros(1), np.zeros(1, dtype=bool)
+        terms = np.zeros((1, len(tk.TERMS)))
+        reward, done = np.zeros(1), np.zeros(1, dtype=bool)
         task_row(0, prev[0], prev[1], np.array([[xy[0], xy[1], 0.0]]), route[None],
-                    np.array([n]), idx, 0.1, np.array([collision]), ir_true[None], weights,
-                    params.near_distance, params.terminate_on_collision, terms, reward, done)
+                 np.array([n]), idx, 0.1, np.array([collision]), ir_true[None],
+                 np.array([clearance]), weights, params.near_distance, params.clear_margin,
+                 params.terminate_on_collision, terms, reward, done)
         assert idx[0] == int(want_index)
         for j, k in enumerate(tk.TERMS):
             assert terms[0, j] == float(want_terms[k]), k
@@ -152,13 +160,16 @@ def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None, co
         assert core.collision[0] == frame.collision
         np.testing.assert_allclose(core.pose[0], frame.true_pose, rtol=0, atol=1e-12)
         np.testing.assert_allclose(core.ir_true[0], plant.ir_true, rtol=0, atol=1e-12)
+        clearance = circle_clearance(frame.true_pose[:2], world.walls) - robot.body_radius
+        assert core.clearance[0] == pytest.approx(float(clearance), rel=0, abs=1e-12)
         worst = max(worst, float(np.abs(core.x[0] - est.pose).max()),
                     float(np.abs(core.P[0] - est.cov).max()))
         assert worst < 1e-9, (k, core.x[0], est.pose)
         np.testing.assert_allclose(core.odo[0], est.odometry, rtol=0, atol=1e-12)
         index, reached, progress = tk.advance_route(prev[:2], frame.true_pose[:2], route, n,
                                                     index, task.waypoint_tolerance)
-        terms, reward = tk.reward_terms(progress, reached, frame.collision, task, plant.ir_true)
+        terms, reward = tk.reward_terms(progress, reached, frame.collision, task, plant.ir_true,
+                                        clearance)
         assert core.index[0] == index
         np.testing.assert_allclose(core.terms[0], [float(terms[t]) for t in tk.TERMS], atol=1e-9)
         assert core.reward[0] == pytest.approx(float(reward), abs=1e-9)
@@ -180,7 +191,7 @@ def test_fused_core_equals_component_path_with_noise(mode):
     from omni_env.world_xml import load_world
 
     world = load_world(WORLDS_DIR / "paper_maze.xml")
-    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05)
+    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05, w_clear=-0.1)
     assert _component_run(world, task, mode, 500, seed=7) == 500
 
 
@@ -238,7 +249,8 @@ def test_fused_core_equals_component_path_for_any_sensor_count(n_sensors):
     world = load_world(WORLDS_DIR / "paper_maze.xml")
     robot = SENSOR_ROBOTS[n_sensors]
     assert robot.n_sensors == n_sensors
-    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05)
+    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05, w_clear=-0.1,
+                         clear_margin=0.1)
     assert _component_run(world, task, "body", 200, seed=21, slip_std=0.05, robot=robot) == 200
 
 

@@ -376,3 +376,89 @@ def test_every_simulated_id_takes_randomize(env_id):
     assert 0.04 <= info["plant_params"]["slip_std"] <= 0.10
     assert np.isfinite(info["clearance"])
     env.close()
+
+
+def _fast(truth):
+    """The model tier's plant of ``truth`` with the one-normal ADC (fast_adc)."""
+    import dataclasses
+
+    return dataclasses.replace(PlantParams.from_truth(truth), fast_adc=True)
+
+
+@pytest.mark.parametrize("hold", [0.0, 0.3, 0.9, 1.0])
+def test_fast_adc_with_a_held_output_in_both_tiers(world, hold):
+    """fast_adc honours adc_hold: the engine and the model tier agree sum for sum while the
+    robots drive (the distances, hence the variances, change every period)."""
+    import dataclasses
+
+    truth = dataclasses.replace(sample_plant(world.robot, None, np.random.default_rng(0)),
+                                adc_hold=hold)
+    n = 3
+    start = np.tile(world.start, (n, 1))
+    core = SimCore(n, world.robot, tk.TaskParams(terminate_on_collision=False), slip=False)
+    core.set_walls(world.walls)
+    core.set_routes(np.arange(n), [task_route(world)] * n)
+    p = _fast(truth)
+    core.set_plant(np.arange(n), p)
+    core.reset_rows(np.arange(n), start, None)
+    s = PlantState.zeros(n, p.n_sensors)
+    reset_rows(s, slice(None), start, world.walls, p)
+    rc, rm = np.random.default_rng(4), np.random.default_rng(4)
+    actions = np.random.default_rng(5).uniform(-0.5, 0.5, (60, n, 3))
+    for a in actions:
+        core.step(a, None, rc)
+        out = plant_step(s, action_to_wheels(np.clip(a, -1, 1), "wheels", world.robot),
+                         world.walls, p, None, rm)
+        np.testing.assert_allclose(core.pose, s.pose, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(core.ir_adc, out.ir_adc)
+
+
+def test_held_rounding_cov_by_its_limits_and_by_simulation():
+    """1/12 for a value read twice, ~0 for independent samples, the two forms meeting at the
+    switch, and the covariance of two rounded samples sharing a dithering part, simulated."""
+    from omni_env.model.ir_sensor import HELD_SMALL_STD, held_rounding_cov
+
+    assert held_rounding_cov(0.0) == pytest.approx(1 / 12, rel=1e-15)
+    assert held_rounding_cov(1.0) < 1e-15
+    below = held_rounding_cov(HELD_SMALL_STD)
+    above = held_rounding_cov(np.nextafter(HELD_SMALL_STD, 1.0))
+    assert above == pytest.approx(below, abs=5e-6)
+    rng = np.random.default_rng(0)
+    c = rng.normal(0.0, 3.0, 400_000) + 0.3  # the shared part: dithers the quantizer
+    for own in (0.05, 0.15, 0.25, 0.4):
+        xk, xl = c + rng.normal(0, own, c.size), c + rng.normal(0, own, c.size)
+        ek, el = np.rint(xk) - xk, np.rint(xl) - xl
+        assert np.mean(ek * el) == pytest.approx(float(held_rounding_cov(own)), abs=1.5e-3)
+
+
+@pytest.mark.parametrize("hold", [0.0, 0.5, 0.9, 1.0])
+def test_fast_adc_variance_matches_the_ten_sample_chain(world, hold):
+    """The spread of the fast sums equals that of the exact ten-sample chain with the same
+    hold (model.plant.sense on 20000 readings per sensor, each sensor at its own distance
+    across the range): the variances agree within 6 % (the estimates' own error: ~1.4 %),
+    the means within 0.2 count. At hold = 1 the correlated rounding adds (S^2 - S) / 12
+    counts^2, which the formula without the hold misses by more than the tolerance."""
+    import dataclasses
+
+    from omni_env.model.ir_sensor import voltage_variance
+    from omni_env.model.plant import sense
+
+    truth = dataclasses.replace(sample_plant(world.robot, None, np.random.default_rng(0)),
+                                adc_hold=hold)
+    exact, fast = PlantParams.from_truth(truth), _fast(truth)
+    n = 20000
+    d = np.array([0.07, 0.10, 0.14, 0.18, 0.22, 0.28])[: exact.n_sensors]
+    dist = np.tile(d, (n, 1))
+    sums = {name: sense(np.zeros((n, 3)), world.walls, p, np.random.default_rng(11),
+                        true_dist=dist)[1].astype(float)
+            for name, p in (("exact", exact), ("fast", fast))}
+    S = exact.ir.samples
+    scale = exact.ir.adc_max / exact.ir.vref
+    without = S * (S * voltage_variance(d, exact.ir) * scale**2) + S / 12.0  # ignoring hold
+    for j in range(len(d)):
+        ve, vf = np.var(sums["exact"][:, j]), np.var(sums["fast"][:, j])
+        assert vf == pytest.approx(ve, rel=0.06), (j, d[j], ve, vf)
+        assert np.mean(sums["fast"][:, j]) == pytest.approx(np.mean(sums["exact"][:, j]),
+                                                            abs=0.2)
+        if hold == 1.0:
+            assert ve > 1.15 * without[j], (j, ve, without[j])

@@ -31,8 +31,9 @@ dead-reckoning pose (without, it stays at the start pose), and the localizer's i
 ``expected`` distances from the prior (NaN where not cast: a sensor whose pairs all have an
 invalid reading), the pair estimates and the fused fix; ``encoders`` (N, 3) increments
 [counts]; ``collision`` (N,); ``route`` (N, M, 2) padded with NaN, ``count``, ``index`` (N,);
-``obs`` (N, 11 + n) float32; ``reward`` (N,); ``terms`` (N, 5) weighted terms in ``model.task.TERMS``
-order; ``done`` (N,) terminated.
+``clearance`` (N,) the true body's clearance [m] (body edge to the nearest wall, negative:
+overlap); ``obs`` (N, 11 + n) float32; ``reward`` (N,); ``terms`` (N, 6) weighted terms in
+``model.task.TERMS`` order; ``done`` (N,) terminated.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ from . import localizer as lk
 from . import schema
 from .arena import bare as _bare
 from .arena import repeat_row
-from .geometry import _cast_one, line_selection, prepared, readonly
+from .geometry import _cast_one, _clearance, line_selection, prepared, readonly
 from .observation import observation_row
 from .plant import _plant_row, _readings_row
 from .task import task_row
@@ -129,13 +130,14 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     tk = T[0]
     weights, low, high = tk.weights, tk.obs_low, tk.obs_high
     body = tk.action_mode == 1
-    tolerance, near_distance = tk.tolerance, tk.near_distance
+    tolerance, near_distance, clear_margin = tk.tolerance, tk.near_distance, tk.clear_margin
     term_on_collision = tk.terminate_on_collision != 0
     slip_key, adc_key, fault_key = keys[0], keys[1], keys[2]  # the period's keys (draw_key)
     p_state = (pose, wheel, enc_rem, seq, t, ir_delay, _bare(S.pose_hist))
     p_noise = (slip, slip_key, adc_key, fault_key, noisy and faults)
     p_walls = (lines, sel, nsel, c, lo, hi, idx, off)
-    p_out = (counts, ir_true, ir_adc, ir, collision)
+    clear = _bare(S.clearance)
+    p_out = (counts, ir_true, ir_adc, ir, collision, clear)
     bad = 0
     for r in range(r0, r1):
         if skip[r]:  # not advanced this period (reset before the call, SimCore.step)
@@ -170,7 +172,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     for r in range(r0, r1):
         if skip[r]:
             if gather:
-                _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
+                _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, clear, outs)
             continue
         g = grp[r]
         npp = NP[nrow[r]]
@@ -204,16 +206,16 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
             odo[r, 0] = odo[r, 0] + cm * delta[r, 0] - sm * delta[r, 1]
             odo[r, 1] = odo[r, 1] + sm * delta[r, 0] + cm * delta[r, 1]
             odo[r, 2] = lk._wrap(odo[r, 2] + delta[r, 2])
-        task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, weights,
-                 near_distance, term_on_collision, terms, reward, done)
+        task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, clear,
+                 weights, near_distance, clear_margin, term_on_collision, terms, reward, done)
         observation_row(r, x, P, ir, npp.d_max, route, count, index, low, high, obs)
         if gather:  # the info's fresh copies while the robot's records are in cache
-            _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
+            _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, clear, outs)
     return bad
 
 
-def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, c, lo, hi, idx, off,
-                route, adc_key, noisy):  # pragma: no cover - numba
+def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, lines, sel, nsel, c,
+                lo, hi, idx, off, route, adc_key, noisy):  # pragma: no cover - numba
     # SimCore.reset_rows for robots rows[k] at poses[k]: at rest, the first frame (cast at the
     # pose, the ADC on those distances; its noise numbers the robots by k), the estimator (at
     # est[k]) and task fields, the observation.
@@ -245,6 +247,8 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, c, lo, 
                       adc_key, False)  # no dropouts or latency in the first frame
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
+        S.clearance[r] = _clearance(pose[r, 0], pose[r, 1], lines, S[r].group, sel, nsel) \
+            - pp.body_radius
         for q in range(3):  # at rest since ever: the sample latency's history
             S.pose_hist[r, 0, q] = S.pose_hist[r, 1, q] = pose[r, q]
         for j in range(3):
@@ -281,16 +285,16 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, c, lo, 
 
 
 def _bare_outs_impl(outs):  # pragma: no cover - numba
-    # the output arrays (pose, x, P, ir_true, ir, terms, index, collision) without reference
-    # counts, like every other array of the kernels
+    # the output arrays (pose, x, P, ir_true, ir, terms, index, collision, clearance) without
+    # reference counts, like every other array of the kernels
     return (_bare(outs[0]), _bare(outs[1]), _bare(outs[2]), _bare(outs[3]), _bare(outs[4]),
-            _bare(outs[5]), _bare(outs[6]), _bare(outs[7]))
+            _bare(outs[5]), _bare(outs[6]), _bare(outs[7]), _bare(outs[8]))
 
 
-def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
+def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision, clearance,
                      outs):  # pragma: no cover - numba
     # robot r's outputs into the fresh arrays outs (SimCore.outputs); ir: NaN (invalid) as inf
-    o_pose, o_x, o_P, o_ir_true, o_ir, o_terms, o_index, o_collision = outs
+    o_pose, o_x, o_P, o_ir_true, o_ir, o_terms, o_index, o_collision, o_clearance = outs
     for j in range(3):
         o_pose[r, j] = pose[r, j]
         o_x[r, j] = x[r, j]
@@ -304,6 +308,7 @@ def _gather_row_impl(r, pose, x, P, ir_true, ir, terms, index, collision,
         o_terms[j, r] = terms[r, j]
     o_index[r] = index[r]
     o_collision[r] = collision[r]
+    o_clearance[r] = clearance[r]
 
 
 def _gather_impl(r0, r1, S, collision, outs):  # pragma: no cover - numba
@@ -311,10 +316,11 @@ def _gather_impl(r0, r1, S, collision, outs):  # pragma: no cover - numba
     # copies of the strided views cost ~4 x as much)
     pose, x, P, ir_true, ir = _bare(S.pose), _bare(S.x), _bare(S.P), _bare(S.ir_true), \
         _bare(S.ir)
-    terms, index, collision = _bare(S.terms), _bare(S.index), _bare(collision)
+    terms, index, collision, clear = _bare(S.terms), _bare(S.index), _bare(collision), \
+        _bare(S.clearance)
     outs = _bare_outs(outs)
     for r in range(r0, r1):
-        _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, outs)
+        _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, clear, outs)
 
 
 _locals = numba.njit(cache=True, inline="always")(_locals_impl)
@@ -445,6 +451,7 @@ class SimCore:
         self.ir_delay[:] = np.inf
         self.P[:] = self.model.init_cov
         self.ir[:], self.ir_true[:] = np.nan, np.inf
+        self.clearance[:] = np.inf
         self.count[:] = 1
         if self.diagnostics:
             self.expected[:], self.eline[:], self.pline[:] = np.inf, -1, -1
@@ -565,7 +572,8 @@ class SimCore:
         est = self.model.initial_estimate(poses, sensor_rng if init_rng is None else init_rng)
         est = np.ascontiguousarray(est, dtype=np.float64)
         args = (rows, poses, est, self._S, self._locals[0], self._PP, self._NP, self._T,
-                self.collision, self.done, self.obs, *self._walls.cast, self.route, key, noisy)
+                self.collision, self.done, self.obs, *self._walls.sweep, *self._walls.cast,
+                self.route, key, noisy)
         with _first_call(_reset, args, self._S.dtype, "reset kernel (about 20 s)"):
             _reset(*args)
 
@@ -687,7 +695,8 @@ class SimCore:
     def outputs(self) -> dict[str, np.ndarray]:
         """Fresh contiguous copies of every robot's outputs (the vector env's info): ``pose``,
         ``x`` (N, 3), ``P`` (N, 3, 3), ``ir_true``, ``ir`` (N, n) with invalid readings as inf,
-        ``terms`` (5, N) (one row per term), ``index``, ``collision`` (N,), ``route``. The arrays
+        ``terms`` (6, N) (one row per term), ``index``, ``collision``, ``clearance`` (N,),
+        ``route``. The arrays
         a ``step(gather=True)`` filled, once; else copied now."""
         out, self._pending = self._pending, None
         if out is None:  # not filled by step(gather=True): copy them now
@@ -711,7 +720,7 @@ class SimCore:
                 "ir_true": np.empty((n, ns)), "ir": np.empty((n, ns)),
                 "terms": np.empty((self.terms.shape[1], n)),
                 "index": np.empty(n, dtype=self.index.dtype),
-                "collision": np.empty(n, dtype=bool)}
+                "collision": np.empty(n, dtype=bool), "clearance": np.empty(n)}
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

@@ -9,7 +9,8 @@ two are held equal by tests/test_engine_equality.py. One period, per robot:
    factor (``_slip_row``);
 3. the robot-frame displacement by the inverse of eq. 13, integrated with the midpoint heading
    in ``pose_substeps`` substeps, each swept against the walls (``_motion_row``);
-4. encoder increments with the remainder carried, ``seq += 1``, ``t = seq * period``;
+4. encoder increments with the remainder carried, ``seq += 1``, ``t = seq * period``, and the
+   body's clearance at the new pose (``geometry._clearance``, ground truth for the task);
 5. the sensor rays, the ray cast (eq. 6-8) and the ADC chain (eq. 1-2, ``_adc_one``).
 """
 
@@ -19,9 +20,10 @@ import numba
 import numpy as np
 
 from ..model.geometry import CONTACT_SKIN
+from ..model.ir_sensor import HELD_SMALL_STD, HELD_TERMS
 from ..model.kinematics import wrap_angle_scalar
 from ..model.noise import STREAM_ADC, STREAM_FAULTS, STREAM_HOLD, STREAM_SLIP
-from .geometry import _cast_one, _sweep_sel
+from .geometry import _cast_one, _clearance, _sweep_sel
 from .noise import normal as _normal
 from .noise import uniform as _uniform
 
@@ -150,7 +152,7 @@ def _slip_row_impl(slip, r, ticks, key, slip_std):  # pragma: no cover
 
 def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
     """numba twin of model.ir_sensor.adc_sums (mode 1: exact chain, sample k with the ADC-stream
-    normal base + k), adc_sums_fast (mode 2: the one normal base) and the noise-free chain
+    normal base + k), adc_sums_fast (mode 2: the one normal base, with its hold) and the noise-free chain
     (mode 0) for one reading of sensor j (PLANT record pp) at true distance d [m]; returns (sum, distance [m] or
     NaN). With ``pp.adc_hold`` (mode 1) the samples share the held output's normal hold_f of
     the hold stream. The normals are counter_normals(key, ..., STREAM_ADC) computed in place. Same
@@ -208,7 +210,12 @@ def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
             total += odd
         else:
             var_s = ns * var_v * scale ** 2
-            x = _normal(key, STREAM_ADC, base) * np.sqrt(ns * var_s + (ns - 1.0) / 12.0) + ns * scale * v
+            var = ns * var_s + (ns - 1.0) / 12.0
+            h = pp.adc_hold
+            if h > 0.0:  # the held output's correlated rounding errors (adc_sums_fast)
+                own = np.sqrt(var_s * (1.0 - h) / (ns * h + 1.0 - h))
+                var = var + ns * (ns - 1.0) * _held_cov(own)
+            x = _normal(key, STREAM_ADC, base) * np.sqrt(var) + ns * scale * v
             total = min(max(np.rint(x), 0.0), ns * amax)
     # adc_to_distance: eq. 1 then eq. 2, NaN outside [d_min, d_max]. Selects, not branches:
     # whether a reading is valid is data (~80 % are), and the mispredicted branches cost a
@@ -220,6 +227,18 @@ def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
     return total, dist if ok else np.nan
 
 
+
+
+def _held_cov_impl(su):  # pragma: no cover
+    # numba twin of model.ir_sensor.held_rounding_cov for one own-noise std su [counts]: the
+    # covariance of two held samples' rounding errors [counts^2], the closed form
+    # E[B2(|W|)] / 2 for small su, else the first HELD_TERMS terms of the Fourier series
+    if su <= HELD_SMALL_STD:
+        return 1.0 / 12.0 - su / np.sqrt(np.pi) + su * su
+    total = 0.0
+    for m in range(1, HELD_TERMS + 1):
+        total = total + np.exp(-4.0 * np.pi ** 2 * m * m * (su * su)) / (2.0 * np.pi ** 2 * m * m)
+    return total
 
 
 def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
@@ -236,7 +255,7 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
       comes from adc_key, with ``faults`` the dropouts and outliers from fault_key;
     - walls ``(lines, sel, nsel, c, lo, hi, idx, off)`` (sweep selection, cast sets);
     - cand: (L,) int64 scratch for the candidate lines;
-    - out ``(counts, ir_true, ir_adc, ir, collision)``, written for robot r.
+    - out ``(counts, ir_true, ir_adc, ir, collision, clearance)``, written for robot r.
     """
     pose, wheel, enc_rem, seq, t, ir_delay, hist = state
     lagged = pp.latency > 0.0
@@ -246,7 +265,7 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
             hist[r, 0, q] = pose[r, q]
     slip, slip_key, adc_key, fault_key, faults = noise
     lines, sel, nsel, c, lo, hi, idx, off = walls
-    counts, ir_true, ir_adc, ir, collision = out
+    counts, ir_true, ir_adc, ir, collision, clearance = out
     if has_slip:
         _slip_row(slip, r, pp.ticks, slip_key, pp.slip_std)
     tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel,
@@ -261,6 +280,7 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
         enc_rem[r, j] = acc - whole
     seq[r] += 1
     t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
+    clearance[r] = _clearance(pose[r, 0], pose[r, 1], lines, g, sel, nsel) - pp.body_radius
     coned = pp.cone_rays > 1
     if lagged or coned:  # what the ADC reads into ir_delay: the sample pose's beams or cones
         if lagged:
@@ -381,6 +401,7 @@ _wheel_tick = _inline(_wheel_tick_impl)
 _motion_row = _inline(_motion_row_impl)
 _adc_one = _inline(_adc_one_impl)
 _slip_row = _inline(_slip_row_impl)
+_held_cov = _inline(_held_cov_impl)
 _readings_row = _inline(_readings_row_impl)
 _past_pose = _inline(_past_pose_impl)
 _beam = _inline(_beam_impl)

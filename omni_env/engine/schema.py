@@ -131,6 +131,8 @@ STATE = _rec(
     ("ir_adc", I8, ("sensors",), "ADC sums of the last frame [counts]"),
     ("ir", F8, ("sensors",), "measured distances [m], NaN = invalid"),
     ("prev_xy", F8, (2,), "true position before the last period [m]"),
+    ("clearance", F8, (), ("true body clearance at the pose: body edge to the nearest wall [m] "
+     "(negative: overlap; inf: no walls)")),
     # the estimator
     ("x", F8, (3,), "EKF mean x, y [m], theta [rad]"),
     ("P", F8, (3, 3), "EKF covariance"),
@@ -210,7 +212,8 @@ PLANT = _rec(
     ("cone_rays", I8, (), "rays across the beam cone (1: the beam axis)"),
     ("cone_cos", F8, (8,), "cos of each cone ray's offset from the beam axis"),
     ("cone_sin", F8, (8,), "sin of each cone ray's offset"),
-    ("adc_hold", F8, (), "correlation of two ADC samples of a period (held output) [0, 1]"),
+    ("adc_hold", F8, (), ("correlation of two ADC samples of a period (held output) [0, 1]; "
+     "with fast_adc its effect on the sum's variance")),
     ("stall", I8, (), "1: blocked wheels roll only as far as the body moved (encoders too)"),
     ("wheel_fwd", F8, (3, 3), "rim travel of a robot-frame displacement, inv(wheel_inv)"),
     ("n_sensors", I8, (), "IR sensors of the robot (the per-sensor fields may hold more)"),
@@ -269,6 +272,7 @@ TASK = _rec(
     ("weights", F8, ("terms",), "reward weights, model.task.TERMS order"),
     ("tolerance", F8, (), "waypoint reached within this distance [m]"),
     ("near_distance", F8, (), "the near-wall term grows below this [m]"),
+    ("clear_margin", F8, (), "the clearance term grows below this body clearance [m]"),
     ("terminate_on_collision", I8, (), "1: a collision ends the episode"),
     ("obs_low", F8, ("obs",), "observation lower bounds"),
     ("obs_high", F8, ("obs",), "observation upper bounds"),
@@ -317,7 +321,7 @@ def plant_table(params, sensors: int, pairs: int) -> np.ndarray:
     r["adc_mode"] = 2 if params.fast_adc else 1
     r["dropout_rate"], r["outlier_rate"] = params.dropout_rate, params.outlier_rate
     r["stall"] = int(params.stall_on_contact)
-    r["adc_hold"] = 0.0 if params.fast_adc else params.adc_hold
+    r["adc_hold"] = params.adc_hold
     r["latency"] = params.sample_latency
     r["cone_rays"] = params.cone_rays
     offsets = cone_rays(params.cone_half_angle, params.cone_rays)[0]
@@ -383,6 +387,7 @@ def task_table(task, action_mode: str, low: np.ndarray, high: np.ndarray, sensor
     r["weights"] = [task.weights[k] for k in TERMS]
     r["tolerance"] = task.waypoint_tolerance
     r["near_distance"] = task.near_distance
+    r["clear_margin"] = task.clear_margin
     r["terminate_on_collision"] = int(task.terminate_on_collision)
     r["obs_low"][:len(low)], r["obs_high"][:len(high)] = low, high
     return t

@@ -13,11 +13,13 @@ __all__ = ["task_row"]
 
 
 def _task_row_impl(r, prev_x, prev_y, pose, route, count, index, tolerance, collision, ir_true,
-             weights, near_distance, terminate_on_collision, terms, reward, done):
+                   clearance, weights, near_distance, clear_margin, terminate_on_collision,
+                   terms, reward, done):
     """Robot r of ``advance_route`` + ``reward_terms`` + ``terminated`` (the same float
     operations in the same order): advances ``index[r]`` and writes ``terms[r]`` (weighted, in
     ``TERMS`` order), ``reward[r]`` and ``done[r]``. ``prev_x``, ``prev_y``: the true position
-    before the step [m]; ``pose`` (N, 3) after it; ``weights`` (5,) in ``TERMS`` order."""
+    before the step [m]; ``pose`` (N, 3) after it; ``clearance`` (N,) the body's clearance
+    after it [m]; ``weights`` (6,) in ``TERMS`` order."""
     n = count[r]
     i = index[r]
     reached = False
@@ -45,7 +47,15 @@ def _task_row_impl(r, prev_x, prev_y, pose, route, count, index, tolerance, coll
         depth = (near_distance - nearest) / near_distance
         near = weights[4] * min(max(depth, 0.0), 1.0)
     terms[r, 4] = near
-    reward[r] = (((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]
+    clear = 0.0
+    if weights[5] != 0.0:  # clearance_penalty: NaN (unknown) gives no term
+        u = 1.0 - clearance[r] / clear_margin
+        if not np.isnan(u):
+            u = min(max(u, 0.0), 1.0)
+            clear = weights[5] * (u * u)
+    terms[r, 5] = clear
+    reward[r] = ((((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]) \
+        + terms[r, 5]
     done[r] = i >= n or (terminate_on_collision and hit)
 
 

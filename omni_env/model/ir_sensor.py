@@ -24,7 +24,7 @@ The chain from a true distance to a reading:
 3. ``adc_to_distance(sums, model)``: eq. 1 then eq. 2; NaN outside [d_min, d_max] (invalid).
 
 ``adc_sums_fast`` replaces step 2 by one moment-matched normal per reading (10x fewer random
-numbers) for large vector envs.
+numbers) for large vector envs, also with a held ADC output (``hold``).
 
 The localizer weights a reading by :func:`distance_variance` (eq. 4, 5) at the measured distance;
 ``inf`` for an invalid (NaN) reading.
@@ -46,6 +46,7 @@ __all__ = [
     "adc_sums_fast",
     "adc_to_distance",
     "distance_variance",
+    "held_rounding_cov",
     "quantization_variance",
     "slope",
     "sums_to_voltage",
@@ -55,6 +56,10 @@ __all__ = [
 ]
 
 FOLD_PEAK = 0.06  # [m] distance of the voltage peak of the fold-back curve (below d_min)
+# [counts] below this own-noise std, held_rounding_cov's closed form (exact while the two
+# samples' difference stays within one count), above it the first three Fourier terms
+HELD_SMALL_STD = 0.18
+HELD_TERMS = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,12 +231,39 @@ def adc_sums(
     return x.sum(axis=-1).astype(np.int64)
 
 
+def held_rounding_cov(own_std: np.ndarray) -> np.ndarray:
+    """Covariance [counts^2] of the rounding errors of two ADC samples that share one held
+    output's noise and differ by their own noises of std ``own_std`` [counts] each.
+
+    A sample is ``x = c + u`` (c: the part two samples share, u: the own part), its rounding
+    error ``e = rint(x) - x``, the sawtooth ``-sum_m (-1)^(m+1) sin(2 pi m x) / (pi m)``. With
+    the shared part dithering the quantizer (c mod 1 uniform), the errors of two samples depend
+    only on the difference of their own parts, ``W = u_k - u_l ~ N(0, 2 own_std^2)``:
+
+        Cov(e_k, e_l) = sum_m E[cos(2 pi m W)] / (2 pi^2 m^2)
+                      = sum_m exp(-4 pi^2 m^2 own_std^2) / (2 pi^2 m^2),
+
+    1/12 (= Var e) for own_std = 0 (one value read twice: identical errors) and negligible from
+    own_std ~ 0.5 count (independent errors). The series converges slowly for small own_std;
+    there ``sum_m cos(2 pi m w) / m^2 = pi^2 B2(|w|)`` (B2(w) = w^2 - w + 1/6, for |w| <= 1)
+    gives the closed form ``E[B2(|W|)] / 2 = 1/12 - own_std / sqrt(pi) + own_std^2``. The two
+    agree to 3e-6 counts^2 at ``HELD_SMALL_STD``, where the form switches.
+    """
+    su = np.asarray(own_std, dtype=np.float64)
+    small = 1.0 / 12.0 - su / np.sqrt(np.pi) + su * su
+    series = np.zeros_like(su)
+    for m in range(1, HELD_TERMS + 1):
+        series = series + np.exp(-4.0 * np.pi**2 * m * m * (su * su)) / (2.0 * np.pi**2 * m * m)
+    return np.where(su <= HELD_SMALL_STD, small, series)
+
+
 def adc_sums_fast(
     d_true: np.ndarray,
     model: IRModel,
     rng: np.random.Generator | None,
     *,
     normals: np.ndarray | None = None,
+    hold: float = 0.0,
 ) -> np.ndarray:
     """A moment-matched approximation of :func:`adc_sums` with one normal per reading.
 
@@ -242,7 +274,24 @@ def adc_sums_fast(
     defaults); 10 times fewer random numbers, for big vector envs. ``normals`` (shape of d)
     replace the ``rng.standard_normal(d.shape)`` draw. ``rng=None`` and no ``normals``:
     identical to :func:`adc_sums`. Consumes ``rng`` differently from :func:`adc_sums`.
+
+    ``hold`` in [0, 1]: the held ADC output of the exact chain (``model.plant.sense``,
+    ``effects.adc_sample_noise``), the correlation of two samples of a period. There sample k
+    is ``x_k = mu + s (sqrt(h) z_c + sqrt(1 - h) z_k)`` counts with ``s^2 = sigma_s^2 / (n h + 1
+    - h)``, so
+
+    - the unrounded sum keeps its variance: ``n s^2 + n (n - 1) h s^2 = n s^2 (n h + 1 - h) = n
+      sigma_s^2`` (the held output keeps the paper's var_v of the mean);
+    - the rounding errors are no longer independent: each still has variance 1/12, but two of
+      them covary by :func:`held_rounding_cov` of the samples' own std ``s sqrt(1 - h)``, so the
+      sum gains ``n (n - 1) held_rounding_cov(s sqrt(1 - h))`` (at h = 1: the n identical errors
+      of one value, n^2 / 12 in all).
+
+    The fast sum's variance is then ``n sigma_s^2 + (n - 1) / 12 + n (n - 1) C`` before its
+    final rounding; h = 0 adds nothing (the errors of independent samples are independent).
     """
+    if not 0.0 <= hold <= 1.0:
+        raise ValueError(f"adc_sums_fast: hold must be in [0, 1], got {hold!r}")
     d = np.asarray(d_true, dtype=np.float64)
     if d.shape[-1:] != (model.n,):
         raise ValueError(f"adc_sums_fast: last dimension must be the {model.n} sensors, got "
@@ -253,7 +302,11 @@ def adc_sums_fast(
     scale = model.adc_max / model.vref  # counts per volt
     n = model.samples
     var_s = n * voltage_variance(np.where(np.isfinite(d), d, 0.0), model) * scale**2
-    x *= np.sqrt(n * var_s + (n - 1) / 12.0)
+    if hold > 0.0:
+        own = np.sqrt(var_s * (1.0 - hold) / (n * hold + 1.0 - hold))
+        x *= np.sqrt(n * var_s + (n - 1) / 12.0 + n * (n - 1.0) * held_rounding_cov(own))
+    else:
+        x *= np.sqrt(n * var_s + (n - 1) / 12.0)
     x += n * scale * voltage(d, model)
     np.rint(x, out=x)
     np.clip(x, 0, n * model.adc_max, out=x)

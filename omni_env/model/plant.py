@@ -124,7 +124,8 @@ class PlantParams:
         adc_hold: correlation of two ADC samples of one period in [0, 1] (the GP2D120 holds its
             output between measurements): sample k's normal is g (sqrt(h) z_r + sqrt(1 - h)
             z_k), z_r one normal per reading, g = 1 / sqrt(S h + 1 - h) keeping the variance of
-            the period's mean (``effects.adc_sample_noise``); the exact chain only.
+            the period's mean (``effects.adc_sample_noise``); with ``fast_adc`` the one normal
+            has the variance of that chain's sum (``ir_sensor.adc_sums_fast``, ``hold``).
         sample_latency: age of the IR output at the ADC sample [s]: the ADC reads the beams of
             the true pose that long ago, interpolated over the last two periods
             (:func:`past_pose`; clamped at two periods). 0 = none; it takes the place of
@@ -348,7 +349,10 @@ def sense(
             zc = counter_normals(key, d.shape, STREAM_HOLD)
             g = 1.0 / np.sqrt(params.ir.samples * h + 1.0 - h)
             z = g[:, None] * (np.sqrt(h) * zc[..., None] + np.sqrt(1.0 - h) * z)
-    sums = (adc_sums_fast if params.fast_adc else adc_sums)(d, params.ir, None, normals=z)
+    if params.fast_adc:
+        sums = adc_sums_fast(d, params.ir, None, normals=z, hold=params.adc_hold)
+    else:
+        sums = adc_sums(d, params.ir, None, normals=z)
     return d, sums, adc_to_distance(sums, params.ir)
 
 

@@ -15,6 +15,17 @@ Reward = sum of the weighted terms of ``TaskParams`` (defaults below), each also
 | time      | 1 every step                                              | w_time      | -0.01   |
 | near      | how far the nearest true IR distance is inside ``near_distance``, | w_near | 0 (off) |
 |           | ``clip((near_distance - min ir_true) / near_distance, 0, 1)``  |             |         |
+| clear     | ``clip(1 - clearance / clear_margin, 0, 1) ** 2``, ``clearance`` the true | w_clear | 0 (off) |
+|           | distance from the body's edge to the nearest wall [m]          |             |         |
+
+The ``clear`` term (opt-in, e.g. ``TaskParams(w_clear=-0.1)``) penalises the body itself coming
+closer to a wall than ``clear_margin`` (4 cm by default, twice the issue's 2 cm target): 0 at the
+margin and beyond, growing quadratically (smooth at the margin: no kink for the policy gradient
+to chase) to 1 at contact, and bounded there (an overlap within the contact skin counts as 1).
+Unlike ``near`` it sees every wall, not only those on a beam, and it is judged on the body, not
+on the sensor faces. ``clearance`` is the engine's per-period value (``info["clearance"]``),
+whose numpy reference is ``circle_clearance(centre) - body_radius``; NaN (no ground truth) gives
+no term, inf (no walls) gives 0.
 
 The ``near`` term (opt-in, ``TaskParams(w_near=-0.05)``) penalises sensor faces closer to a wall
 than the GP2D120's minimum range (7 cm, where its curve folds back). The shipped PPO model was
@@ -41,13 +52,14 @@ __all__ = [
     "TERMS",
     "TaskParams",
     "advance_route",
+    "clearance_penalty",
     "current_waypoint",
     "reward_terms",
     "route_fraction",
     "terminated",
 ]
 
-TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time", "near")
+TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time", "near", "clear")
 
 
 @dataclass(frozen=True)
@@ -61,6 +73,8 @@ class TaskParams:
     w_time: float = -0.01  # [-] per step
     w_near: float = 0.0  # [-] per step at full depth inside near_distance (off by default)
     near_distance: float = 0.07  # [m] true IR distance below which ``near`` grows (sensor d_min)
+    w_clear: float = 0.0  # [-] per step at contact, the ``clear`` term's weight (off by default)
+    clear_margin: float = 0.04  # [m] body clearance below which ``clear`` grows
     terminate_on_collision: bool = True
 
     def __post_init__(self) -> None:
@@ -68,6 +82,8 @@ class TaskParams:
             raise ValueError(f"waypoint_tolerance must be > 0, got {self.waypoint_tolerance}")
         if not self.near_distance > 0:
             raise ValueError(f"near_distance must be > 0, got {self.near_distance}")
+        if not self.clear_margin > 0:
+            raise ValueError(f"clear_margin must be > 0, got {self.clear_margin}")
 
     @property
     def weights(self) -> dict[str, float]:
@@ -77,6 +93,7 @@ class TaskParams:
             "collision": self.w_collision,
             "time": self.w_time,
             "near": self.w_near,
+            "clear": self.w_clear,
         }
 
 
@@ -150,16 +167,34 @@ def near_wall(ir_true: np.ndarray | None, near_distance: float) -> np.ndarray | 
     return np.clip((near_distance - nearest) / near_distance, 0.0, 1.0)
 
 
+def clearance_penalty(clearance: np.ndarray | None, margin: float) -> np.ndarray | float:
+    """(...,) the ``clear`` term's raw value in [0, 1]: ``clip(1 - clearance / margin, 0, 1)^2``.
+
+    Args:
+        clearance: (...,) distance from the body's edge to the nearest wall [m] (negative:
+            overlap, counts as contact; inf: no walls, 0; NaN: unknown, 0). None gives 0.
+        margin: the clearance below which the penalty grows [m].
+    """
+    if clearance is None:
+        return 0.0
+    c = np.asarray(clearance, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        u = np.clip(1.0 - c / margin, 0.0, 1.0)
+    return np.where(np.isnan(u), 0.0, u * u)
+
+
 def reward_terms(
     progress: np.ndarray,
     reached: np.ndarray,
     collision: np.ndarray,
     params: TaskParams,
     ir_true: np.ndarray | None = None,
+    clearance: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The weighted reward terms (name -> (...,) float64) and their sum, the reward.
 
-    ``ir_true`` (..., n) are the exact beam distances [m] for the ``near`` term (None: no term).
+    ``ir_true`` (..., n) are the exact beam distances [m] for the ``near`` term, ``clearance``
+    (...,) the body's clearance [m] for the ``clear`` term (None: no term).
     """
     progress = np.asarray(progress, dtype=np.float64)
     shape = np.shape(progress)
@@ -174,9 +209,12 @@ def reward_terms(
             raw = collision if w[k] == 0.0 else np.asarray(collision, dtype=np.float64)
         elif k == "time":
             raw = progress if w[k] == 0.0 else np.ones(shape)
-        else:
+        elif k == "near":
             raw = progress if w[k] == 0.0 else np.broadcast_to(
                 near_wall(ir_true, params.near_distance), shape)
+        else:
+            raw = progress if w[k] == 0.0 else np.broadcast_to(
+                clearance_penalty(clearance, params.clear_margin), shape)
         terms[k] = np.zeros(np.shape(raw)) if w[k] == 0.0 else w[k] * raw
     reward = sum(terms[k] for k in TERMS)
     return terms, reward
