@@ -10,13 +10,21 @@ best success rate. At the end it evaluates the best model on the whole suite for
 ``final_episodes`` seeds (0, 1, ...) and writes to ``out``:
 
 - ``model.zip``: the best model (``LearnedPolicy.load`` it); ``last.zip``: the final one;
-- ``model.json``: the command, the options, the learning curve (periodic evaluations), the
-  training log (SB3's rollout statistics per update) and the final results;
+- ``model.json``: the command, the options, the training env's reward weights and
+  randomization (``env``, read back from the env), the learning curve (periodic evaluations),
+  the training log (SB3's rollout statistics per update) and the final results;
 - ``learning_curve.png``: evaluation success rate and training episode return over steps;
 - ``progress.csv``: SB3's log, one row per PPO update (``rollout/ep_rew_mean``,
   ``rollout/success_rate``, losses, ...), and ``eval/success_rate`` at the evaluations;
 - ``tb/``: the same as TensorBoard events (``tensorboard --logdir out/train/tb``; the ``rl``
   extra installs tensorboard).
+
+``--randomize PRESET`` (or a ranges file) trains on randomized robots, each env drawing its own
+per episode, and the evaluations use the same randomization; ``--w-clear``, ``--clear-margin``
+and ``--w-near`` set the reward terms of docs/env.md (the clearance term: the engine's body
+clearance, off by default)::
+
+    omni-nav train --randomize realistic --w-clear -0.1 --clear-margin 0.04 --out out/robust
 
 While it runs it shows SB3's progress bar and, with ``--verbose 1`` (the default), SB3's table
 of rollout statistics after every update.
@@ -108,10 +116,27 @@ class Args:
     """SB3's verbosity: 0 quiet, 1 a table of rollout statistics after every update"""
     tensorboard: bool = True
     """write TensorBoard events to OUT/tb (needs the tensorboard package, in the rl extra)"""
+    randomize: str | None = None
+    """domain randomization of the training envs and the evaluations: a preset (ideal, paper,
+    realistic, harsh) or a ranges file (docs/randomization.md); each env draws its own true
+    robot per episode"""
+    w_clear: float = 0.0
+    """weight of the body-clearance reward term (docs/env.md; e.g. -0.1; 0 = off)"""
+    clear_margin: float = 0.04
+    """body clearance [m] below which the clearance term grows"""
+    w_near: float = 0.0
+    """weight of the near-wall (nearest true IR distance) reward term (0 = off)"""
+
+
+def task_params(args: Args) -> Any:
+    """The training envs' reward (``model.task.TaskParams``) from the options."""
+    from omni_env.model.task import TaskParams
+
+    return TaskParams(w_clear=args.w_clear, clear_margin=args.clear_margin, w_near=args.w_near)
 
 
 def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str,
-                     max_steps: int) -> dict[str, float]:
+                     max_steps: int, randomize: str | None = None) -> dict[str, float]:
     import gymnasium as gym
 
     from baselines.learned import LearnedPolicy
@@ -120,9 +145,10 @@ def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str
 
     agent = LearnedPolicy(model, action_mode=action_mode)  # trained mode: the model's env's
     results = []
+    extra = {} if randomize is None else {"randomize": randomize}
     for k, path in enumerate(worlds):
         env = gym.make("OmniEnv/Nav-v0", world=str(path), action_mode=action_mode,
-                       max_episode_steps=max_steps)
+                       max_episode_steps=max_steps, **extra)
         results.append(run_episode(agent, env, seed + k, "ppo", world_label(path)))
         env.close()
     return summarize(results)["ppo"]
@@ -144,7 +170,7 @@ def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[s
         def _record(self) -> None:
             t0 = time.perf_counter()
             s = _evaluate_policy(self.model, worlds, args.eval_seed, args.action_mode,
-                                 args.eval_max_steps)
+                                 args.eval_max_steps, args.randomize)
             buf = self.model.ep_info_buffer
             ep_ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
             ep_len = float(np.mean([e["l"] for e in buf])) if buf else math.nan
@@ -262,12 +288,14 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     eval_worlds = suite[: args.eval_worlds]
 
     env_kwargs: dict[str, Any] = {"action_mode": args.action_mode,
-                                  "max_episode_steps": args.max_episode_steps}
+                                  "max_episode_steps": args.max_episode_steps,
+                                  "task": task_params(args), "randomize": args.randomize}
     if args.env_id == "OmniEnv/RandomMaze-v0":
         env_kwargs.update(rows=tuple(args.maze_rows), cols=tuple(args.maze_cols),
                           maze_kwargs={"loops": args.maze_loops})
-    venv = VecMonitor(make_sb3_vec_env(args.env_id, num_envs=args.n_envs, seed=args.seed,
-                                       **env_kwargs))
+    sb3_env = make_sb3_vec_env(args.env_id, num_envs=args.n_envs, seed=args.seed, **env_kwargs)
+    trained_on = sb3_env.venv.unwrapped  # the native vector env itself: what it runs on
+    venv = VecMonitor(sb3_env)
     model = PPO(
         "MlpPolicy",
         venv,
@@ -296,6 +324,9 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
         "machine": {"torch_threads": args.torch_threads, "python": platform.python_version(),
                     "platform": platform.platform()},
         "learning_curve": curve,
+        # read back from the training env: the reward it computes and its randomization
+        "env": {"task": asdict(trained_on.task),
+                "randomize": None if trained_on.randomize is None else args.randomize},
     }
     t0 = time.perf_counter()
 
@@ -334,10 +365,11 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
 
         res = evaluate(["ppo"], suite, args.final_episodes, seed=0, model=out / "model.zip",
                        max_steps=args.eval_max_steps, record_worlds=0, progress=args.progress_bar,
-                       ppo_action_mode=args.action_mode)
-        s = summarize(res)["ppo"]
+                       ppo_action_mode=args.action_mode, presets=[args.randomize])
+        (s,) = summarize(res).values()  # one agent under one preset
         result["final_eval"] = {
             "suite": args.eval_suite,
+            "randomize": args.randomize,
             "worlds": len(suite),
             "episodes_per_world": args.final_episodes,
             "seeds": f"0..{args.final_episodes - 1}",
@@ -356,12 +388,15 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
 def check_args(args: Args) -> None:
     """Every input of ``omni-nav train`` checked before any work (UserError)."""
     from .cli import check_choices, check_env_id
-    from .evaluate import suite_worlds
+    from .evaluate import _check_preset, suite_worlds
 
     check_env_id(args.env_id)
     check_choices([args.action_mode], ("body", "wheels"), "action mode")
     if args.timesteps < 1 or args.n_envs < 1:
         raise UserError("--timesteps and --n-envs must be >= 1")
+    if not args.clear_margin > 0:
+        raise UserError(f"--clear-margin must be > 0 [m], got {args.clear_margin}")
+    _check_preset(args.randomize)
     suite_worlds(args.eval_suite)
 
 

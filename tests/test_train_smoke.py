@@ -44,3 +44,33 @@ def test_train_smoke(tmp_path, capsys):
     r = run_episode(agent, env, seed=0)
     env.close()
     assert 1 <= r.steps <= 50 and np.isfinite(r.pos_rmse)
+
+
+def test_train_cli_passes_randomize_and_the_clearance_term(tmp_path):
+    """``--randomize``, ``--w-clear`` and ``--clear-margin`` reach the training envs (read back
+    from the env into model.json) and the evaluations; bad values are one-line errors."""
+    import pytest
+
+    from scripts.cli import UserError
+    from scripts.train import main
+
+    argv = ["--timesteps", "1024", "--n-envs", "4", "--n-steps", "128", "--batch-size", "256",
+            "--n-epochs", "1", "--net", "8", "--maze-rows", "2", "3", "--maze-cols", "2", "3",
+            "--eval-freq", "0", "--final-episodes", "1", "--eval-worlds", "1",
+            "--eval-max-steps", "50", "--no-progress-bar", "--no-tensorboard", "--verbose", "0",
+            "--randomize", "realistic", "--w-clear", "-0.2", "--clear-margin", "0.05",
+            "--out", str(tmp_path)]
+    assert main(argv) == 0
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["command"] == "omni-nav train " + " ".join(argv)
+    assert meta["config"]["randomize"] == "realistic"
+    assert meta["env"]["randomize"] == "realistic"
+    task = meta["env"]["task"]
+    assert task["w_clear"] == -0.2 and task["clear_margin"] == 0.05 and task["w_near"] == 0.0
+    assert meta["learning_curve"][-1]["timesteps"] >= 1024  # the evaluation ran, randomized
+    assert meta["final_eval"]["randomize"] == "realistic"
+    assert meta["final_eval"]["episodes"] == len(suite_worlds("test"))
+    with pytest.raises(UserError, match="--randomize"):
+        main(argv[:-2] + ["--randomize", "nonsense", "--out", str(tmp_path)])
+    with pytest.raises(UserError, match="--clear-margin"):
+        main(argv[:-6] + ["--clear-margin", "0", "--out", str(tmp_path)])
