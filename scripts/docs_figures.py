@@ -207,7 +207,22 @@ def eval_test_block() -> str:
     return format_table(summarize(res))
 
 
+GAP_PRESETS = ("ideal", "paper", "realistic", "harsh")
+
+
+def gap_block() -> str:
+    """docs/results.md: the reality gap (``omni-nav evaluate --suite random --episodes 20
+    --randomize ideal,paper,realistic,harsh``); also writes ``docs/reality_gap.png``."""
+    from .evaluate import RANDOM, evaluate, format_table, plot_gap, summarize
+
+    res = evaluate(["waypoint", "ppo"], [RANDOM], 20, seed=0, record_worlds=0,
+                   presets=list(GAP_PRESETS))
+    plot_gap(res, DOCS / "reality_gap.png")
+    return format_table(summarize(res))
+
+
 SECTIONS: dict[str, Section] = {
+    "gap": Section("results.md", True, gap_block),
     "paper": Section("results.md", False, paper_block),
     "eval-test": Section("results.md", True, eval_test_block),
     "localization": Section("localization.md", False, localization_block),
