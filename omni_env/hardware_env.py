@@ -26,7 +26,15 @@ therefore agents are shared), with the simulator swapped for a ``SerialPlant`` (
   at every step.
 - Vision (``vision_host``/``vision_port``): poses outside the world's blocks, non-finite, or with an
   implausible capture time are rejected and counted; each frame gets the pose at its capture
-  time (``SerialPlant``).
+  time (``SerialPlant``): interpolated, or (the newest pose is a latency old when the frame
+  arrives) extrapolated along a line fitted to the last poses, over at most the robot file's
+  vision latency plus 2.5 periods.
+- The robot file's ``<vision>`` block (``RobotParams.vision``: latency, noise) is the nominal
+  camera: ``info["true_pose_cov"]`` is the covariance of ``true_pose``, the camera's times the
+  interpolation's or extrapolation's variance factor (NaN on a frame without a vision pose).
+  The ground truth is a measurement, so a consistency check on hardware uses ``pose_cov +
+  true_pose_cov``. The EKF's initial std is at least the vision noise (``reset()`` starts it at
+  a vision pose).
 
 Example (with ``omni-nav robot-emulator --world worlds/paper_maze.xml --vision-port 9900``)::
 
@@ -41,10 +49,14 @@ import contextlib
 import signal
 import threading
 import weakref
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .env import OmniNavEnv, resolve_robot, resolve_world
+from .localization import LocalizerConfig
 from .model.task import TERMS, TaskParams
 from .plants.errors import LinkError
 from .plants.serial_plant import PreflightLimits, PreflightReport, SerialPlant
@@ -85,6 +97,8 @@ class HardwareEnv(OmniNavEnv):
         vision_peer: (host, port) of the only vision sender accepted (default: the first).
         max_age: [s] oldest usable telemetry (default 2 periods).
         stop_on_sigterm: install a SIGTERM handler that stops the wheels (main thread only).
+        localizer: the estimator's config (``LocalizerConfig``); its ``init_std`` is raised to
+            the robot file's vision noise where that is larger.
     """
 
     def __init__(
@@ -108,16 +122,21 @@ class HardwareEnv(OmniNavEnv):
         vision_peer: tuple[str, int] | None = None,
         max_age: float | None = None,
         stop_on_sigterm: bool = True,
+        localizer: LocalizerConfig | None = None,
     ) -> None:
         w = resolve_world(world, resolve_robot(robot))
         limits = VisionLimits(clock=vision_clock, arena=w.bounds if w.blocks else None)
         plant = SerialPlant(port, w.robot, vision_port, baudrate, timeout, stall_time,
                             vision_host=vision_host, max_age=max_age, vision_limits=limits,
                             vision_peer=vision_peer)
+        config = localizer or LocalizerConfig()
+        cam = w.robot.vision
+        vision_std = (cam.noise_xy, cam.noise_xy, cam.noise_theta)
+        config = replace(config, init_std=tuple(map(max, config.init_std, vision_std)))
         try:
             super().__init__(world=w, action_mode=action_mode, obs_mode=obs_mode,
                              terminate_on_collision=False, render_mode=render_mode,
-                             plant=plant, task=task)
+                             plant=plant, task=task, localizer=config)
         except Exception:
             plant.close()
             raise
@@ -198,8 +217,7 @@ class HardwareEnv(OmniNavEnv):
             options["pose"] = pose
         self.reason = None
         obs, info = super().reset(seed=seed, options=options)
-        info["link"] = self.plant.stats.as_dict()
-        return obs, info
+        return obs, self._hardware_info(info)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if not self._started:
@@ -215,10 +233,16 @@ class HardwareEnv(OmniNavEnv):
             info = self._info()  # the last good frame's
             info["reward_terms"] = {k: 0.0 for k in TERMS}
             info["reason"] = e.reason
-            info["link"] = self.plant.stats.as_dict()
-            return self._observation(), 0.0, False, True, info
+            return self._observation(), 0.0, False, True, self._hardware_info(info)
+        return obs, reward, terminated, truncated, self._hardware_info(info)
+
+    def _hardware_info(self, info: dict[str, Any]) -> dict[str, Any]:
+        """``info`` plus the link statistics and, with vision, the ground truth's covariance."""
         info["link"] = self.plant.stats.as_dict()
-        return obs, reward, terminated, truncated, info
+        if self.plant.vision is not None:  # NaN: this frame got no vision pose
+            f = self.plant.vision_variance
+            info["true_pose_cov"] = self.robot.vision.covariance * (np.nan if f is None else f)
+        return info
 
     def stop(self) -> None:
         """Stop the wheels now (the env stays usable)."""

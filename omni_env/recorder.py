@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import LogFormatError
 from .frames import RobotFrame
-from .robot import IRParams, RobotParams, WheelParams
+from .robot import IRParams, RobotParams, VisionParams, WheelParams
 from .wallmap import WallMap
 
 __all__ = [
@@ -138,6 +138,8 @@ def robot_from_dict(d: dict) -> RobotParams:
     sensors = tuple(IRParams(**s) for s in d.pop("sensors", ())) or None
     pairs = tuple(tuple(int(i) for i in p) for p in d.pop("pairs", ())) or None
     kw: dict[str, Any] = dict(d, wheels=WheelParams(**wheels))
+    if "vision" in d:  # logs from before the vision block keep the default
+        kw["vision"] = VisionParams(**d["vision"])
     if sensors is not None:
         kw["sensors"] = sensors
     if pairs is not None:

@@ -12,7 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["IRParams", "RobotParams", "WheelParams", "default_robot", "default_sensors"]
+__all__ = [
+    "IRParams",
+    "RobotParams",
+    "VisionParams",
+    "WheelParams",
+    "default_robot",
+    "default_sensors",
+]
 
 
 @dataclass(frozen=True)
@@ -31,7 +38,7 @@ class WheelParams:
     max_accel: float = 4.0  # [m/s^2] rim acceleration limit of the speed loop
     motor_tau: float = 0.03  # [s] first-order motor lag time constant
     loop_dt: float = 0.01  # [s] wheel speed loop period
-    slip_std: float = 0.0  # [-] relative std of per-wheel slip noise on each loop step
+    slip_std: float = 0.05  # [-] relative std of per-wheel slip noise on each loop step
     # The DC motor behind each wheel, SimTwo Omni3's (firmware in the loop,
     # omni_env.firmware_loop; the lag above is the closed speed loop of the firmware on it):
     supply_v: float = 12.0  # [V] H-bridge supply (SimTwo <motor vmax>)
@@ -100,6 +107,25 @@ def default_sensors(
 
 
 @dataclass(frozen=True)
+class VisionParams:
+    """The global-vision system of the hardware path (paper section II.B, Fig. 5): an overhead
+    camera that measures the robot's world-frame pose at 25 Hz and sends it ``latency`` after the
+    capture, with independent Gaussian errors of std ``noise_xy`` on x and y and ``noise_theta``
+    on the heading. The robot emulator's vision sender uses these values; the hardware env takes
+    them as the nominal uncertainty of its ground truth and of the pose its EKF starts from
+    (docs/worlds.md, "The vision block", argues the defaults)."""
+
+    latency: float = 0.06  # [s] capture to datagram sent
+    noise_xy: float = 0.003  # [m] std of x and of y
+    noise_theta: float = 0.01  # [rad] std of the heading
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(3, 3) covariance of one vision pose (x, y, theta) [m^2, m^2, rad^2]."""
+        return np.diag([self.noise_xy**2, self.noise_xy**2, self.noise_theta**2])
+
+
+@dataclass(frozen=True)
 class RobotParams:
     """The whole robot. ``pairs`` lists sensor index pairs (left, right) used by the localizer."""
 
@@ -109,6 +135,7 @@ class RobotParams:
     sensors: tuple[IRParams, ...] = field(default_factory=default_sensors)
     pairs: tuple[tuple[int, int], ...] = ((0, 1), (2, 3), (4, 5))
     period: float = 0.04  # [s] control period T (25 Hz)
+    vision: VisionParams = field(default_factory=VisionParams)  # the hardware path's camera
 
     @property
     def n_sensors(self) -> int:

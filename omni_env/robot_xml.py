@@ -5,7 +5,7 @@ centerdist>``, ``<encoder ppr>``, ``<motor tau max_speed max_accel loop_dt>``, `
 ``<wheel><axis angle_deg/></wheel>`` per wheel), ``<body radius>``, ``<control period>`` and
 ``<sensors>`` with one ``<IRSharp>`` per sensor (``<pos x y>``, ``<rot_deg z>``, ``<noise var_k
 var_d offset gain>``, our ``<adc vref bits samples>`` and ``<range min max>``) and our ``<pair left
-right>`` tags. SimTwo's own tags that omni-nav does not model (``<solids>``, ``<shells>``,
+right>`` tags, and our ``<vision latency noise_xy noise_theta>`` (the hardware path's camera). SimTwo's own tags that omni-nav does not model (``<solids>``, ``<shells>``,
 ``<gear>``, ...) are accepted and ignored; anything else is a ``WorldFormatError``.
 
 Every value is checked against the documented range of ``RANGES`` (docs/worlds.md, "Limits"),
@@ -17,6 +17,7 @@ wheel matrix).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import numpy as np
 from .model.ir_sensor import FOLD_PEAK
 from .model.kinematics import wheel_matrix_robot
 from .resources import find_file
-from .robot import IRParams, RobotParams, WheelParams, default_sensors
+from .robot import IRParams, RobotParams, VisionParams, WheelParams, default_sensors
 from .xmlio import Node, Reader, fmt, fmt_deg, parse_xml, read_xml_file
 
 __all__ = [
@@ -39,7 +40,7 @@ __all__ = [
     "write_robot_xml",
 ]
 
-ROBOT_DEF_TAGS = ["kind", "wheels", "body", "sensors", "control"]
+ROBOT_DEF_TAGS = ["kind", "wheels", "body", "sensors", "control", "vision"]
 ROBOT_DEF_IGNORED = {"solids", "shells", "articulations"}  # SimTwo parts not modelled
 _WHEEL_PART_TAGS = ["tyre", "encoder", "motor", "gear", "slip"]
 _WHEEL_IGNORED = {"omni", "friction", "controller", "color_rgb", "surface"}
@@ -88,6 +89,11 @@ RANGES = {
     "samples": (1, 1000, "samples"),
     "d_min": (1e-3, 10.0, "m"),
     "d_max": (1e-3, 10.0, "m"),
+    # the global-vision camera (<vision>): a latency below VisionLimits.max_age (0.5 s), beyond
+    # which the hardware env rejects every pose as too old
+    "latency": (0.0, 0.4, "s"),
+    "noise_xy": (0.0, 0.1, "m"),
+    "noise_theta": (0.0, 0.5, "rad"),
 }
 MAX_SUBSTEPS = 1000  # speed-loop steps per control period (period / loop_dt)
 MAX_SENSORS = 64
@@ -135,7 +141,7 @@ def _robot_from_root(root: Node, r: Reader, stem: str) -> RobotParams:
 
 def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> RobotParams:
     """Robot parameters from definition nodes (``<kind>``, ``<wheels>``, ``<body>``,
-    ``<sensors>``, ``<control>``), as found in a robot file or inline in a scene's ``<robot>``.
+    ``<sensors>``, ``<control>``, ``<vision>``), as found in a robot file or inline in a scene's ``<robot>``.
     Sections that are absent keep the defaults of ``omni_env.robot``."""
     groups: dict[str, list[Node]] = {t: [] for t in ROBOT_DEF_TAGS}
     for n in nodes:
@@ -169,8 +175,16 @@ def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> Robot
         sensors, pairs = _sensors(groups["sensors"][0], r)
     else:
         sensors, pairs = default_sensors(), RobotParams().pairs
+    vision = _vision(groups["vision"][0], r) if groups["vision"] else VisionParams()
     return RobotParams(name=name, wheels=wheels, body_radius=body_radius, sensors=sensors,
-                       pairs=pairs, period=period)
+                       pairs=pairs, period=period, vision=vision)
+
+
+def _vision(node: Node, r: Reader) -> VisionParams:
+    """``<vision latency noise_xy noise_theta/>``: the camera's delay [s] and noise std [m, rad]."""
+    keys = [f.name for f in dataclasses.fields(VisionParams)]
+    r.check_attrs(node, keys)
+    return VisionParams(**{k: _ranged(r, node, k) for k in keys})
 
 
 def _ranged(r: Reader, node: Node, key: str, field: str | None = None) -> float:
@@ -352,8 +366,8 @@ def _ir(node: Node, r: Reader) -> IRParams:
 
 
 def robot_xml_lines(robot: RobotParams, indent: str = "  ") -> list[str]:
-    """The definition tags of ``robot`` (``<wheels>``, ``<body>``, ``<control>``, ``<sensors>``)
-    as lines, for a robot file or a scene's inline ``<robot>``."""
+    """The definition tags of ``robot`` (``<wheels>``, ``<body>``, ``<control>``, ``<vision>``,
+    ``<sensors>``) as lines, for a robot file or a scene's inline ``<robot>``."""
     w = robot.wheels
     i1, i2, i3 = indent, indent + "  ", indent + "    "
     out = [f"{i1}<wheels>",
@@ -369,6 +383,9 @@ def robot_xml_lines(robot: RobotParams, indent: str = "  ") -> list[str]:
     out += [f"{i1}</wheels>",
             f'{i1}<body radius="{fmt(robot.body_radius)}"/>',
             f'{i1}<control period="{fmt(robot.period)}"/>',
+            (f'{i1}<vision latency="{fmt(robot.vision.latency)}" '
+             f'noise_xy="{fmt(robot.vision.noise_xy)}" '
+             f'noise_theta="{fmt(robot.vision.noise_theta)}"/>'),
             f"{i1}<sensors>"]
     for s in robot.sensors:
         out += [f"{i2}<IRSharp>",

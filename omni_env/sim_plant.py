@@ -8,7 +8,7 @@ in the fused engine (``omni_env.engine``), held equal to it by tests.
 
 ``SimPlant(world, rng, sensor_noise=True, slip=True, ir_latency=False)`` spawns two independent
 streams from ``rng`` (sensor noise, slip): the same seed gives the same frames. ``slip`` uses
-``robot.wheels.slip_std`` (0 by default: pass ``slip_std=`` to set it).
+``robot.wheels.slip_std`` (0.05 in the shipped robot file; ``slip_std=`` overrides it).
 """
 
 from __future__ import annotations

@@ -282,6 +282,20 @@ class VisionReceiver:
         """The pose (x, y, theta) at local time ``t`` [s]: interpolated between the poses around
         ``t`` (heading along the shorter arc); outside them the nearest pose if at most
         ``max_gap`` [s] away; else None."""
+        found = self.locate(t, max_gap)
+        return None if found is None else found[0]
+
+    def locate(self, t: float, max_gap: float = 0.1, fit_window: float | None = None
+               ) -> tuple[np.ndarray, float] | None:
+        """``pose_at(t, max_gap)`` and its noise: (pose, f), where f is the pose's noise variance
+        over one measurement's (independent noise of equal variance on every pose): (1 - a)^2 +
+        a^2 between two poses, 1 for the nearest one. With ``fit_window`` [s], a ``t`` after the
+        newest pose (at most ``max_gap`` after it) gets the least-squares line in time through
+        the poses captured within ``fit_window`` before the newest, evaluated at ``t`` (x, y,
+        and the heading unwrapped around the newest pose), and f = 1/n + (t - t_mean)^2 /
+        sum (t_i - t_mean)^2, the variance of a linear fit's prediction: extrapolating from the
+        newest two poses instead would multiply the noise by 3-4 over a latency of 1.5-2.5 of
+        their intervals."""
         h = self.history
         if not h:
             return None
@@ -293,12 +307,30 @@ class VisionReceiver:
                 a = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
                 xy = p0[:2] + a * (p1[:2] - p0[:2])
                 th = wrap_angle(p0[2] + a * wrap_angle(p1[2] - p0[2]))
-                return np.array([xy[0], xy[1], th])
+                return np.array([xy[0], xy[1], th]), (1.0 - a) ** 2 + a**2
+        if fit_window is not None and i == len(h) and t - times[-1] <= max_gap:
+            use = times >= times[-1] - fit_window
+            if np.ptp(times[use]) > 0:  # at least two capture times
+                return _line_fit(times[use], np.array([e[1] for e in h])[use], t)
         candidates = [k for k in (i - 1, i) if 0 <= k < len(h)]
         k = min(candidates, key=lambda k: abs(times[k] - t))
         if abs(times[k] - t) <= max_gap:
-            return h[k][1].copy()
+            return h[k][1].copy(), 1.0
         return None
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _line_fit(times: np.ndarray, poses: np.ndarray, t: float) -> tuple[np.ndarray, float]:
+    """The least-squares line through ``poses`` (n, 3) at ``times`` (n,) [s], at time ``t``, and
+    its prediction's variance factor (``VisionReceiver.locate``); headings unwrapped around the
+    last pose's."""
+    y = poses.copy()
+    y[:, 2] = y[-1, 2] + wrap_angle(y[:, 2] - y[-1, 2])
+    dt = times - times.mean()
+    sxx = float(dt @ dt)
+    slope = dt @ (y - y.mean(axis=0)) / sxx
+    p = y.mean(axis=0) + slope * (t - times.mean())
+    p[2] = wrap_angle(p[2])
+    return p, 1.0 / len(times) + (t - times.mean()) ** 2 / sxx

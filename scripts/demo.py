@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         sections.append(_section(title, s, sub))
 
     print("\nFig. 3 and 4 (simulated)")
-    run = run_paper(args.world, seed=0, slip_std=0.05)
+    run = run_paper(args.world, seed=0)  # the robot file's 5 % slip
     plot_fig3(run, out / "paper" / "fig3_trajectory.png")
     plot_fig4(run, out / "paper" / "fig4_error.png")
     ekf, odo = rmse(run["est"], run["true"]), rmse(run["odo"], run["true"])

@@ -47,10 +47,10 @@ class Section:
 
 
 def paper_block() -> str:
-    """docs/results.md: ``omni-nav paper`` (seed 0, slip 0.05) on the paper maze."""
+    """docs/results.md: ``omni-nav paper`` (seed 0, the robot file's 5 % slip) on the paper maze."""
     from .paper import run_paper, summarize_run
 
-    s = summarize_run(run_paper(Path("paper_maze.xml"), seed=0, max_steps=1500, slip_std=0.05))
+    s = summarize_run(run_paper(Path("paper_maze.xml"), seed=0, max_steps=1500))
     rows = []
     for name, key in (("EKF", "rmse_ekf"), ("odometry only", "rmse_odometry")):
         r = s[key]

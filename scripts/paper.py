@@ -34,9 +34,9 @@ class Args:
     """world file or a shipped world's name (the paper's maze by default)"""
     seed: int = 0
     """seed of the simulator noise"""
-    slip_std: float | None = 0.05
+    slip_std: float | None = None
     """wheel slip of the simulated robot (relative std per 10 ms wheel loop step); None keeps
-    the robot file's (0 in omni3.xml, with which odometry alone is almost exact)"""
+    the robot file's (0.05 in omni3.xml; with 0 odometry alone is almost exact)"""
     max_steps: int = 1500
     """step limit (25 Hz: 1500 steps = 60 s)"""
     out: Path = Path("out/paper")

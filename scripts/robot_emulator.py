@@ -12,7 +12,9 @@ protocol of ``omni_env.protocol.serial_link``:
   references zero: the firmware's brake, resolved to the period), until commands return; so the
   wheels are at rest at most 100 ms after the last command, as on the firmware;
 - optionally it sends the true pose as the global-vision datagram over UDP (``omni_env.vision``)
-  to ``--vision-port`` with ``--vision-noise`` and ``--vision-latency``.
+  to ``--vision-port``, with the latency and noise of the robot file's ``<vision>`` block
+  (``RobotParams.vision``; docs/worlds.md); ``--vision-latency``, ``--vision-noise`` and
+  ``--vision-noise-theta`` override them.
 
 ``--firmware firmware/build/omni.elf`` runs the robot's real ATmega8 firmware in simavr instead
 of the Python logic below (``omni_env.firmware_loop``: the same world, sensors and ground
@@ -71,12 +73,13 @@ class Args:
     """send the global-vision pose to 127.0.0.1:PORT at 25 Hz"""
     vision_host: str = "127.0.0.1"
     """where the vision datagrams go"""
-    vision_noise: float = 0.0
-    """std of the vision position noise [m]"""
-    vision_noise_theta: float = 0.0
-    """std of the vision heading noise [rad]"""
-    vision_latency: float = 0.0
-    """delay of each vision datagram after capture [s]"""
+    vision_noise: float | None = None
+    """std of the vision position noise [m] (default: the robot file's <vision noise_xy>)"""
+    vision_noise_theta: float | None = None
+    """std of the vision heading noise [rad] (default: the robot file's <vision noise_theta>)"""
+    vision_latency: float | None = None
+    """delay of each vision datagram after capture [s] (default: the robot file's <vision
+    latency>)"""
     corrupt: float = 0.0
     """share of telemetry frames with one bit flipped on the wire"""
     drop: float = 0.0
@@ -499,13 +502,14 @@ class RobotEmulator:
 
 def make_emulator(world: World, seed: int = 0, faults: Faults | None = None,
                   pose: np.ndarray | None = None, vision_port: int | None = None,
-                  vision_host: str = "127.0.0.1", vision_noise: float = 0.0,
-                  vision_noise_theta: float = 0.0, vision_latency: float = 0.0,
+                  vision_host: str = "127.0.0.1", vision_noise: float | None = None,
+                  vision_noise_theta: float | None = None, vision_latency: float | None = None,
                   sensor_noise: bool = True,
                   link: Path | None = None, rt_priority: int = 0,
                   firmware: Path | None = None) -> RobotEmulator:
     """Firmware (the Python logic, or the ``firmware`` .elf in simavr), pty and (optionally)
-    vision sender, from one seed."""
+    vision sender, from one seed. The vision noise [m, rad] and latency [s] given as None are
+    the world's robot file's (``world.robot.vision``)."""
     fw_rng, vision_rng = np.random.default_rng(seed).spawn(2)
     if firmware is not None:
         fw = SimavrFirmware(world, fw_rng, Path(firmware), faults, pose, sensor_noise)
@@ -515,8 +519,12 @@ def make_emulator(world: World, seed: int = 0, faults: Faults | None = None,
     if vision_port is not None:
         from omni_env.vision import VisionSender
 
-        vision = VisionSender((vision_host, vision_port), vision_rng, vision_noise,
-                              vision_noise_theta, vision_latency)
+        cam = world.robot.vision
+        vision = VisionSender(
+            (vision_host, vision_port), vision_rng,
+            cam.noise_xy if vision_noise is None else vision_noise,
+            cam.noise_theta if vision_noise_theta is None else vision_noise_theta,
+            cam.latency if vision_latency is None else vision_latency)
     return RobotEmulator(fw, vision, link, rt_priority)
 
 

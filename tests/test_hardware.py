@@ -348,7 +348,9 @@ def test_gate_bridges_the_robot_to_the_simtwo_link(world):
             th.join(2.0)
             gate.close()
     assert terminated and info["waypoint_index"] == 2
-    assert gate.stats.states > 50 and gate.stats.controls > 50
+    # every control the env sent went through the gate, and a state came back for each
+    assert udp.stats.sent > 40 and gate.stats.controls >= udp.stats.sent - 1
+    assert gate.stats.states >= udp.stats.received >= udp.stats.sent - 1
     assert np.hypot(*(info["true_pose"][:2] - [0.9, 0.7])) < 0.1  # the vision pose
 
 

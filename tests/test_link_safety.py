@@ -576,7 +576,8 @@ def test_vision_poses_are_aligned_to_the_frames_capture_times(world):
     from omni_env.plants import SerialPlant
 
     vp = free_udp_port()
-    with Running(world, vision_port=vp, vision_latency=0.04, seed=23) as emu:
+    with Running(world, vision_port=vp, vision_latency=0.04, vision_noise=0.0,
+                 vision_noise_theta=0.0, seed=23) as emu:  # a perfect camera, one period late
         truth = {}
         tick = emu.fw.tick
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from omni_env.errors import WorldFormatError
-from omni_env.robot import IRParams, default_robot
+from omni_env.robot import IRParams, VisionParams, default_robot
 from omni_env.robot_xml import load_robot, parse_robot, robot_to_xml, write_robot_xml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +29,7 @@ def test_write_and_reload(tmp_path):
         sensors=(IRParams(0.1, 0.0, 0.3, d_max=0.8, adc_bits=10, samples=4),
                  IRParams(-0.1, 0.02, 0.3, var_k=1e-4)),  # a pair: parallel beams
         pairs=((1, 0),),
+        vision=VisionParams(latency=0.1, noise_xy=0.004, noise_theta=0.02),
     )
     path = write_robot_xml(odd, tmp_path / "r.xml", comment="two\nlines")
     assert load_robot(path) == odd
@@ -126,6 +127,15 @@ ERRORS = [
     ("<robot><wheels><motor loop_dt='0.0001'/></wheels>\n<control period='1'/>\n</robot>", 2,
      "= 10000 speed-loop steps per period: expected a whole number from 1 to 1000"),
     ("<robot><wheels>\n<slip std='1e300'/>\n</wheels></robot>", 2, "std= of <slip> must be in"),
+    ("<robot>\n<vision latency='0.5' noise_xy='0.003' noise_theta='0.01'/>\n</robot>", 2,
+     "latency= of <vision> must be in [0, 0.4] s"),
+    ("<robot>\n<vision latency='0.06' noise_xy='-0.003' noise_theta='0.01'/>\n</robot>", 2,
+     "noise_xy= of <vision> must be in [0, 0.1] m"),
+    ("<robot>\n<vision latency='0.06' noise_xy='0.003' noise_theta='nan'/>\n</robot>", 2,
+     "noise_theta="),
+    ("<robot>\n<vision latency='0.06' noise_xy='0.003'/>\n</robot>", 2, "noise_theta"),
+    ("<robot>\n<vision latency='0.06' noise_xy='0.003' noise_theta='0' fps='25'/>\n</robot>", 2,
+     "unknown attribute fps="),
     ("<robot><wheels>\n<tyre radius='0.04' centerdist='1e-300'/>\n</wheels></robot>", 2,
      "centerdist= of <tyre> must be in [0.01, 2] m"),
     (sensors('<IRSharp><pos x="0" y="0"/><adc vref="2.56" bits="1000" samples="10"/></IRSharp>'),

@@ -89,7 +89,7 @@ def test_frame_contents() -> None:
 
 
 def test_drive_into_wall_stops_at_wall() -> None:
-    p = SimPlant(ROOM, np.random.default_rng(2))
+    p = SimPlant(ROOM, np.random.default_rng(2), slip_std=0.0)  # exact: no sideways creep
     p.reset()
     frames = drive(p, FORWARD, 50)  # 1.15 m/s for 2 s: far more than the 0.91 m to the wall
     assert p.pose[0] == pytest.approx(2.0 - R, abs=1e-9)

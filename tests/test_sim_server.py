@@ -83,7 +83,7 @@ def exchange(sock, address, wref=(0.0, 0.0, 0.0), num=0, flags=0, pose=(0.0, 0.0
 
 
 def test_independent_client_drives_the_server(room):
-    server = Server(room, "--max-steps", "25", "--seed", "3")
+    server = Server(room, "--max-steps", "25", "--seed", "3", "--no-slip")  # exact eq. 13
     sock = client_socket()
     try:
         sock.sendto(b"\x00" * 10, server.address)  # wrong size: ignored
@@ -104,7 +104,7 @@ def test_independent_client_drives_the_server(room):
             assert s[1] == k + 1
             odo += s[8:11]
         assert s[11] == 0  # Odos[3] unused
-        # eq. 13 inverted: forward speed = wheel 1 rim speed / cos(30 deg); no slip by default
+        # eq. 13 inverted: forward speed = wheel 1 rim speed / cos(30 deg) (--no-slip)
         travel = odo[0] * (2 * math.pi * 0.04 / 1000) / math.cos(math.radians(30))
         assert s[3] - 0.6 == pytest.approx(travel, abs=0.002)
         vmax = v / math.cos(math.radians(30))  # forward speed once the motors caught up
@@ -181,7 +181,7 @@ def test_udp_plant_lockstep_matches_in_process(room):
 def test_realtime_mode_streams_at_25hz(room):
     from omni_env.plants import UdpPlant
 
-    server = Server(room, "--realtime", "--duration", "1.2")
+    server = Server(room, "--realtime", "--duration", "1.2", "--no-slip")  # no lateral drift
     udp = UdpPlant(server.address, listen_port=0, timeout=2.0)
     try:
         f0 = udp.reset()

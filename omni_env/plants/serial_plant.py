@@ -24,8 +24,11 @@ one command frame and returns when the next telemetry frame has arrived.
 - References are limited before they are sent: to ``max_speed`` and to ``max_accel`` times the
   period from the previous command (``stats.clipped``); stop frames reset the ramp to zero.
 - Vision poses are aligned to each frame by capture time: the frame's local time is its ``t_ms``
-  plus the clock offset, and the pose is interpolated between the vision poses around it
-  (``VisionReceiver.pose_at``), or extrapolated from the last two over at most ``vision_gap``.
+  plus the clock offset, and the pose is interpolated between the vision poses around it, or
+  extrapolated over at most ``vision_gap`` (by default the robot file's vision latency plus 2.5
+  periods) along the least-squares line through the poses of the last ``vision_window``
+  (``VisionReceiver.locate``); ``vision_variance`` is that pose's noise variance over one
+  measurement's (None when the frame got no pose).
 - ``preflight()`` measures frame rate, CRC error rate, vision presence and the sensor readings.
 """
 
@@ -40,7 +43,6 @@ import numpy as np
 
 from ..frames import RobotFrame
 from ..model.ir_sensor import IRModel, adc_to_distance
-from ..model.kinematics import wrap_angle
 from ..protocol import serial_link as sl
 from ..robot import RobotParams, default_robot
 from .errors import LinkError, LinkLost, RobotStalled, RobotWatchdog, TelemetryStale
@@ -131,7 +133,10 @@ class SerialPlant:
         max_age: [s] oldest usable telemetry (default 2 periods).
         vision_limits: plausibility checks of vision datagrams (arena, times, clock).
         vision_peer: (host, port) the only vision sender accepted (default: the first valid).
-        vision_gap: [s] longest time a vision pose may be extrapolated or taken as the nearest.
+        vision_gap: [s] longest time a vision pose may be extrapolated or taken as the nearest
+            (default: ``robot.vision.latency`` + 2.5 periods).
+        vision_window: [s] the poses captured this long before the newest one are fitted to
+            extrapolate (default 4 periods: five poses at 25 Hz).
     """
 
     def __init__(
@@ -149,6 +154,7 @@ class SerialPlant:
         vision_limits=None,
         vision_peer: tuple[str, int] | None = None,
         vision_gap: float | None = None,
+        vision_window: float | None = None,
     ) -> None:
         import serial
 
@@ -157,7 +163,10 @@ class SerialPlant:
         self.timeout, self.stall_time, self.stall_speed = timeout, stall_time, stall_speed
         self.fill_limit = fill_limit
         self.max_age = 2 * self.period if max_age is None else float(max_age)
-        self.vision_gap = 2.5 * self.period if vision_gap is None else float(vision_gap)
+        self.vision_gap = (self.robot.vision.latency + 2.5 * self.period if vision_gap is None
+                           else float(vision_gap))
+        self.vision_window = 4 * self.period if vision_window is None else float(vision_window)
+        self.vision_variance: float | None = None  # of the last frame's vision pose (above)
         if self.robot.n_sensors > sl.ADC_CHANNELS:
             raise ValueError(
                 f"robot {self.robot.name!r} has {self.robot.n_sensors} IR sensors: the serial "
@@ -330,27 +339,19 @@ class SerialPlant:
 
     def vision_pose_at(self, t: float) -> np.ndarray | None:
         """The vision pose at local time ``t`` [s] (module docstring); None when there is none
-        close enough in time."""
+        close enough in time. Sets ``vision_variance``."""
         self.vision.poll()
         h = self.vision.history
-        if h and t > h[-1][0]:  # newer than the newest pose (vision latency): extrapolate
-            gap = t - h[-1][0]
-            if gap > self.vision_gap:
-                self.stats.vision_missing += 1
-                return None
-            self.stats.vision_extrapolated += 1
-            p1 = h[-1][1]
-            if len(h) < 2 or h[-1][0] - h[-2][0] > self.vision_gap:
-                return p1.copy()
-            (t0, p0), t1 = h[-2], h[-1][0]
-            a = gap / (t1 - t0)
-            return np.array([p1[0] + a * (p1[0] - p0[0]), p1[1] + a * (p1[1] - p0[1]),
-                             wrap_angle(p1[2] + a * wrap_angle(p1[2] - p0[2]))])
-        pose = self.vision.pose_at(t, self.vision_gap)
-        if pose is None:
+        found = self.vision.locate(t, self.vision_gap, fit_window=self.vision_window)
+        if found is None:
             self.stats.vision_missing += 1
+            self.vision_variance = None
+            return None
+        if t > h[-1][0]:  # newer than the newest pose (vision latency): extrapolated
+            self.stats.vision_extrapolated += 1
         else:
             self.stats.vision_interpolated += 1
+        pose, self.vision_variance = found
         return pose
 
     def to_robot_frame(self, frames: list[sl.TelemetryFrame]) -> RobotFrame:

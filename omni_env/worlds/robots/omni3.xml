@@ -9,13 +9,14 @@
     <motor tau="0.03" max_speed="1" max_accel="4" loop_dt="0.01" vmax="12" ri="0.3" ki="0.024"
            inertia="0.002"/>
     <gear ratio="12"/>
-    <slip std="0"/>
+    <slip std="0.05"/>
     <wheel><axis angle_deg="-60"/></wheel>
     <wheel><axis angle_deg="60"/></wheel>
     <wheel><axis angle_deg="180"/></wheel>
   </wheels>
   <body radius="0.09"/>
   <control period="0.04"/>
+  <vision latency="0.06" noise_xy="0.003" noise_theta="0.01"/>  <!-- the hardware path's camera -->
   <sensors>
     <IRSharp>
       <pos x="0.08" y="0.03"/>
