@@ -30,8 +30,8 @@ therefore agents are shared), with the simulator swapped for a ``SerialPlant`` (
   arrives) extrapolated along a line fitted to the last poses, over at most the robot file's
   vision latency plus 2.5 periods.
 - The robot file's ``<vision>`` block (``RobotParams.vision``: latency, noise) is the nominal
-  camera: ``info["true_pose_cov"]`` is the covariance of ``true_pose``, the camera's times the
-  interpolation's or extrapolation's variance factor (NaN on a frame without a vision pose).
+  camera: ``info["true_pose_cov"]`` is the covariance of ``true_pose``, the camera's covariance
+  times the interpolation's or extrapolation's variance factor (NaN on a frame without a vision pose).
   The ground truth is a measurement, so a consistency check on hardware uses ``pose_cov +
   true_pose_cov``. The EKF's initial std is at least the vision noise (``reset()`` starts it at
   a vision pose).

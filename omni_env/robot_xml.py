@@ -5,8 +5,9 @@ centerdist>``, ``<encoder ppr>``, ``<motor tau max_speed max_accel loop_dt>``, `
 ``<wheel><axis angle_deg/></wheel>`` per wheel), ``<body radius>``, ``<control period>`` and
 ``<sensors>`` with one ``<IRSharp>`` per sensor (``<pos x y>``, ``<rot_deg z>``, ``<noise var_k
 var_d offset gain>``, our ``<adc vref bits samples>`` and ``<range min max>``) and our ``<pair left
-right>`` tags, and our ``<vision latency noise_xy noise_theta>`` (the hardware path's camera). SimTwo's own tags that omni-nav does not model (``<solids>``, ``<shells>``,
-``<gear>``, ...) are accepted and ignored; anything else is a ``WorldFormatError``.
+right>`` tags, and our ``<vision latency noise_xy noise_theta>`` (the hardware path's camera).
+SimTwo's own tags that omni-nav does not model (``<solids>``, ``<shells>``, ``<gear>``, ...)
+are accepted and ignored; anything else is a ``WorldFormatError``.
 
 Every value is checked against the documented range of ``RANGES`` (docs/worlds.md, "Limits"),
 so a robot file cannot make a step take seconds (``period / loop_dt`` at most ``MAX_SUBSTEPS``),
@@ -141,8 +142,8 @@ def _robot_from_root(root: Node, r: Reader, stem: str) -> RobotParams:
 
 def robot_from_nodes(nodes: list[Node], r: Reader, name: str = "omni3") -> RobotParams:
     """Robot parameters from definition nodes (``<kind>``, ``<wheels>``, ``<body>``,
-    ``<sensors>``, ``<control>``, ``<vision>``), as found in a robot file or inline in a scene's ``<robot>``.
-    Sections that are absent keep the defaults of ``omni_env.robot``."""
+    ``<sensors>``, ``<control>``, ``<vision>``), as found in a robot file or inline in a scene's
+    ``<robot>``. Sections that are absent keep the defaults of ``omni_env.robot``."""
     groups: dict[str, list[Node]] = {t: [] for t in ROBOT_DEF_TAGS}
     for n in nodes:
         if n.tag not in groups:

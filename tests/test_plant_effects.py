@@ -103,27 +103,30 @@ def test_engine_equals_model_tier_on_true_robots(world, preset):
 
 
 def test_randomize_ideal_is_the_file_and_realistic_differs():
-    """randomize="ideal" gives the trajectories of no randomization bit for bit (the true robot
-    comes from its own child stream); "realistic" moves another robot, reports it in
-    info["plant_params"] and the clearance of the body's edge, and keeps the nominal
-    localizer."""
+    """randomize="paper" gives the trajectories of no randomization bit for bit (the true robot
+    comes from its own child stream), and "ideal" those of the file without its slip
+    (``slip=False``); "realistic" moves another robot, reports it in info["plant_params"] and
+    the clearance of the body's edge, and keeps the nominal localizer."""
     import gymnasium as gym
 
     import omni_env  # noqa: F401  (registers the ids)
 
     runs = {}
-    for randomize in (None, "ideal", "realistic"):
-        env = gym.make("OmniEnv/PaperMaze-v0", randomize=randomize)
+    for name, kw in (("file", {}), ("no slip", {"slip": False}), ("paper", {"randomize": "paper"}),
+                     ("ideal", {"randomize": "ideal"}), ("realistic", {"randomize": "realistic"})):
+        env = gym.make("OmniEnv/PaperMaze-v0", **kw)
         _, info = env.reset(seed=4)
         poses = [info["true_pose"]]
         for _ in range(30):
             *_, info = env.step(np.array([0.5, -0.5, 0.1]))
             poses.append(info["true_pose"])
-        runs[randomize] = (np.array(poses), info)
+        runs[name] = (np.array(poses), info)
         env.close()
-    np.testing.assert_array_equal(runs[None][0], runs["ideal"][0])
-    assert "plant_params" not in runs[None][1]
-    assert np.abs(runs["realistic"][0] - runs[None][0]).max() > 1e-4
+    np.testing.assert_array_equal(runs["file"][0], runs["paper"][0])
+    np.testing.assert_array_equal(runs["no slip"][0], runs["ideal"][0])
+    assert np.abs(runs["file"][0] - runs["no slip"][0]).max() > 1e-4  # the file's 5 % slip
+    assert "plant_params" not in runs["file"][1]
+    assert np.abs(runs["realistic"][0] - runs["file"][0]).max() > 1e-4
     info = runs["realistic"][1]
     pp = info["plant_params"]
     assert pp["wheel_radius"].shape == (3,) and pp["k1"].shape == (6,)
