@@ -89,7 +89,8 @@ class VisionSender:
         latency: float = 0.0,
     ) -> None:
         if noise_xy < 0 or noise_theta < 0 or latency < 0:
-            raise ValueError("noise and latency must be >= 0")
+            raise ValueError(f"vision noise_xy, noise_theta and latency must be >= 0 [m, rad, s], "
+                             f"got {noise_xy:g}, {noise_theta:g}, {latency:g}")
         self.target = target
         self.rng = rng
         self.noise_xy, self.noise_theta, self.latency = noise_xy, noise_theta, latency

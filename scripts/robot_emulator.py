@@ -533,22 +533,25 @@ def main(argv: list[str] | None = None) -> int:
     from omni_env.world_xml import load_world
 
     world = load_world(args.world)
-    faults = Faults(args.corrupt, args.drop, args.garbage_bursts, args.stall_after,
-                    args.disconnect_after)
     try:
+        faults = Faults(args.corrupt, args.drop, args.garbage_bursts, args.stall_after,
+                        args.disconnect_after)
         emu = make_emulator(world, args.seed, faults, None if args.pose is None else
                             np.array(args.pose), args.vision_port, args.vision_host,
                             args.vision_noise, args.vision_noise_theta, args.vision_latency,
                             args.sensor_noise, args.link, args.rt_priority, args.firmware)
-    except FileNotFoundError as e:  # the firmware or its harness is not built
-        print(f"robot-emulator: {e}", file=sys.stderr)
+    except (FileNotFoundError, ValueError) as e:  # firmware not built; a fault share or a
+        print(f"robot-emulator: {e}", file=sys.stderr)  # vision noise or latency out of range
         return 2
     # SIGTERM ends the loop like Ctrl-C: the port closes and the --link symlink goes
     signal.signal(signal.SIGTERM, lambda *_: emu.stop())
     print(emu.device, flush=True)
     what = f"firmware {args.firmware} in simavr" if args.firmware else "25 Hz"
+    cam = emu.vision
     print(f"robot-emulator: world {world.name}, {what} on {emu.device}"
-          + (f", vision to {args.vision_host}:{args.vision_port}" if args.vision_port else ""),
+          + (f", vision to {args.vision_host}:{args.vision_port} ({cam.latency * 1e3:.0f} ms "
+             f"late, noise {cam.noise_xy * 1e3:.1f} mm and {cam.noise_theta:.3f} rad)"
+             if cam is not None else ""),
           file=sys.stderr, flush=True)
     try:
         emu.run(args.duration)

@@ -13,7 +13,7 @@ from omni_env.model.kinematics import wrap_angle
 from omni_env.vision import VisionReceiver, _line_fit, unpack_vision
 from omni_env.world_xml import load_world, parse_world
 from scripts.robot_emulator import Args, make_emulator
-from tests.test_hardware import LENIENT, ROOM, SLACK, Running, free_udp_port
+from tests.test_hardware import LENIENT, ROOM, ROOT, SLACK, Running, free_udp_port
 
 CAMERA = '<vision latency="0.08" noise_xy="0.004" noise_theta="0.02"/>'
 
@@ -119,3 +119,13 @@ def test_hardware_env_with_a_late_noisy_camera_keeps_its_ground_truth_honest():
     assert max(ekf) < 0.01
     # 3 dof; steps are correlated, so the bounds are chi2(3)'s 2.5 and 97.5 % points
     assert 0.22 < np.mean(nees) < 9.35
+
+
+def test_emulator_cli_refuses_a_negative_vision_latency(capsys):
+    from scripts.robot_emulator import main
+
+    room = str(ROOT / "worlds" / "empty_room.xml")
+    assert main(["--world", room, "--vision-port", "9", "--vision-latency", "-0.1"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("robot-emulator: vision noise_xy, noise_theta and latency must be >= 0 "
+                   "[m, rad, s], got 0.003, 0.01, -0.1\n")  # the file's noise, the flag's latency
