@@ -202,7 +202,8 @@ def test_fused_core_equals_component_path_with_slip_on_a_random_maze():
 
 
 @pytest.mark.parametrize("config", [
-    {"cross_terms": False, "gates": {"position_needs_angle": False}},
+    {"cross_terms": False, "gates": {"position_needs_angle": False, "noise_ratio": np.inf}},
+    {"gates": {"noise_ratio": 0.25}},
     {"quantization_in_r": False, "slip": 0.01, "gates": {"angle": 0.02, "position": 0.03}},
     {"wheel_rel": 0.01, "range_std": 0.0015, "range_rel": 0.02, "bias_periods": 9.0,
      "gates": {}},

@@ -275,12 +275,20 @@ def test_expected_readings_and_a_real_corner_in_paper_maze():
     a = math.radians(-120)
     y4 = 0.5 + 0.08 * math.sin(a) + 0.03 * math.cos(a)  # centre + Ls * lateral (-sin a, cos a)
     np.testing.assert_allclose(d[4], y4 / math.cos(math.radians(30)), atol=1e-12)
-    model = LocalizerModel.from_robot(world.robot)
+    from omni_env.localization import LocalizerConfig
+
+    ungated = LocalizerConfig(gates=PairGates(noise_ratio=np.inf))  # every valid reading
+    model = LocalizerModel.from_robot(world.robot, ungated)
     fix = absolute_pose(np.array([0.5, 0.5, 0.0]), d, world.walls, model)
     assert fix.pairs.line[0] == -1 and not fix.pairs.accept[0].any()  # the corner: rejected
     assert np.all(fix.pairs.var[0] == np.inf)
     assert fix.pairs.accept[2].all()  # the south wall pair: exact readings, accepted
     np.testing.assert_allclose(fix.pairs.z[2, [1, 2]], [0.5, 0.0], atol=1e-12)
+    # the default noise gate: 0.48 m is beyond the ~0.40 m where eq. 5's std reaches 6 mm
+    default = LocalizerModel.from_robot(world.robot)
+    assert 0.39 < default.d_fix[4] < 0.41
+    assert not absolute_pose(np.array([0.5, 0.5, 0.0]), d, world.walls,
+                             default).pairs.accept[2].any()
 
 
 def test_wall_batch_one_map_per_robot():

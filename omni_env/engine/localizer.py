@@ -220,7 +220,9 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
     ref = x[i, 2] if lat <= 0.0 else _wrap(x[i, 2] - shift[i, 2])  # the readings' heading
     for p in range(npair):
         a, b = npp.pair_first[p], npp.pair_second[p]
-        d1, d2 = ir[i, a], ir[i, b]
+        # the noise gate (localization.fix_range): NaN beyond d_fix (and NaN stays NaN)
+        d1 = ir[i, a] if ir[i, a] <= npp.d_fix[a] else np.nan
+        d2 = ir[i, b] if ir[i, b] <= npp.d_fix[b] else np.nan
         v1, v2 = _var_d(d1, npp, a, use_q), _var_d(d2, npp, b, use_q)
         e1, e2 = _exp_gated(expected[i, a], npp, a), _exp_gated(expected[i, b], npp, b)
         l1, l2 = eline[i, a], eline[i, b]

@@ -248,6 +248,7 @@ NOMINAL = _rec(
     ("var_q", F8, ("sensors",), "ADC quantization variance of the mean sample [V^2]"),
     ("d_min", F8, ("sensors",), "valid range, low end [m]"),
     ("d_max", F8, ("sensors",), "valid range, high end [m] (also the observation's cap)"),
+    ("d_fix", F8, ("sensors",), "farthest reading a pair uses (the noise gate) [m]"),
     # the pairs (model.pairs.PairGeometry)
     ("pair_first", I8, ("pairs",), "sensor at +Ls"),
     ("pair_second", I8, ("pairs",), "sensor at -Ls"),
@@ -362,6 +363,7 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     if sensors:
         q = ir.count_volts
         r["var_q"][:n] = q * q / (12.0 * ir.samples)  # model.ir_sensor.quantization_variance
+        r["d_fix"][:n] = model.d_fix
     r["pair_first"][:k], r["pair_second"][:k] = g.first, g.second
     for name, value in (("pair_axis", g.axis), ("half_spacing", g.half_spacing),
                         ("along_first", g.along_first), ("along_second", g.along_second),

@@ -31,7 +31,7 @@ from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, process
 from ..model.expected import expected_readings
 from ..model.fusion import fuse, fused_covariance
 from ..model.geometry import Walls
-from ..model.ir_sensor import IRModel, distance_variance
+from ..model.ir_sensor import IRModel, distance_for_std, distance_variance
 from ..model.kinematics import motion_model, wheel_matrix_robot, wrap_angle
 from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from ..robot import RobotParams
@@ -124,11 +124,12 @@ class LocalizerConfig:
     @classmethod
     def paper(cls, **kw) -> LocalizerConfig:
         """The paper's literal gates (section IV.D): 1.2 cm for the angle, 5 cm for the
-        position, independent (a position estimate is kept even when its pair's angle fails).
+        position, independent (a position estimate is kept even when its pair's angle fails),
+        no noise gate (every valid reading may enter a pair).
         The default instead drops the position with the angle: eq. 10 is evaluated at eq. 9's
         angle, and an angle off by more than its gate biases the position (heavy-tailed y errors
         in the NEES test, docs/localization.md)."""
-        return cls(gates=PairGates(position_needs_angle=False), **kw)
+        return cls(gates=PairGates(position_needs_angle=False, noise_ratio=np.inf), **kw)
 
     @classmethod
     def from_tolerances(cls, tolerances: Any, robot: RobotParams, **kw: Any) -> LocalizerConfig:
@@ -189,6 +190,7 @@ class LocalizerModel:
     range_var: float = 0.0  # [m^2] R margin of a reading, constant part (range_std^2)
     range_rel: float = 0.0  # [-] R margin of a reading, relative to the distance
     latency_var: float = 0.0  # [periods^2] variance of the IR latency (ir_latency_std / period)^2
+    d_fix: np.ndarray | None = None  # (n,) [m] readings above this do not enter a pair (noise gate)
 
     @classmethod
     def from_robot(
@@ -198,6 +200,7 @@ class LocalizerModel:
         w = robot.wheels  # the nominal file: never its slip_std (the simulator's)
         latency = cfg.ir_latency / robot.period
         bias_scale = float(np.sqrt(cfg.bias_periods))
+        ir = IRModel.from_params(robot.sensors)
         if latency > MAX_LATENCY_PERIODS + 1e-9:
             raise ValueError(f"ir_latency {cfg.ir_latency} s is more than the "
                              f"{MAX_LATENCY_PERIODS} periods of {robot.period} s the localizer "
@@ -205,7 +208,7 @@ class LocalizerModel:
         return cls(
             mounts=robot.sensor_array(),
             geometry=PairGeometry.from_robot(robot),
-            ir=IRModel.from_params(robot.sensors),
+            ir=ir,
             inv_wheel_matrix=np.linalg.inv(wheel_matrix_robot(w.angles_array, w.center_dist)),
             metres_per_count=w.metres_per_count,
             noise=OdometryNoise(w.metres_per_count,
@@ -220,6 +223,7 @@ class LocalizerModel:
             range_var=(cfg.range_std * bias_scale) ** 2,
             range_rel=cfg.range_rel * bias_scale,
             latency_var=(cfg.ir_latency_std / robot.period) ** 2,
+            d_fix=fix_range(ir, cfg.gates, cfg.quantization_in_r),
         )
 
     def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
@@ -296,6 +300,15 @@ def latency_weights(latency_periods: float) -> np.ndarray:
     return np.clip(latency_periods - j, 0.0, 1.0)
 
 
+def fix_range(ir: IRModel, gates: PairGates, include_quantization: bool) -> np.ndarray:
+    """(n,) [m] the farthest reading a pair may use: where eq. 5's std reaches
+    ``gates.noise_ratio * gates.angle`` (the sensor's d_max with an infinite ratio; about
+    0.40 m for the GP2D120 and the default gates)."""
+    if not np.isfinite(gates.noise_ratio):
+        return np.asarray(ir.d_max, dtype=np.float64).copy()
+    return distance_for_std(gates.noise_ratio * gates.angle, ir, include_quantization)
+
+
 def world_step(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """(..., 3) world-frame displacement of one period's odometry ``delta`` from pose ``x``
     (the motion model's step, eq. 14: position change, heading change ``delta[2]``)."""
@@ -333,6 +346,8 @@ def absolute_pose(
     # a wall expected outside the sensor's valid range cannot give a valid reading of it
     in_range = (expected >= model.ir.d_min) & (expected <= model.ir.d_max)
     exp_gated = np.where(in_range, expected, np.inf)
+    if model.d_fix is not None:  # the noise gate (PairGates.noise_ratio)
+        ir = np.where(ir <= model.d_fix, ir, np.nan)
     var_d = distance_variance(ir, model.ir, include_quantization=model.quantization_in_r)  # eq. 5
     var_d = var_d + model.range_var + (model.range_rel * np.where(np.isfinite(ir), ir, 0.0)) ** 2
     pairs = pair_estimates(ir, var_d, exp_gated, line, walls, model.geometry, model.gates)

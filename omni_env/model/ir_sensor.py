@@ -45,6 +45,7 @@ __all__ = [
     "adc_sums",
     "adc_sums_fast",
     "adc_to_distance",
+    "distance_for_std",
     "distance_variance",
     "held_rounding_cov",
     "quantization_variance",
@@ -193,6 +194,28 @@ def distance_variance(
         var_v = var_v + quantization_variance(dd, model)
     var = var_v / slope(dd, model) ** 2  # eq. 5
     return np.where(np.isfinite(d), var, np.inf)
+
+
+def distance_for_std(
+    max_std: float, model: IRModel, include_quantization: bool = False
+) -> np.ndarray:
+    """(n,) the largest distance [m] in [d_min, d_max] whose eq. 5 std is at most ``max_std``
+    [m] (0 where even d_min is noisier; d_max where all of the range is within it). Eq. 5's
+    std grows with the distance (var_v grows, the slope of eq. 4 falls), so this is a
+    bisection on [d_min, d_max] (60 halvings: to 1e-18 of the range)."""
+    lo = np.asarray(model.d_min, dtype=np.float64).copy()
+    hi = np.asarray(model.d_max, dtype=np.float64).copy()
+    limit = float(max_std) ** 2
+
+    def ok(d: np.ndarray) -> np.ndarray:
+        return distance_variance(d, model, include_quantization) <= limit
+
+    top, bottom = ok(hi), ok(lo)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        good = ok(mid)
+        lo, hi = np.where(good, mid, lo), np.where(good, hi, mid)
+    return np.where(top, np.asarray(model.d_max, dtype=np.float64), np.where(bottom, lo, 0.0))
 
 
 def adc_sums(

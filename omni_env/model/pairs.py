@@ -59,9 +59,14 @@ class PairGates:
     # trusted either (see docs/localization.md: without this the NEES test's y errors have heavy
     # tails). False = the paper's gates literally.
     position_needs_angle: bool = True
+    # a reading enters a pair only where its noise std (eq. 5) is at most noise_ratio * angle:
+    # a gate narrower than about two stds keeps only the readings that agree with the prior, and
+    # the filter then takes as news what mostly echoes its own prediction (overconfident: mean
+    # NEES 23 in the open room, docs/localization.md). inf = the paper's gates literally.
+    noise_ratio: float = 0.5
 
     def __post_init__(self) -> None:
-        if not (self.angle > 0 and self.position > 0):
+        if not (self.angle > 0 and self.position > 0 and self.noise_ratio > 0):
             raise ValueError(f"gates must be positive, got {self}")
 
 
