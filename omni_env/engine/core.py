@@ -60,7 +60,7 @@ from . import localizer as lk
 from . import schema
 from .arena import bare as _bare
 from .arena import repeat_row
-from .geometry import _cast_one, _clearance, line_selection, prepared, readonly
+from .geometry import _cast_one, _nearest2, line_selection, prepared, readonly
 from .observation import observation_row
 from .plant import _plant_row, _readings_row
 from .task import task_row
@@ -247,7 +247,8 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, lines, 
                       adc_key, False)  # no dropouts or latency in the first frame
         for j in range(ns):
             ir_delay[r, j] = ir_true[r, j]  # the first frame reads what reset cast
-        S.clearance[r] = _clearance(pose[r, 0], pose[r, 1], lines, S[r].group, sel, nsel) \
+        g = S[r].group
+        S.clearance[r] = np.sqrt(_nearest2(pose[r, 0], pose[r, 1], lines, g, sel[g], nsel[g])) \
             - pp.body_radius
         for q in range(3):  # at rest since ever: the sample latency's history
             S.pose_hist[r, 0, q] = S.pose_hist[r, 1, q] = pose[r, q]

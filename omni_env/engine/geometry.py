@@ -8,7 +8,8 @@ core, plus the per-map arrays they search (prepared once per wall object and cac
   from the first one not behind it, and stops after its nearest hit (:func:`_cast_one`);
 - the sweep selection (:func:`line_selection`): the valid lines of each group first, which the
   plant narrows to the lines a robot can reach in one period before it sweeps
-  (:func:`_sweep_sel`), and over which :func:`_clearance` finds the nearest wall.
+  (:func:`_sweep_sel`), and over which :func:`_nearest2` finds the nearest wall (the body's
+  clearance).
 
 A ``WallBatch`` made by ``replace_rows`` reuses the prepared rows of the batch it came from.
 """
@@ -246,20 +247,22 @@ def _sweep_sel_impl(px, py, qx, qy, radius, lines, g, sel, nsel):  # pragma: no 
     return 1.0, 0.0, 0.0
 
 
-def _clearance_impl(px, py, lines, g, sel, nsel):  # pragma: no cover
-    """numba: the distance [m] from the point (px, py) to the nearest valid line of group g,
-    ``sel[g, :nsel[g]]`` (line_selection; inf with none): the scalar twin of ``model.geometry.circle_clearance``. A
-    segment at c across, [lo, hi] along, is sqrt(across^2 + beyond^2) away, ``beyond`` the
-    distance along it past its nearer end (0 between its ends)."""
+def _nearest2_impl(px, py, lines, g, rows, nrows):  # pragma: no cover
+    """numba: the squared distance [m^2] from the point (px, py) to the nearest of the lines
+    ``rows[:nrows]`` of group g (inf with none), the scalar twin of
+    ``model.geometry.circle_clearance`` squared. A segment at c across, [lo, hi] along, is
+    sqrt(across^2 + beyond^2) away, ``beyond`` the distance along it past its nearer end (0
+    between its ends). Squares are compared and the caller takes one root (a hypot per line
+    cost the step ~10 %; the root of the sum differs from hypot by an ulp at most)."""
     best = np.inf
-    for m in range(nsel[g]):
-        k = sel[g, m]
+    for m in range(nrows):
+        k = rows[m]
         if lines[g, k, 0] == 0.0:  # horizontal: across = y, along = x
             across, along = py - lines[g, k, 1], px
         else:
             across, along = px - lines[g, k, 1], py
         beyond = max(max(lines[g, k, 2] - along, along - lines[g, k, 3]), 0.0)
-        best = min(best, np.hypot(across, beyond))
+        best = min(best, across * across + beyond * beyond)
     return best
 
 
@@ -267,4 +270,4 @@ _inline = numba.njit(cache=True, inline="always")
 _first_ahead = _inline(_first_ahead_impl)
 _cast_one = _inline(_cast_one_impl)
 _sweep_sel = _inline(_sweep_sel_impl)
-_clearance = _inline(_clearance_impl)
+_nearest2 = _inline(_nearest2_impl)

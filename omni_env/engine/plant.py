@@ -8,9 +8,9 @@ two are held equal by tests/test_engine_equality.py. One period, per robot:
 2. rim travel of the tick, what the encoders count; ground travel = rim travel times the slip
    factor (``_slip_row``);
 3. the robot-frame displacement by the inverse of eq. 13, integrated with the midpoint heading
-   in ``pose_substeps`` substeps, each swept against the walls (``_motion_row``);
-4. encoder increments with the remainder carried, ``seq += 1``, ``t = seq * period``, and the
-   body's clearance at the new pose (``geometry._clearance``, ground truth for the task);
+   in ``pose_substeps`` substeps, each swept against the walls (``_motion_row``), then the
+   body's clearance at the new pose (``geometry._nearest2``, ground truth for the task);
+4. encoder increments with the remainder carried, ``seq += 1``, ``t = seq * period``;
 5. the sensor rays, the ray cast (eq. 6-8) and the ADC chain (eq. 1-2, ``_adc_one``).
 """
 
@@ -23,7 +23,7 @@ from ..model.geometry import CONTACT_SKIN
 from ..model.ir_sensor import HELD_SMALL_STD, HELD_TERMS
 from ..model.kinematics import wrap_angle_scalar
 from ..model.noise import STREAM_ADC, STREAM_FAULTS, STREAM_HOLD, STREAM_SLIP
-from .geometry import _cast_one, _clearance, _sweep_sel
+from .geometry import _cast_one, _nearest2, _sweep_sel
 from .noise import normal as _normal
 from .noise import uniform as _uniform
 
@@ -44,12 +44,13 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
                      cand):  # pragma: no cover
     # numba twin of model.plant.advance_motion for robot r against wall group g (same
     # arithmetic) with its PLANT record pp; updates pose[r] and wheel[r], returns the rim
-    # travel and the contact flag
+    # travel, the contact flag and the body's clearance at the new pose [m]
     ticks, vmax, dv_max, gain, dt = pp.ticks, pp.max_speed, pp.dv_max, pp.motor_gain, pp.loop_dt
     inv_s, substeps, radius, slide = pp.wheel_inv, pp.substeps, pp.body_radius, pp.slide != 0
     x = pose[r, 0]
     y = pose[r, 1]
     th = pose[r, 2]
+    pose0_x, pose0_y = x, y
     # broad phase once per period: the lines this robot can reach in the whole period. The
     # lag approaches the target without overshoot, so |speed| <= max(|now|, |target|); with
     # the largest slip factor that bounds the substep's |dx_r| + |dy_r|; the world-frame
@@ -136,7 +137,14 @@ def _motion_row_impl(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel, ns
     pose[r, 0] = x
     pose[r, 1] = y
     pose[r, 2] = th
-    return tr0, tr1, tr2, hit
+    # the clearance: every line not among the candidates is farther than reach from the
+    # start, so farther than reach - moved from here; the nearest candidate is the nearest
+    # line when it is within that, else every line of the group is searched
+    near2 = _nearest2(x, y, lines, g, cand, ncand)
+    room = reach - np.hypot(x - pose0_x, y - pose0_y)
+    if not (room > 0.0 and near2 <= room * room):
+        near2 = _nearest2(x, y, lines, g, sel[g], nsel[g])
+    return tr0, tr1, tr2, hit, np.sqrt(near2) - radius
 
 
 
@@ -268,9 +276,10 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
     counts, ir_true, ir_adc, ir, collision, clearance = out
     if has_slip:
         _slip_row(slip, r, pp.ticks, slip_key, pp.slip_std)
-    tr0, tr1, tr2, hit = _motion_row(r, g, pose, wheel, refs, slip, has_slip, pp, lines, sel,
-                                     nsel, cand)
+    tr0, tr1, tr2, hit, clear = _motion_row(r, g, pose, wheel, refs, slip, has_slip, pp,
+                                            lines, sel, nsel, cand)
     collision[r] = hit
+    clearance[r] = clear
     mpc = pp.metres_per_count
     for j in range(3):  # model.motors.encoder_counts
         tr = tr0 if j == 0 else (tr1 if j == 1 else tr2)
@@ -280,7 +289,6 @@ def _plant_row_impl(r, g, state, refs, has_slip, mode, noise, pp, walls, cand,
         enc_rem[r, j] = acc - whole
     seq[r] += 1
     t[r] = seq[r] * pp.period  # after seq += 1: no drift from summing T
-    clearance[r] = _clearance(pose[r, 0], pose[r, 1], lines, g, sel, nsel) - pp.body_radius
     coned = pp.cone_rays > 1
     if lagged or coned:  # what the ADC reads into ir_delay: the sample pose's beams or cones
         if lagged:
