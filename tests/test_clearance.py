@@ -175,3 +175,21 @@ def test_clear_term_in_the_vector_env():
         np.testing.assert_allclose(r2, r0 + k2["clear"], rtol=0, atol=1e-12)
         near += int(np.sum(k2["clear"] < 0))
     assert near > 0  # the robots came within the margin: the term was exercised
+
+
+def test_clearance_on_the_threaded_path():
+    """From PARALLEL_MIN_ROBOTS robots the step runs in chunks on threads (and the info is
+    gathered per chunk): the clearance still equals the reference for every robot."""
+    from omni_env.engine.core import PARALLEL_MIN_ROBOTS
+
+    n = PARALLEL_MIN_ROBOTS + 44
+    venv = gym.make_vec("OmniEnv/RandomMaze-v0", num_envs=n, randomize="ideal",
+                        vectorization_mode="vector_entry_point")
+    v = venv.unwrapped
+    _, info = venv.reset(seed=1)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        _, _, _, _, info = venv.step(rng.uniform(-1, 1, (n, 3)))
+        want = circle_clearance(info["true_pose"][:, :2], v.core.walls) - v.robot.body_radius
+        np.testing.assert_allclose(info["clearance"], want, rtol=0, atol=1e-12)
+    venv.close()
