@@ -359,17 +359,19 @@ def _engine_absolute(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, 
 
     @numba.njit
     def run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz, fvar,
-            fcov, x_out, P_out, shift, Q):
+            fcov, x_out, P_out, shift, Q, steps):
         bad = 0
         for i in range(x.shape[0]):
             bad += _absolute_row(i, 0, x, P, ir, expected, line, wl, wv, nominal[0], pz, pvar,
-                                 pacc, pline, pcross, fz, fvar, fcov, x_out, P_out, shift, Q)
+                                 pacc, pline, pcross, fz, fvar, fcov, x_out, P_out, shift, Q,
+                                 steps)
         return bad
 
-    # no IR latency in this robot's NOMINAL row: the shift and Q are not read
+    # no IR latency in this robot's NOMINAL row: the shift, Q and the steps are not read
     n = x.shape[0]
     return run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz,
-               fvar, fcov, x_out, P_out, np.zeros((n, 3)), np.zeros((n, 3, 3)))
+               fvar, fcov, x_out, P_out, np.zeros((n, 3)), np.zeros((n, 3, 3)),
+               np.zeros((n, 4, 3)))
 
 
 @pytest.mark.parametrize("needs_angle", [True, False])
@@ -404,8 +406,10 @@ def test_engine_row_equals_model_pairs_and_fusion(needs_angle):
     # the numpy reference, as localizer.absolute_pose does it after the ray cast
     ir = model.ir
     in_range = (exp >= ir.d_min) & (exp <= ir.d_max)
-    var_d = distance_variance(meas, ir, include_quantization=True)
-    ref = pair_estimates(meas, var_d, np.where(in_range, exp, np.inf), line, walls,
+    gated = np.where(meas <= model.d_fix, meas, np.nan)  # the noise gate
+    assert np.isfinite(meas).sum() > np.isfinite(gated).sum()  # it took some
+    var_d = distance_variance(gated, ir, include_quantization=True)
+    ref = pair_estimates(gated, var_d, np.where(in_range, exp, np.inf), line, walls,
                          model.geometry, model.gates)
     z, var = fuse(ref.z, ref.var, prior[:, 2])
     cov = fused_covariance(ref.cov)
