@@ -31,10 +31,11 @@ Truncation: the step limit of the registration (``TimeLimit``).
 ground truth), ``ir_measured`` (6,) [m] (inf = invalid, no reading in range: inf rather than the
 frame's NaN so that infos compare equal, as gymnasium's checker requires), ``waypoint_index``,
 ``route`` (n, 2), ``collision``, ``reward_terms`` (name -> weighted value), ``is_success`` (the
-route is done and this step had no collision: SB3's ``EvalCallback`` success rate). With
-``randomize=`` also ``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``) and
-``clearance`` [m] (from the body's edge to the nearest wall line; negative = overlap). All arrays
-are fresh every call.
+route is done and this step had no collision: SB3's ``EvalCallback`` success rate),
+``clearance`` [m] (the true distance from the body's edge to the nearest wall line; negative =
+overlap, inf = no walls, NaN when the plant has no ground truth). With ``randomize=`` also
+``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``). All arrays are fresh every
+call.
 
 Domain randomization (``randomize=``: None, a preset name of ``omni_env.randomization.PRESETS``,
 a ranges file or a ``Ranges``): each reset draws the episode's true robot from ``np_random``
@@ -366,12 +367,8 @@ class OmniNavEnv(gym.Env):
             "reward_terms": dict(zip(TERMS, core.terms[0].tolist())),
             # route done without a collision on this step (SB3's EvalCallback and HER read it)
             "is_success": bool(core.index[0] >= len(self.route) and not core.collision[0]),
-        } | ({} if self._truth is None else self._randomized_info())
-
-    def _randomized_info(self) -> dict[str, Any]:
-        """``plant_params`` and ``clearance`` (module docstring), with randomize=."""
-        return {"plant_params": self._truth.as_info(),
-                "clearance": float(self._core.clearance[0])}
+            "clearance": float(core.clearance[0]),
+        } | ({} if self._truth is None else {"plant_params": self._truth.as_info()})
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -81,7 +81,7 @@ class TrueRobot:
     stall_on_contact: bool  # the wheels (and encoders) stop while the body is blocked
     sensors: tuple[SensorTruth, ...]
     ir_latency: float  # [s] age of the IR output at the ADC sample time (0 = none)
-    adc_hold: float  # [0, 1] fraction of the ADC samples that repeat one held output
+    adc_hold: float  # [0, 1] correlation of two ADC samples of one period (1: one held output)
     cone_half_angle: float  # [rad] half-angle of the beam cone (0 = one ray)
     cone_rays: int  # rays across the cone (1 = one ray)
     dropout_rate: float  # [-] probability a reading comes back invalid
@@ -178,7 +178,7 @@ class Ranges:
     # sensor effects
     latency_min: float = 0.0  # [s] IR output age at the ADC sample time
     latency_max: float = 0.0  # [s]
-    adc_hold: float = 0.0  # [0, 1]
+    adc_hold: float = 0.0  # [0, 1] correlation of the samples of a period (effects.adc_sample_noise)
     cone_half_deg: float = 0.0  # [deg]
     cone_rays: int = 1
     dropout_rate: float = 0.0  # [-] per reading

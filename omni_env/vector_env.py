@@ -66,8 +66,9 @@ from .world import World
 __all__ = ["OmniNavVectorEnv", "RandomMazeVectorEnv"]
 
 _INFO_KEYS = ("true_pose", "pose_estimate", "pose_cov", "ir_true", "ir_measured",
-              "waypoint_index", "route", "collision", "reward_terms", "is_success")
-_RANDOMIZED_KEYS = ("plant_params", "clearance")  # with randomize=
+              "waypoint_index", "route", "collision", "reward_terms", "is_success",
+              "clearance")
+_RANDOMIZED_KEYS = ("plant_params",)  # with randomize=
 
 
 class OmniNavVectorEnv(VectorEnv):
@@ -84,7 +85,8 @@ class OmniNavVectorEnv(VectorEnv):
         randomize: domain randomization as ``OmniNavEnv``: env i draws its true robot at each
             of its resets from its own generator (the plant stream's third child, as the single
             env with seed + i), into its own row of the core's PLANT table; ``info`` then has
-            ``plant_params`` (a dict of (N, ...) arrays) and ``clearance`` (N,) [m].
+            ``plant_params`` (a dict of (N, ...) arrays). ``info["clearance"]`` (N,) [m] is
+            always there.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -383,10 +385,10 @@ class OmniNavVectorEnv(VectorEnv):
             "collision": out["collision"],
             "reward_terms": {k: terms[j] for j, k in enumerate(TERMS)},
             "is_success": (out["index"] >= self.core.count) & ~out["collision"],
+            "clearance": out["clearance"],  # the engine's, per period
         }
         if self.randomize is not None:  # the episodes' true robots (filled at their resets)
             info["plant_params"] = {k: v.copy() for k, v in self._plant_info.items()}
-            info["clearance"] = out["clearance"]  # the engine's, per period
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
         for k in TERMS:

@@ -193,8 +193,9 @@ def test_info_keys_and_fresh_arrays():
     env = OmniNavEnv(world=PAPER)
     _, info0 = env.reset(seed=0)
     keys = {"true_pose", "pose_estimate", "pose_cov", "ir_true", "ir_measured",
-            "waypoint_index", "route", "collision", "reward_terms", "is_success"}
+            "waypoint_index", "route", "collision", "reward_terms", "is_success", "clearance"}
     assert set(info0) == keys
+    assert 0.0 < info0["clearance"] < 1.0  # the paper maze's start: a few cm from the walls
     obs1, r, _, _, info1 = env.step(np.zeros(3, np.float32))
     assert set(info1) == keys
     assert set(info1["reward_terms"]) == set(tk.TERMS)
