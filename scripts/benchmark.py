@@ -111,6 +111,26 @@ def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
     return 64 * rate
 
 
+def _randomize_rates(env_id: str, n: int, kwargs: dict[str, Any], seconds: float,
+                     seed: int, rounds: int = 3) -> dict[str, Any]:
+    """Env-steps/s of the vector env with ``randomize="ideal"`` and ``"realistic"`` (every
+    plant effect on), timed in alternating rounds so that both see the same host: the medians
+    over the rounds and each round's ratio."""
+    import gymnasium as gym
+
+    envs = {name: gym.make_vec(env_id, num_envs=n, randomize=name, **kwargs)
+            for name in ("ideal", "realistic")}
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(rounds):
+        for name, venv in envs.items():
+            rates[name].append(_vector_rate(venv, seconds / rounds, seed)[0])
+    for venv in envs.values():
+        venv.close()
+    return {"ideal": float(np.median(rates["ideal"])),
+            "realistic": float(np.median(rates["realistic"])),
+            "ratios": [r / i for r, i in zip(rates["realistic"], rates["ideal"], strict=True)]}
+
+
 def _vector_rate(venv: Any, seconds: float, seed: int) -> tuple[float, float, float]:
     """Env-steps/s of the vector env under random actions: the median window, the slowest
     and the fastest."""
@@ -356,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     n_big = max(args.sizes)
 
     jobs = ["raw env", "gym.make env"] + [f"vector N={n}" for n in args.sizes]
-    jobs += ["vector noise off", "components", "memory"] + (["peers"] if args.peers else [])
+    jobs += ["vector noise off", "randomize", "components", "memory"]
+    jobs += ["peers"] if args.peers else []
     fig: dict[str, Any] = {"machine": _machine(), "command": "omni-nav benchmark "
                            + " ".join(argv if argv is not None else sys.argv[1:])}
     with tqdm(total=len(jobs), desc="benchmark", file=sys.stderr, leave=False) as bar:
@@ -381,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
         venv = gym.make_vec(env_id, num_envs=n_big, sensor_noise=False, slip=False, **kwargs)
         fig["vector noise off"] = _vector_rate(venv, args.seconds, args.seed)[0]
         venv.close()
+        bar.update()
+        fig["randomize"] = _randomize_rates(env_id, n_big, kwargs, args.seconds, args.seed)
         bar.update()
         fig["components N"] = n_big
         fig["components"] = _components(world, n_big, args.seconds, args.seed)
@@ -409,6 +432,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{f'vector env N={n} (env-steps/s)':<34}{rate:>14,.0f}   (windows "
               f"{lo:,.0f} - {hi:,.0f})")
     print(f"{f'vector env N={n_big}, noise off':<34}{fig['vector noise off']:>14,.0f}")
+    rz = fig["randomize"]
+    print(f"{f'vector env N={n_big}, randomize=ideal':<34}{rz['ideal']:>14,.0f}")
+    print(f"{f'vector env N={n_big}, randomize=realistic':<34}{rz['realistic']:>14,.0f}   "
+          f"({rz['realistic'] / rz['ideal']:.2f}x ideal, alternating rounds "
+          f"{', '.join(f'{r:.2f}' for r in rz['ratios'])}; issue 16's target: >= 0.70)")
     print(f"components at N={n_big} (robot-steps/s):")
     for name, rate in fig["components"].items():
         print(f"  {name:<38}{rate:>14,.0f}")

@@ -33,6 +33,8 @@ def test_quick_benchmark_runs(tmp_path):
         assert 0 < slowest <= fig["vector"][n] <= fastest
     assert all(v > 0 for v in fig["components"].values())
     assert fig["tracemalloc peak MB"] > 0
+    rz = fig["randomize"]
+    assert rz["ideal"] > 0 and rz["realistic"] > 0 and len(rz["ratios"]) == 3
     us, ms = fig["raw env us per step"], fig["vector ms per step"]
     assert 0 < us["core"] < us["step"] and 0 < ms["core"] < ms["step"]
     assert "PointMaze_UMaze-v3" in fig  # None when gymnasium_robotics is not installed
