@@ -115,15 +115,18 @@ def _randomize_rates(env_id: str, n: int, kwargs: dict[str, Any], seconds: float
                      seed: int, rounds: int = 3) -> dict[str, Any]:
     """Env-steps/s of the vector env with ``randomize="ideal"`` and ``"realistic"`` (every
     plant effect on), timed in alternating rounds so that both see the same host: the medians
-    over the rounds and each round's ratio."""
+    over the rounds and each round's ratio. Collisions do not end the episodes here: random
+    actions hit walls often, and the count of resets in a window (each draws a plant in
+    Python) would make the figure a lottery; this is the step's cost."""
     import gymnasium as gym
 
-    envs = {name: gym.make_vec(env_id, num_envs=n, randomize=name, **kwargs)
+    envs = {name: gym.make_vec(env_id, num_envs=n, randomize=name,
+                               terminate_on_collision=False, **kwargs)
             for name in ("ideal", "realistic")}
     rates: dict[str, list[float]] = {name: [] for name in envs}
     for _ in range(rounds):
         for name, venv in envs.items():
-            rates[name].append(_vector_rate(venv, seconds / rounds, seed)[0])
+            rates[name].append(_vector_rate(venv, seconds, seed)[0])
     for venv in envs.values():
         venv.close()
     return {"ideal": float(np.median(rates["ideal"])),
@@ -433,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{lo:,.0f} - {hi:,.0f})")
     print(f"{f'vector env N={n_big}, noise off':<34}{fig['vector noise off']:>14,.0f}")
     rz = fig["randomize"]
-    print(f"{f'vector env N={n_big}, randomize=ideal':<34}{rz['ideal']:>14,.0f}")
+    print(f"{f'vector env N={n_big}, randomize=ideal':<34}{rz['ideal']:>14,.0f}   (no "
+          "collision ends an episode)")
     print(f"{f'vector env N={n_big}, randomize=realistic':<34}{rz['realistic']:>14,.0f}   "
           f"({rz['realistic'] / rz['ideal']:.2f}x ideal, alternating rounds "
           f"{', '.join(f'{r:.2f}' for r in rz['ratios'])}; issue 16's target: >= 0.70)")
