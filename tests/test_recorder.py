@@ -24,6 +24,8 @@ from omni_env.recorder import (
 )
 from omni_env.robot import default_robot
 
+# the robot starts 0.37 m from the east wall with its front pair: inside the localizer's noise
+# gate (~0.40 m), so the IR fixes, and with them the sensor constants, shape the estimates
 ROOM = """<scene name="room">
   <obstacles>
     <cuboid><size x="1.24" y="0.02" z="0.15"/><pos x="0.6" y="-0.01" z="0.075"/></cuboid>
@@ -31,7 +33,7 @@ ROOM = """<scene name="room">
     <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="-0.01" y="0.6" z="0.075"/></cuboid>
     <cuboid><size x="0.02" y="1.2" z="0.15"/><pos x="1.21" y="0.6" z="0.075"/></cuboid>
   </obstacles>
-  <robot><pos x="0.6" y="0.6"/><rot_deg z="0"/></robot>
+  <robot><pos x="0.75" y="0.6"/><rot_deg z="0"/></robot>
   <route><waypoint x="1.05" y="1.05"/></route>
 </scene>
 """
