@@ -34,6 +34,7 @@ from __future__ import annotations
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -242,56 +243,31 @@ class SimServer:
         if self.simtwo_compat:
             self._serve_compat(max_steps, duration)
             return
-        period = self.plant.period
-        if self.frame is None:
-            self.frame = self._reset(None)
-        t0 = time.monotonic()
-        end = None if duration is None else t0 + duration
-        k = 0
-        while (max_steps is None or self.stats.steps < max_steps) and (
-            end is None or time.monotonic() < end
-        ):
-            next_tick = t0 + (k + 1) * period
-            self.sock.settimeout(max(next_tick - time.monotonic(), 0.0) or 1e-4)
-            try:
-                data, addr = self.sock.recvfrom(2048)
-                pkt = self._receive(data, addr)
-                if pkt is not None:
-                    if pkt.reset:
-                        self._send()
-                    else:
-                        self._refs = simtwo.wref_to_rim(pkt.wref, self.radius)
-            except (TimeoutError, BlockingIOError, ConnectionResetError, OSError):
-                pass
-            if time.monotonic() >= next_tick:
-                k = max(k + 1, int((time.monotonic() - t0) / period))
-                self._step(self._refs)
-                self._send()
+
+        def on_datagram(data: bytes, addr: tuple[str, int]) -> None:
+            pkt = self._receive(data, addr)
+            if pkt is not None:
+                if pkt.reset:
+                    self._send()
+                else:
+                    self._refs = simtwo.wref_to_rim(pkt.wref, self.radius)
+
+        def on_period() -> None:
+            self._step(self._refs)
+            self._send()
+
+        self._periodic(on_datagram, on_period, max_steps, duration)
 
     def _serve_compat(self, max_steps: int | None, duration: float | None) -> None:
         """SimTwo's decision period (Delphi-era ``TFViewer.GLCadencerProgress``): send the state,
         copy the newest control into the wheels, zero the control, then simulate the period."""
-        period = self.plant.period
-        if self.frame is None:
-            self.frame = self._reset(None)
-        t0 = time.monotonic()
-        end = None if duration is None else t0 + duration
-        k = 0
-        while (max_steps is None or self.stats.steps < max_steps) and (
-            end is None or time.monotonic() < end
-        ):
-            next_tick = t0 + (k + 1) * period
-            self.sock.settimeout(max(next_tick - time.monotonic(), 0.0) or 1e-4)
-            try:
-                data, addr = self.sock.recvfrom(2048)
-                pkt = self._check(data, addr)
-                if pkt is not None:
-                    self._pending = pkt  # SimTwo overwrites RemControl with every packet
-            except (TimeoutError, BlockingIOError, ConnectionResetError, OSError):
-                pass
-            if time.monotonic() < next_tick:
-                continue
-            k = max(k + 1, int((time.monotonic() - t0) / period))
+
+        def on_datagram(data: bytes, addr: tuple[str, int]) -> None:
+            pkt = self._check(data, addr)
+            if pkt is not None:
+                self._pending = pkt  # SimTwo overwrites RemControl with every packet
+
+        def on_period() -> None:
             pkt, self._pending = self._pending, None  # ZeroMemory(@RemControl) after use
             if pkt is not None and pkt.teleport:
                 self.frame = self._reset(np.array([pkt.x, pkt.y, pkt.teta]))
@@ -300,6 +276,33 @@ class SimServer:
             refs = np.zeros(3) if pkt is None or pkt.teleport else simtwo.wref_to_rim(
                 pkt.wref, self.radius)
             self._step(refs)  # the newest control drives the coming period
+
+        self._periodic(on_datagram, on_period, max_steps, duration)
+
+    def _periodic(self, on_datagram: Callable[[bytes, tuple[str, int]], None],
+                  on_period: Callable[[], None], max_steps: int | None,
+                  duration: float | None) -> None:
+        """The wall-clock loop of both serving modes: every datagram that arrives goes to
+        ``on_datagram``, and at each period's tick (missed periods skipped) ``on_period`` runs,
+        until ``max_steps`` steps or ``duration`` [s]."""
+        period = self.plant.period
+        if self.frame is None:
+            self.frame = self._reset(None)
+        t0 = time.monotonic()
+        end = None if duration is None else t0 + duration
+        k = 0
+        while (max_steps is None or self.stats.steps < max_steps) and (
+            end is None or time.monotonic() < end
+        ):
+            next_tick = t0 + (k + 1) * period
+            self.sock.settimeout(max(next_tick - time.monotonic(), 0.0) or 1e-4)
+            try:
+                on_datagram(*self.sock.recvfrom(2048))
+            except (TimeoutError, BlockingIOError, ConnectionResetError, OSError):
+                pass
+            if time.monotonic() >= next_tick:
+                k = max(k + 1, int((time.monotonic() - t0) / period))
+                on_period()
 
     def close(self) -> None:
         self.sock.close()

@@ -124,7 +124,7 @@ def test_config_h_matches_the_robot_file():
     assert c["FF_Q8"] == round(256 / k) and c["FF_ACC_Q8"] == round(256 * d / (1 - d))
     assert c["LAG_Q10"] == round(1024 * (1 - math.exp(-w.loop_dt / w.motor_tau)))
     # the watchdog: the protocol's timeout, and braked (0 V) from max_speed the motor's decay
-    # brings the rims below the stop speed within the stop time, with the 1 ms check
+    # brings the rims below the stop speed within the stop time, counting one check interval
     assert c["WATCHDOG_MS"] == round(sl.WATCHDOG_TIMEOUT * 1000)
     brake = w.motor_time_constant * math.log(w.max_speed / sl.WATCHDOG_STOP_SPEED)
     assert (c["WATCHDOG_MS"] + 1) / 1000 + brake < sl.WATCHDOG_STOP_TIME
@@ -222,8 +222,8 @@ def test_speed_loop_follows_the_reference_like_the_simulated_motor(elf, maze):
     lag = np.max(np.abs(ours - theirs))
     print(f"\nspeed loop: largest speed gap to the simulator {lag * 1e3:.0f} mm/s, "
           f"travel gap {np.max(np.abs(enc - sim_enc))} counts of {np.max(np.abs(sim_enc))}")
-    # the firmware acts on a reference at its next 10 ms tick and the simulator holds it over
-    # the period: at most 25 ms of the 4 m/s^2 ramp apart
+    # the firmware acts on a reference at its next loop tick and the simulator holds it over
+    # the period: apart by at most a tick plus half a period of the acceleration ramp
     assert lag < 4.0 * 0.025
     for k in (8, 9, 18, 19):  # settled on the reference
         assert np.max(np.abs(ours[k] - np.array(refs[k]) / 1000.0)) < 0.02
