@@ -125,12 +125,14 @@ def localization_variants_block() -> str:
     from omni_env.localization import LocalizerConfig
     from omni_env.model.pairs import PairGates
 
-    literal = PairGates(position_needs_angle=False)
+    needs_angle = PairGates(position_needs_angle=True)
     variants = (
         ("default", LocalizerConfig()),
-        ("paper's gates literally (`position_needs_angle=False`)", LocalizerConfig(gates=literal)),
+        ("position only with its angle (`position_needs_angle=True`)",
+         LocalizerConfig(gates=needs_angle)),
+        ("paper's gates literally, no noise gate (`LocalizerConfig.paper()`)",
+         LocalizerConfig.paper()),
         ("diagonal R (`cross_terms=False`)", LocalizerConfig(cross_terms=False)),
-        ("both of the above", LocalizerConfig(gates=literal, cross_terms=False)),
         ("Q without slip (`LocalizerConfig(slip=0)`)", LocalizerConfig(slip=0.0)),
         ("Q with twice the slip (`LocalizerConfig(slip=0.05)`)", LocalizerConfig(slip=0.05)),
     )

@@ -23,7 +23,8 @@ def test_paper_gates_are_a_named_option():
     paper = LocalizerConfig.paper()
     assert not paper.gates.position_needs_angle
     assert (paper.gates.angle, paper.gates.position) == (0.012, 0.05)
-    assert LocalizerConfig().gates.position_needs_angle  # today's default, documented
+    assert not LocalizerConfig().gates.position_needs_angle  # the paper's independent gates
+    assert LocalizerConfig().gates.noise_ratio == 0.5  # the default's one change: the noise gate
     assert LocalizerConfig.paper(ir_latency=0.04).ir_latency == 0.04
 
 

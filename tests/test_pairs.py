@@ -22,10 +22,11 @@ FIG16 = PairGeometry.from_mounts(np.array([[0.0, LS, 0.0], [0.0, -LS, 0.0]]), ((
 WALL_X1 = WallMap.from_rows(vertical=[(1.0, -5.0, 5.0, 1)])
 
 
-def _estimate(d1, d2, walls=WALL_X1, geom=FIG16, expected=None, lines=(0, 0), var=(1e-6, 4e-6)):
+def _estimate(d1, d2, walls=WALL_X1, geom=FIG16, expected=None, lines=(0, 0), var=(1e-6, 4e-6),
+              gates=PairGates()):
     meas = np.array([d1, d2], dtype=float)
     exp = meas.copy() if expected is None else np.asarray(expected, dtype=float)
-    return pair_estimates(meas, np.array(var), exp, np.array(lines), walls, geom)
+    return pair_estimates(meas, np.array(var), exp, np.array(lines), walls, geom, gates)
 
 
 def test_fig16_square_to_wall():
@@ -160,7 +161,8 @@ def test_no_wall_or_invalid_reading_rejected():
 
 @pytest.mark.parametrize("sensor", [0, 1])
 def test_paper_gates_just_over_each(sensor):
-    gates = PairGates(position_needs_angle=False)  # the paper's two gates, literally
+    gates = PairGates()  # the default: the paper's two gates, independent
+    assert not gates.position_needs_angle
     eps = 1e-6
     for offset, want in [
         (gates.angle - eps, [True, True]),
@@ -182,7 +184,7 @@ def test_paper_gates_just_over_each(sensor):
 
 
 @pytest.mark.parametrize("sensor", [0, 1])
-def test_default_gates_position_needs_the_angle(sensor):
+def test_position_needs_angle_option(sensor):
     eps = 1e-6
     for offset, want in [
         (0.012 - eps, [True, True]),
@@ -193,7 +195,7 @@ def test_default_gates_position_needs_the_angle(sensor):
         expected = np.array([0.3, 0.3])
         meas = expected.copy()
         meas[sensor] -= offset
-        est = _estimate(*meas, expected=expected)
+        est = _estimate(*meas, expected=expected, gates=PairGates(position_needs_angle=True))
         assert est.accept[0].tolist() == want, offset
         assert np.all(np.isfinite(est.var[0, [0, 2]]) == want[0])
 

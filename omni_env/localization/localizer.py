@@ -125,10 +125,8 @@ class LocalizerConfig:
     def paper(cls, **kw) -> LocalizerConfig:
         """The paper's literal gates (section IV.D): 1.2 cm for the angle, 5 cm for the
         position, independent (a position estimate is kept even when its pair's angle fails),
-        no noise gate (every valid reading may enter a pair).
-        The default instead drops the position with the angle: eq. 10 is evaluated at eq. 9's
-        angle, and an angle off by more than its gate biases the position (heavy-tailed y errors
-        in the NEES test, docs/localization.md)."""
+        no noise gate (every valid reading may enter a pair). The default has the same gates
+        and adds the noise gate (``PairGates.noise_ratio``, docs/localization.md)."""
         return cls(gates=PairGates(position_needs_angle=False, noise_ratio=np.inf), **kw)
 
     @classmethod

@@ -55,10 +55,12 @@ class PairGates:
 
     angle: float = 0.012  # [m] theta estimate rejected above this (paper: 1.2 cm)
     position: float = 0.05  # [m] x / y estimate rejected above this (paper: 5 cm)
-    # eq. 10 is evaluated at eq. 9's angle; when that angle fails its gate the position is not
-    # trusted either (see docs/localization.md: without this the NEES test's y errors have heavy
-    # tails). False = the paper's gates literally.
-    position_needs_angle: bool = True
+    # True: a position estimate is kept only when its pair's angle passes too (eq. 10 is
+    # evaluated at eq. 9's angle). False, the paper's independent gates and the default: with
+    # the noise gate below the far readings that made that rule necessary are out of the pairs,
+    # and the rule locks an estimate that is 1.2 cm off out of every position fix
+    # (docs/localization.md, "Gates").
+    position_needs_angle: bool = False
     # a reading enters a pair only where its noise std (eq. 5) is at most noise_ratio * angle:
     # a gate narrower than about two stds keeps only the readings that agree with the prior, and
     # the filter then takes as news what mostly echoes its own prediction (overconfident: mean
