@@ -23,10 +23,11 @@ WALL_X1 = WallMap.from_rows(vertical=[(1.0, -5.0, 5.0, 1)])
 
 
 def _estimate(d1, d2, walls=WALL_X1, geom=FIG16, expected=None, lines=(0, 0), var=(1e-6, 4e-6),
-              gates=PairGates()):
+              gates=None):
     meas = np.array([d1, d2], dtype=float)
     exp = meas.copy() if expected is None else np.asarray(expected, dtype=float)
-    return pair_estimates(meas, np.array(var), exp, np.array(lines), walls, geom, gates)
+    return pair_estimates(meas, np.array(var), exp, np.array(lines), walls, geom,
+                          PairGates() if gates is None else gates)
 
 
 def test_fig16_square_to_wall():
