@@ -6,7 +6,8 @@ Trains on random mazes (``OmniEnv/RandomMaze-v0``, a new seeded maze each episod
 planned by ``omni_env.planner``) through the SB3 adapter ``omni_env.sb3_vec``; every
 ``eval_freq`` steps it runs the current policy on the first ``eval_worlds`` mazes of the
 evaluation suite (held out of training; seeds from ``eval_seed``) and keeps the model with the
-best success rate. At the end it evaluates the best model on the whole suite for
+best success rate, among those the one with the largest worst body clearance (capped at
+``select_clearance``, beyond which the later model wins). At the end it evaluates the best model on the whole suite for
 ``final_episodes`` seeds (0, 1, ...) and writes to ``out``:
 
 - ``model.zip``: the best model (``LearnedPolicy.load`` it); ``last.zip``: the final one;
@@ -126,6 +127,10 @@ class Args:
     """body clearance [m] below which the clearance term grows"""
     w_near: float = 0.0
     """weight of the near-wall (nearest true IR distance) reward term (0 = off)"""
+    select_clearance: float = 0.03
+    """checkpoint selection [m]: among the periodic evaluations with the best success rate keep
+    the one whose worst body clearance is largest, counting clearances above this as equal (then
+    the later model wins); 0 = success rate only"""
 
 
 def task_params(args: Args) -> Any:
@@ -154,6 +159,14 @@ def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str
     return summarize(results)["ppo"]
 
 
+def selection_key(summary: dict[str, Any], clearance: float) -> tuple[float, float]:
+    """The order of the periodic evaluations for keeping a checkpoint: success rate first, then
+    the worst body clearance [m] capped at ``clearance`` (0: success rate only)."""
+    worst = summary["min_clearance_m"]
+    cap = min(worst, clearance) if math.isfinite(worst) else -math.inf
+    return (summary["success_rate"], cap if clearance > 0 else 0.0)
+
+
 def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[str, Any]],
                    on_eval: Any = None):
     from stable_baselines3.common.callbacks import BaseCallback
@@ -163,7 +176,8 @@ def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[s
 
         def __init__(self) -> None:
             super().__init__()
-            self.best = -1.0
+            self.best: tuple[float, float] = (-1.0, -math.inf)
+            self.selected: dict[str, Any] | None = None
             self.next_eval = args.eval_freq
             self.stopped_early = False
 
@@ -176,13 +190,16 @@ def _make_callback(args: Args, worlds: list[Path], out: Path, curve: list[dict[s
             ep_len = float(np.mean([e["l"] for e in buf])) if buf else math.nan
             row = {"timesteps": int(self.num_timesteps), "success_rate": s["success_rate"],
                    "collision_episodes": s["collision_episodes"],
+                   "min_clearance_m": s["min_clearance_m"],
                    "train_ep_return": ep_ret, "train_ep_length": ep_len,
                    "wall_time_s": round(time.perf_counter() - self.t_start, 1),
                    "eval_time_s": round(time.perf_counter() - t0, 1)}
             curve.append(row)
             self.logger.record("eval/success_rate", s["success_rate"])
-            if s["success_rate"] >= self.best:  # ties: the later (longer trained) model
-                self.best = s["success_rate"]
+            key = selection_key(s, args.select_clearance)
+            if key >= self.best:  # ties: the later (longer trained) model
+                self.best = key
+                self.selected = row
                 self.model.save(out / "model.zip")
             if on_eval is not None:
                 on_eval()
@@ -333,6 +350,7 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     def write_progress() -> None:  # after every evaluation, so an interrupted run leaves a record
         result["train_time_s"] = round(time.perf_counter() - t0, 1)
         result["best_eval_success_rate"] = max(c["success_rate"] for c in curve)
+        result["selected"] = callback.selected  # the periodic evaluation model.zip is from
         (out / "model.json").write_text(json.dumps(result, indent=2))
         plot_curve(curve, out / "learning_curve.png",
                    f"PPO on {args.env_id}, {args.n_envs} envs, seed {args.seed}")
@@ -357,6 +375,7 @@ def train(args: Args, argv: list[str] | None = None) -> dict[str, Any]:
     if not (out / "model.zip").is_file():
         model.save(out / "model.zip")
     result["best_eval_success_rate"] = max((c["success_rate"] for c in curve), default=None)
+    result["selected"] = callback.selected
     result["training_log"] = read_progress(out / "progress.csv")
     result["status"] = "evaluating"
     (out / "model.json").write_text(json.dumps(result, indent=2))  # the mode, for the loader

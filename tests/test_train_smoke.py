@@ -31,6 +31,7 @@ def test_train_smoke(tmp_path, capsys):
     steps = [c["timesteps"] for c in meta["learning_curve"]]
     assert steps[0] >= 1024 and steps == sorted(steps) and steps[-1] >= 2048
     assert 0.0 <= meta["final_eval"]["success_rate"] <= 1.0
+    assert meta["selected"] in meta["learning_curve"]  # the evaluation model.zip is from
     log = meta["training_log"]  # SB3's rollout statistics, one row per update
     assert len(log) == 2048 // (4 * 128) and "rollout/ep_rew_mean" in log[-1]
     assert log[-1]["time/total_timesteps"] == 2048
@@ -74,3 +75,19 @@ def test_train_cli_passes_randomize_and_the_clearance_term(tmp_path):
         main(argv[:-2] + ["--randomize", "nonsense", "--out", str(tmp_path)])
     with pytest.raises(UserError, match="--clear-margin"):
         main(argv[:-6] + ["--clear-margin", "0", "--out", str(tmp_path)])
+
+
+def test_checkpoint_selection_prefers_success_then_clearance():
+    """Success rate first; at equal success the larger worst clearance, capped (above the cap the
+    later model wins a tie, as ``>=`` in the callback); a run that never moved (no clearance) is
+    last."""
+    from scripts.train import selection_key
+
+    def key(success, clearance, cap=0.03):
+        return selection_key({"success_rate": success, "min_clearance_m": clearance}, cap)
+
+    assert key(0.9, 0.05) > key(0.8, 0.06)
+    assert key(0.9, 0.02) > key(0.9, 0.01) > key(0.9, -0.001)
+    assert key(0.9, 0.04) == key(0.9, 0.05) == (0.9, 0.03)  # both "enough": the later one
+    assert key(0.9, float("nan")) < key(0.9, -0.01)
+    assert key(0.9, 0.001, cap=0.0) == key(0.9, 0.05, cap=0.0)  # success rate only
