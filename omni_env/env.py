@@ -34,8 +34,10 @@ frame's NaN so that infos compare equal, as gymnasium's checker requires), ``way
 route is done and this step had no collision: SB3's ``EvalCallback`` success rate),
 ``clearance`` [m] (the true distance from the body's edge to the nearest wall line; negative =
 overlap, inf = no walls, NaN when the plant has no ground truth). With ``randomize=`` also
-``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``). All arrays are fresh every
-call.
+``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``). With odometry drift
+calibration (``LocalizerConfig.drift_std``; ``from_tolerances``, the default with
+``randomize=``, sets it) also ``odometry_drift`` (3,): the EKF's estimate of (k_x [rad/m],
+k_y [rad/m], k_th [-]). All arrays are fresh every call.
 
 Domain randomization (``randomize=``: None, a preset name of ``omni_env.randomization.PRESETS``,
 a ranges file or a ``Ranges``): each reset draws the episode's true robot from ``np_random``
@@ -368,7 +370,9 @@ class OmniNavEnv(gym.Env):
             # route done without a collision on this step (SB3's EvalCallback and HER read it)
             "is_success": bool(core.index[0] >= len(self.route) and not core.collision[0]),
             "clearance": float(core.clearance[0]),
-        } | ({} if self._truth is None else {"plant_params": self._truth.as_info()})
+        } | ({} if self._truth is None else {"plant_params": self._truth.as_info()}) | (
+            {"odometry_drift": core.kappa[0].copy()} if any(self.localizer_config.drift_std)
+            else {})
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -62,6 +62,7 @@ class PlantCore:
         self.d_max = np.array([sn.d_max for sn in robot.sensors], dtype=np.float64)
         z = np.zeros
         self.pose, self.x, self.P = z((1, 3)), z((1, 3)), np.eye(3)[None].copy()
+        self.kappa = z((1, 3))  # the EKF's odometry drift estimate (zeros without calibration)
         self.refs = z((1, 3))
         self.ir, self.ir_true = np.full((1, ns), np.nan), np.full((1, ns), np.nan)
         self.collision = z(1, dtype=bool)
@@ -137,6 +138,7 @@ class PlantCore:
         self.last_frame, self.last_estimate = frame, est
         self.pose[0] = fallback if frame.true_pose is None else frame.true_pose
         self.x[0], self.P[0] = est.pose, est.cov
+        self.kappa[0] = self.localizer.ekf.kappa
         self.ir[0] = frame.ir
         self.collision[0] = bool(frame.collision)
         ir_true = getattr(self.plant, "ir_true", None)

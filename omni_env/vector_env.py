@@ -86,7 +86,9 @@ class OmniNavVectorEnv(VectorEnv):
             of its resets from its own generator (the plant stream's third child, as the single
             env with seed + i), into its own row of the core's PLANT table; ``info`` then has
             ``plant_params`` (a dict of (N, ...) arrays). ``info["clearance"]`` (N,) [m] is
-            always there.
+            always there; with drift calibration (``LocalizerConfig.drift_std``, on by
+            ``from_tolerances``) ``info["odometry_drift"]`` (N, 3) is the EKF's estimate of
+            (k_x [rad/m], k_y [rad/m], k_th [-]).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -387,13 +389,16 @@ class OmniNavVectorEnv(VectorEnv):
             "is_success": (out["index"] >= self.core.count) & ~out["collision"],
             "clearance": out["clearance"],  # the engine's, per period
         }
+        if any(self.localizer_config.drift_std):  # the EKF's odometry drift estimates
+            info["odometry_drift"] = self.core.kappa.copy()
         if self.randomize is not None:  # the episodes' true robots (filled at their resets)
             info["plant_params"] = {k: v.copy() for k, v in self._plant_info.items()}
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
         info["_reward_terms"] = every.copy()  # first, as before (the loop below reassigns it)
         for k in TERMS:
             info["reward_terms"]["_" + k] = every.copy()
-        for k in _INFO_KEYS if self.randomize is None else _INFO_KEYS + _RANDOMIZED_KEYS:
+        keys = _INFO_KEYS if self.randomize is None else _INFO_KEYS + _RANDOMIZED_KEYS
+        for k in keys + (("odometry_drift",) if "odometry_drift" in info else ()):
             info["_" + k] = every.copy()
         return info
 

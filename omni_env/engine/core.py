@@ -116,6 +116,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
         _bare(S.reward), _bare(S.terms)
     grp, prow, nrow = _bare(S.group), _bare(S.plant), _bare(S.nominal)
     odo_steps, shift = _bare(S.odo_steps), _bare(S.shift)
+    kap, Pxk, Pkk = _bare(S.kappa), _bare(S.P_xk), _bare(S.P_kk)
     (xp, Pp, delta, Q, origins, angles, expected, eline, pz, pvar, pcross, pline, pacc, fz,
      fvar, fcov) = _locals(L, n)
     # the records hold up to the layout's capacity of sensors and pairs (schema.capacity);
@@ -178,7 +179,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
         npp = NP[nrow[r]]
         px, py = prev[r, 0], prev[r, 1]
         cn, sn = lk._predict_row(r, x, P, counts, npp, xp, Pp, delta, Q, origins, angles,
-                                 odo_steps, shift)  # cos, sin of the rays' heading
+                                 odo_steps, shift, kap, Pxk, Pkk)  # the rays' cos, sin
         # expected readings from the prior (eq. 6-8), for the sensors of the pairs whose two
         # readings are valid: a pair with an invalid reading is rejected whatever it expects
         need = 0
@@ -199,7 +200,8 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
             expected[r, j] = best if bi >= 0 else np.inf
             eline[r, j] = bi
         bad += lk._absolute_row(r, g, xp, Pp, ir, expected, eline, wl, wv, npp, pz, pvar, pacc,
-                                pline, pcross, fz, fvar, fcov, x, P, shift, Q, odo_steps)
+                                pline, pcross, fz, fvar, fcov, x, P, shift, Q, odo_steps,
+                                kap, Pxk, Pkk)
         if diagnostics:  # dead reckoning alone (model.kinematics.motion_model)
             mid = odo[r, 2] + 0.5 * delta[r, 2]
             cm, sm = np.cos(mid), np.sin(mid)
@@ -263,8 +265,11 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, lines, 
             x[r, q] = odo[r, q] = est[k, q]
         x[r, 2] = odo[r, 2] = th
         for a in range(3):
+            S.kappa[r, a] = 0.0  # the drift calibration's prior (zeros without it)
             for b in range(3):
                 P[r, a, b] = npp.init_cov[a, b]
+                S.P_xk[r, a, b] = 0.0
+                S.P_kk[r, a, b] = npp.drift_cov[a, b]
         index[r] = 0
         if diagnostics:  # no absolute fix yet
             for q in range(3):
@@ -451,6 +456,7 @@ class SimCore:
         self._bind_views()
         self.ir_delay[:] = np.inf
         self.P[:] = self.model.init_cov
+        self.P_kk[:] = self._NP[0]["drift_cov"]  # the drift calibration's prior (zeros: off)
         self.ir[:], self.ir_true[:] = np.nan, np.inf
         self.clearance[:] = np.inf
         self.count[:] = 1

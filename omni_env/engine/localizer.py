@@ -113,12 +113,18 @@ def _odo_cov(M, w0, w1, w2):
 
 
 def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles, steps,
-                 shift):
+                 shift, kap, Pxk, Pkk):
     """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
     with its NOMINAL record npp; returns the cosine and sine of the rays' heading (the core
     turns the beams with them). With an IR latency (localization.localize_step): this period's
     world step goes first into the history ``steps``, the motion since the sample time into
-    ``shift``, and the rays are at the sample-time pose (predicted pose - shift)."""
+    ``shift``, and the rays are at the sample-time pose (predicted pose - shift).
+
+    With drift calibration (``npp.drift_on``, model.ekf.drift_correction) the heading increment
+    is ``d2 + kappa . d`` in the motion model, F, Q and the step history, and the block form of
+    eq. 18 for the state (pose, kappa) with F = [[F, Fk], [0, I]], ``Fk = g d^T`` (g = d pose /
+    d dth' = (ex / 2, ey / 2, 1)): P = F P F^T + F Pxk Fk^T + (F Pxk Fk^T)^T + Fk Pkk Fk^T + Q,
+    and Pxk = F Pxk + Fk Pkk in place (Pkk and kappa do not change)."""
     ns = origins.shape[1]
     Minv = npp.wheel_inv
     mpc, c0, slip, qxy2, qth2 = npp.metres_per_count, npp.count_var, npp.slip, npp.q_xy2, \
@@ -128,6 +134,12 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     d1 = t0 * Minv[1, 0] + t1 * Minv[1, 1] + t2 * Minv[1, 2]
     d2 = t0 * Minv[2, 0] + t1 * Minv[2, 1] + t2 * Minv[2, 2]
     delta_out[i, 0], delta_out[i, 1], delta_out[i, 2] = d0, d1, d2
+    drift = npp.drift_on != 0
+    r2 = d2  # the heading increment as measured (the kappa Jacobian's)
+    k0 = k1 = k2 = 0.0
+    if drift:
+        k0, k1, k2 = kap[i, 0], kap[i, 1], kap[i, 2]
+        d2 = d2 + (k0 * d0 + k1 * d1 + k2 * d2)  # model.ekf.drift_correction
     th = x[i, 2]
     mid = th + 0.5 * d2
     c, s = math.cos(mid), math.sin(mid)
@@ -135,6 +147,9 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     ey = c * d0 - s * d1
     # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
     C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
+    if drift:  # cov of the corrected displacement: J C J^T, J = I with row 2 (k0, k1, 1 + k2)
+        J = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, k0, k1, 1.0 + k2)
+        C = _mmt(_mm(J, C), J)
     G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
     Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
     Q = _sym(Q)
@@ -145,7 +160,15 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     tn = _wrap(th + d2)
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
-    _store(P_out, i, _sym(_add(_mmt(_mm(F, _load(P, i)), F), Q)))
+    Pn = _add(_mmt(_mm(F, _load(P, i)), F), Q)
+    if drift:  # the block form of eq. 18 (docstring)
+        g0, g1 = 0.5 * ex, 0.5 * ey
+        Fk = (g0 * d0, g0 * d1, g0 * r2, g1 * d0, g1 * d1, g1 * r2, d0, d1, r2)
+        Pxk_i, Pkk_i = _load(Pxk, i), _load(Pkk, i)
+        T = _mmt(_mm(F, Pxk_i), Fk)
+        Pn = _add(_add(Pn, _add(T, _tr(T))), _mmt(_mm(Fk, Pkk_i), Fk))
+        _store(Pxk, i, _add(_mm(F, Pxk_i), _mm(Fk, Pkk_i)))
+    _store(P_out, i, _sym(Pn))
     lat = npp.latency_periods
     if lat > 0.0:  # localization.push_step, latency_shift_batch
         for j in range(steps.shape[1] - 1, 0, -1):
@@ -203,13 +226,14 @@ def _wsum(pvar, i, c):
 
 
 def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pacc, pline,
-                  pcross, fz, fvar, fcov, x_out, P_out, shift, Q, steps):
+                  pcross, fz, fvar, fcov, x_out, P_out, shift, Q, steps, kap, Pxk, Pkk):
     """Robot i (in wall group gi, NOMINAL record npp): var(d) (eq. 5), the pair estimates and
     their gates (eq. 9, 10, 12), fusion (eq. 11) and the EKF update (eq. 19-21) of the prior
     (x, P) into (x_out, P_out); returns its count of non-positive variances. With an IR
     latency the fused pose is at the sample time and moves forward by ``shift`` with the
     period's ``Q`` per period of latency and the latency's own variance times this period's
-    world step ``steps[i, 0]`` squared added to R (localization.shift_covariance)."""
+    world step ``steps[i, 0]`` squared added to R (localization.shift_covariance). With drift
+    calibration the update also corrects kappa and its covariances (:func:`_update_one`)."""
     npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
     g_angle, g_pos = npp.gate_angle, npp.gate_position
     needs_angle = npp.position_needs_angle != 0
@@ -324,13 +348,17 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         fz[i, 2] = _wrap(fz[i, 2] + shift[i, 2])
         fvar[i, 0], fvar[i, 1], fvar[i, 2] = R[0], R[4], R[8]
     _store(fcov, i, R)
-    _update_one(x, P, i, fz, R, x_out, P_out)
+    _update_one(x, P, i, fz, R, x_out, P_out, npp.drift_on != 0, kap, Pxk, Pkk)
     return bad
 
 
-def _update_one(x, P, i, z, Rin, x_out, P_out):
+def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     """Eq. 19-21 for robot i as ekf.ekf_update: S~ = M (P + R) M + (I - M), K = P M S~^-1 M
-    (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized."""
+    (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized.
+
+    With ``drift`` the state is (pose, kappa), H = [M 0]: kappa's gain Kk = Pkx M S~^-1 M and
+    the Joseph form's blocks with A = I - K, B = -Kk (in place in kap, Pxk, Pkk):
+    Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T."""
     m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
     m1 = math.isfinite(Rin[4])
     m2 = math.isfinite(Rin[8])
@@ -339,7 +367,8 @@ def _update_one(x, P, i, z, Rin, x_out, P_out):
     IM = (0.0 if m0 else 1.0, 0.0, 0.0, 0.0, 0.0 if m1 else 1.0, 0.0, 0.0, 0.0,
           0.0 if m2 else 1.0)
     S = _add(_cols(_rows(_add(Pi, R), m0, m1, m2), m0, m1, m2), IM)  # eq. 19 (embedded)
-    K = _cols(_mm(_cols(Pi, m0, m1, m2), _inv3(S)), m0, m1, m2)  # eq. 19: P M S~^-1 M
+    Sinv = _inv3(S)
+    K = _cols(_mm(_cols(Pi, m0, m1, m2), Sinv), m0, m1, m2)  # eq. 19: P M S~^-1 M
     y0 = z[i, 0] - x[i, 0] if m0 else 0.0
     y1 = z[i, 1] - x[i, 1] if m1 else 0.0
     y2 = _wrap(z[i, 2] - x[i, 2]) if m2 else 0.0
@@ -349,6 +378,23 @@ def _update_one(x, P, i, z, Rin, x_out, P_out):
     A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(K))  # I - K M (K M = K)
     Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
     _store(P_out, i, _sym(Pn))
+    if drift:  # the kappa blocks (docstring)
+        Pxk_i = _load(Pxk, i)
+        Kk = _cols(_mm(_cols(_tr(Pxk_i), m0, m1, m2), Sinv), m0, m1, m2)
+        kap[i, 0] = kap[i, 0] + (Kk[0] * y0 + Kk[1] * y1 + Kk[2] * y2)  # eq. 21
+        kap[i, 1] = kap[i, 1] + (Kk[3] * y0 + Kk[4] * y1 + Kk[5] * y2)
+        kap[i, 2] = kap[i, 2] + (Kk[6] * y0 + Kk[7] * y1 + Kk[8] * y2)
+        B = _neg(Kk)
+        _store(Pxk, i, _add(_add(_mmt(_mm(A, Pi), B), _mm(A, Pxk_i)), _mmt(_mm(K, R), Kk)))
+        BPxk = _mm(B, Pxk_i)
+        Pkk_n = _add(_add(_mmt(_mm(B, Pi), B), _add(BPxk, _tr(BPxk))),
+                     _add(_load(Pkk, i), _mmt(_mm(Kk, R), Kk)))
+        _store(Pkk, i, _sym(Pkk_n))
+
+
+def _tr(A):
+    """A^T for a row-major 9-tuple."""
+    return (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
 
 
 def _scale(A, k):
@@ -362,7 +408,8 @@ def _neg(A):
 
 # the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
 _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
-for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg, _scale):
+for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg, _scale,
+           _tr):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
 # the row functions are inlined into their callers: as calls they re-read their array arguments
 # and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL

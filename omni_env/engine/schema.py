@@ -140,6 +140,10 @@ STATE = _rec(
     ("odo_steps", F8, (LATENCY_STEPS, 3), ("odometry world steps of the last periods, newest "
      "first [m, m, rad] (IR latency compensation)")),
     ("shift", F8, (3,), "odometry motion since the IR sample time [m, m, rad]"),
+    ("kappa", F8, (3,), ("odometry drift calibration states k_x, k_y [rad/m], k_th [-] "
+     "(model.ekf; stay 0 without calibration)")),
+    ("P_xk", F8, (3, 3), "EKF cross covariance of the pose (rows) and kappa (columns)"),
+    ("P_kk", F8, (3, 3), "EKF covariance of kappa"),
     # the task
     ("count", I8, (), "waypoints of the route"),
     ("index", I8, (), "next waypoint to reach (== count when done)"),
@@ -235,6 +239,8 @@ NOMINAL = _rec(
     ("latency_var", F8, (), "variance of the stated IR latency [periods^2]"),
     ("range_var", F8, (), "R margin of a reading, constant part [m^2]"),
     ("range_rel", F8, (), "R margin of a reading, relative to the distance [-]"),
+    ("drift_on", I8, (), "1: the EKF estimates the odometry drift (kappa), 0: 3-state EKF"),
+    ("drift_cov", F8, (3, 3), "prior covariance of kappa (LocalizerConfig.drift_std)"),
     # the sensors as the localizer believes them
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),
@@ -354,6 +360,8 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["latency_periods"] = model.latency_periods
     r["latency_var"] = model.latency_var
     r["range_var"], r["range_rel"] = model.range_var, model.range_rel
+    if model.drift_cov is not None:
+        r["drift_on"], r["drift_cov"] = 1, model.drift_cov
     mounts = np.asarray(model.mounts, dtype=np.float64).reshape(-1, 3)
     n, k = sensors, pairs
     r["mount_x"][:n], r["mount_y"][:n], r["mount_angle"][:n] = mounts.T

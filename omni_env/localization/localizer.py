@@ -27,7 +27,14 @@ import numpy as np
 
 from ..frames import RobotFrame
 from ..model.effects import latency_shift
-from ..model.ekf import OdometryNoise, PoseEKF, ekf_predict, ekf_update, process_noise
+from ..model.ekf import (
+    OdometryNoise,
+    PoseEKF,
+    drift_correction,
+    ekf_predict,
+    ekf_update,
+    process_noise,
+)
 from ..model.expected import expected_readings
 from ..model.fusion import fuse, fused_covariance
 from ..model.geometry import Walls
@@ -48,6 +55,7 @@ __all__ = [
     "LocalizerConfig",
     "LocalizerModel",
     "absolute_pose",
+    "drift_prior_std",
     "latency_weights",
     "localize_step",
     "odometry",
@@ -91,6 +99,12 @@ class LocalizerConfig:
     (x, y, theta) [m, m, rad]; ``init_from_p0``: envs start the estimate at a pose drawn from
     that P0 around the true start (else at the true start, the paper's "correct initial
     estimate").
+
+    ``drift_std`` (k_x [rad/m], k_y [rad/m], k_th [-]): the prior std of the odometry drift
+    calibration states (``model.ekf``, docs/localization.md "Odometry drift calibration"): the
+    EKF estimates the heading error per metre driven sideways and forward and per radian
+    turned that the wheel geometry's errors give. All zero (the default): no calibration, the
+    3-state filter. :meth:`from_tolerances` derives it from the wheel tolerances.
     """
 
     gates: PairGates = field(default_factory=PairGates)
@@ -107,10 +121,15 @@ class LocalizerConfig:
     range_rel: float = 0.0  # [-] reading error beyond eq. 5, relative to the distance (std)
     ir_latency_std: float = 0.0  # [s] uncertainty of ir_latency (std)
     bias_periods: float = 1.0  # [periods] how long the systematic margins stay correlated
+    drift_std: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [rad/m, rad/m, -] prior of kappa
 
     def __post_init__(self) -> None:
         if min(self.init_std) <= 0:
             raise ValueError(f"init_std must be positive, got {self.init_std}")
+        if len(self.drift_std) != 3 or not all(np.isfinite(v) and v >= 0.0
+                                               for v in self.drift_std):
+            raise ValueError(f"LocalizerConfig.drift_std must be 3 finite stds >= 0 "
+                             f"(k_x [rad/m], k_y [rad/m], k_th [-]), got {self.drift_std!r}")
         for name in ("slip", "q_xy", "q_theta", "ir_latency", "wheel_rel", "range_std",
                      "range_rel", "ir_latency_std", "bias_periods"):
             value = getattr(self, name)
@@ -151,7 +170,10 @@ class LocalizerConfig:
           sqrt(N); scaling the margins' variances by N makes them honest over N periods. 16
           periods (0.64 s, about 22 cm at 0.35 m/s: the robot meets new walls about that
           often) is the smallest power of two that keeps the mean NEES inside its 95 % band
-          on the "realistic" preset (docs/localization.md, "Stated margins").
+          on the "realistic" preset (docs/localization.md, "Stated margins");
+        - ``drift_std``: the radius, axis angle and centre distance tolerances propagated to
+          first order through the rotation row of the wheel errors' map
+          (:func:`drift_prior_std`).
         """
         t = tolerances
         root3 = np.sqrt(3.0)
@@ -164,11 +186,36 @@ class LocalizerConfig:
             "ir_latency": 0.5 * float(t.latency_min + t.latency_max),
             "ir_latency_std": float(t.latency_max - t.latency_min) / np.sqrt(12.0),
             "bias_periods": 16.0,
+            "drift_std": drift_prior_std(robot, t.radius_rel, np.radians(t.angle_deg),
+                                         t.center_dist_rel),
         }
         if t.slip_max is not None and t.slip_max > 0.0:
             ticks = max(1, round(robot.period / robot.wheels.loop_dt))
             values["slip"] = float(t.slip_max / np.sqrt(ticks))
         return cls(**(values | kw))
+
+
+def drift_prior_std(robot: RobotParams, radius_rel: float, angle: float,
+                    center_dist_rel: float) -> tuple[float, float, float]:
+    """The std (k_x [rad/m], k_y [rad/m], k_th [-]) of the odometry's heading drift when each
+    wheel's radius, axis angle and centre distance are off their file by independent uniform
+    errors of half-widths ``radius_rel`` [-], ``angle`` [rad] and ``center_dist_rel`` [-].
+
+    The true displacement is ``A delta`` with ``A = M_true^-1 diag(r_true / r) M`` (M: eq. 13
+    at theta = 0, row i ``(-sin b_i, cos b_i, L)``). To first order ``A - I = M^-1 N`` with
+    row i of N ``e_i M_i - db_i (-cos b_i, -sin b_i, 0) - dL_i (0, 0, 1)`` (e_i, db_i, dL_i the
+    radius, angle and distance errors), so kappa = (A - I)[2] = sum_i Minv[2, i] N_i and, the
+    errors independent with std h / sqrt(3),
+    ``var(kappa_j) = sum_i Minv[2, i]^2 (s_e^2 M_ij^2 + s_b^2 dM_ij^2 + s_L^2 [j = 2])``."""
+    w = robot.wheels
+    b = np.asarray(w.angles_array, dtype=np.float64)
+    M = wheel_matrix_robot(b, w.center_dist)
+    row = np.linalg.inv(M)[2]  # the heading row of the inverse of eq. 13
+    dM = np.column_stack([-np.cos(b), -np.sin(b), np.zeros(3)])  # d M_i / d b_i
+    s_e, s_b = radius_rel / np.sqrt(3.0), angle / np.sqrt(3.0)
+    s_L = center_dist_rel * w.center_dist / np.sqrt(3.0)
+    var = (row**2) @ (s_e**2 * M**2 + s_b**2 * dM**2 + s_L**2 * np.array([0.0, 0.0, 1.0]))
+    return tuple(float(v) for v in np.sqrt(var))
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,6 +238,9 @@ class LocalizerModel:
     range_rel: float = 0.0  # [-] R margin of a reading, relative to the distance
     latency_var: float = 0.0  # [periods^2] variance of the IR latency (ir_latency_std / period)^2
     d_fix: np.ndarray | None = None  # (n,) [m] readings above this do not enter a pair (noise gate)
+    # (3, 3) prior covariance of the odometry drift states (LocalizerConfig.drift_std), None:
+    # no calibration (the 3-state EKF)
+    drift_cov: np.ndarray | None = None
 
     @classmethod
     def from_robot(
@@ -224,7 +274,19 @@ class LocalizerModel:
             range_rel=cfg.range_rel * bias_scale,
             latency_var=(cfg.ir_latency_std / robot.period) ** 2,
             d_fix=fix_range(ir, cfg.gates, cfg.quantization_in_r),
+            drift_cov=np.diag(np.square(cfg.drift_std)) if any(cfg.drift_std) else None,
         )
+
+    def initial_state(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The batched EKF's start at ``poses`` (k, 3): ``(x, P)``, (k, 3) and (k, 3, 3), or with
+        drift calibration (k, 6) and (k, 6, 6) (kappa 0 with its prior, uncorrelated)."""
+        poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
+        k = len(poses)
+        if self.drift_cov is None:
+            return poses, np.repeat(self.init_cov[None], k, axis=0)
+        P = np.zeros((k, 6, 6))
+        P[:, :3, :3], P[:, 3:, 3:] = self.init_cov, self.drift_cov
+        return np.concatenate([poses, np.zeros((k, 3))], axis=1), P
 
     def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         """(k, 3) starting estimates for robots starting at ``poses`` (k, 3): the poses
@@ -401,22 +463,31 @@ def localize_step(
     """One period for a batch of robots: ``(x (N, 3), P (N, 3, 3), fix)``.
 
     Args:
-        x, P: (N, 3), (N, 3, 3) posterior of the previous period.
+        x, P: (N, 3), (N, 3, 3) posterior of the previous period; with drift calibration
+            (``model.drift_cov``) the 6-state one, (N, 6) (pose, kappa) and (N, 6, 6)
+            (:meth:`LocalizerModel.initial_state` gives the start).
         encoders: (N, 3) encoder increments [counts]; ir: (N, n) IR distances [m] (NaN invalid).
         walls: one WallMap for all, or a WallBatch (one map per robot).
         steps: (N, MAX_LATENCY_PERIODS, 3) the last periods' odometry world steps, newest
             first (zeros after a reset), updated in place; needed with an IR latency.
     """
+    n = 3 if model.drift_cov is None else 6
+    if np.shape(x)[-1:] != (n,):
+        raise ValueError(f"the state must be (N, {n}) for this model (drift calibration "
+                         f"{'on' if n == 6 else 'off'}), got {np.shape(x)}")
     delta, travel = odometry(encoders, model)
-    Q = process_noise(x, delta, travel, model.inv_wheel_matrix, model.noise)
+    pose, moved, J = x[..., :3], delta, None
+    if n == 6:  # the heading increment corrected by the drift estimate
+        moved, J = drift_correction(delta, x[..., 3:])
+    Q = process_noise(pose, moved, travel, model.inv_wheel_matrix, model.noise, J)
     shift = shift_cov = None
     if model.latency_periods > 0:
         if steps is None:
             raise ValueError("an IR latency needs the odometry step history (steps=)")
-        push_step(steps, world_step(x, delta))
+        push_step(steps, world_step(pose, moved))
         shift, shift_cov = latency_shift_batch(steps, Q, model)
     x, P = ekf_predict(x, P, delta, Q)  # eq. 14-18
-    fix = absolute_pose(x, ir, walls, model, shift, shift_cov)
+    fix = absolute_pose(x[..., :3], ir, walls, model, shift, shift_cov)
     x, P = ekf_update(x, P, fix.z, fix.cov)  # eq. 19-21
     return x, P, fix
 
@@ -448,7 +519,7 @@ class Localizer:
             raise ValueError(f"pose must be (3,) (x, y, theta), got shape {pose.shape}")
         pose[2] = wrap_angle(pose[2])
         P0 = self.model.init_cov if cov is None else np.asarray(cov, dtype=np.float64)
-        self._ekf = PoseEKF(pose, P0)
+        self._ekf = PoseEKF(pose, P0, self.model.drift_cov)
         self._odo = pose.copy()
         self._steps[:] = 0.0
 
@@ -482,12 +553,15 @@ class Localizer:
         """:meth:`update` on the model tier: odometry, filterpy's predict, the absolute fix,
         filterpy's update."""
         delta, travel = odometry(enc, self.model)
-        self._odo = motion_model(self._odo, delta)
-        Q = process_noise(ekf.x, delta, travel, self.model.inv_wheel_matrix, self.model.noise)
+        self._odo = motion_model(self._odo, delta)  # dead reckoning: the odometry as measured
+        moved, J = delta, None
+        if ekf.calibrated:  # the heading increment corrected by the drift estimate
+            moved, J = drift_correction(delta, ekf.kappa)
+        Q = process_noise(ekf.x, moved, travel, self.model.inv_wheel_matrix, self.model.noise, J)
         shift = shift_cov = None
         if self.model.latency_periods > 0:  # late readings: the odometry since their sample
             self._steps = np.roll(self._steps, -1, axis=0)
-            self._steps[-1] = world_step(ekf.x, delta)
+            self._steps[-1] = world_step(ekf.x, moved)
             shift = latency_shift(self._steps, self.model.latency_periods * self.robot.period,
                                   self.robot.period)
             shift_cov = shift_covariance(Q, self._steps[-1], self.model)

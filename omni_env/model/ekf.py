@@ -25,6 +25,14 @@ off-diagonal terms carry the position-angle correlation of each pair); the headi
 wrapped (filterpy's ``residual`` hook), the heading is wrapped after the update, and P is updated
 in Joseph form (filterpy's ``update`` does: ``P = (I-KH) P (I-KH)^T + K R K^T``) and
 symmetrized.
+
+Odometry drift calibration (docs/localization.md, "Odometry drift calibration"): optionally the
+state is augmented with three constant calibration states ``kappa = (k_x [rad/m], k_y [rad/m],
+k_th [-])``, the rotation row of the wheel errors' linear map (true displacement ``A delta``,
+``kappa = (A - I)[2, :]``): the heading increment becomes ``dth' = dth + kappa . delta``
+(:func:`drift_correction`) wherever ``dth`` enters the model (eq. 14-18). The state is then
+``(x, y, theta, k_x, k_y, k_th)`` (6,), P (6, 6); kappa has no process noise and its prior is
+N(0, ``drift_cov``). The update measures the pose only (H = [I 0]).
 """
 
 from __future__ import annotations
@@ -41,6 +49,8 @@ from .kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wr
 __all__ = [
     "OdometryNoise",
     "PoseEKF",
+    "drift_correction",
+    "drift_jacobian",
     "ekf_predict",
     "ekf_update",
     "odometry_covariance",
@@ -83,13 +93,56 @@ def process_noise(
     travel: np.ndarray,
     inv_wheel_matrix: np.ndarray,
     noise: OdometryNoise,
+    correction: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Q (..., 3, 3) for one period: ``G cov(delta) G^T + diag(q_xy^2, q_xy^2, q_theta^2)``."""
+    """Q (..., 3, 3) for one period: ``G cov(delta) G^T + diag(q_xy^2, q_xy^2, q_theta^2)``.
+
+    With drift calibration ``delta`` is the corrected displacement and ``correction`` (..., 3, 3)
+    its Jacobian ``J`` in the odometry's (:func:`drift_correction`): cov(delta) = J C J^T."""
     G = motion_jacobian_delta(pose, delta)
     C = odometry_covariance(travel, inv_wheel_matrix, noise)
+    if correction is not None:
+        C = correction @ C @ np.swapaxes(correction, -1, -2)
     Q = G @ C @ np.swapaxes(G, -1, -2)
     Q = Q + np.diag([noise.q_xy**2, noise.q_xy**2, noise.q_theta**2])
     return 0.5 * (Q + np.swapaxes(Q, -1, -2))
+
+
+def drift_correction(delta: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The odometry displacement with the heading drift corrected, and its Jacobian.
+
+    Args:
+        delta: (..., 3) robot-frame odometry displacement (dx, dy, dth) [m, m, rad].
+        kappa: (..., 3) calibration states (k_x [rad/m], k_y [rad/m], k_th [-]).
+
+    Returns ``(delta', J)``: ``delta' = (dx, dy, dth + k_x dx + k_y dy + k_th dth)`` (..., 3)
+    and ``J = d delta' / d delta`` (..., 3, 3) (the identity with the row (k_x, k_y, 1 + k_th)
+    for the heading)."""
+    d = np.asarray(delta, dtype=np.float64)
+    k = np.asarray(kappa, dtype=np.float64)
+    out = np.array(np.broadcast_to(d, np.broadcast_shapes(d.shape, k.shape)))
+    out[..., 2] = d[..., 2] + np.sum(k * d, axis=-1)
+    J = np.zeros(out.shape + (3,))
+    J[..., 0, 0] = J[..., 1, 1] = 1.0
+    J[..., 2, :] = k
+    J[..., 2, 2] += 1.0
+    return out, J
+
+
+def drift_jacobian(pose: np.ndarray, delta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """(..., 6, 6) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
+    delta'), kappa)`` with respect to the state ``(x, y, theta, k_x, k_y, k_th)``: the pose block
+    is eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
+    ``d motion / d dth' * d dth' / d kappa = G[:, 2] delta^T`` (``G = motion_jacobian_delta``),
+    kappa's own rows the identity (a constant)."""
+    d = np.asarray(delta, dtype=np.float64)
+    dc, _ = drift_correction(d, kappa)
+    G = motion_jacobian_delta(pose, dc)
+    F = np.zeros(dc.shape[:-1] + (6, 6))
+    F[..., :3, :3] = motion_jacobian(pose, dc)
+    F[..., :3, 3:] = G[..., :, 2:3] * d[..., None, :]
+    F[..., 3, 3] = F[..., 4, 4] = F[..., 5, 5] = 1.0
+    return F
 
 
 def _sym(P: np.ndarray) -> np.ndarray:
@@ -97,7 +150,7 @@ def _sym(P: np.ndarray) -> np.ndarray:
 
 
 def _sym33(P: np.ndarray) -> np.ndarray:
-    """_sym for one (3, 3) matrix, with one temporary: (P + P^T) * 0.5 is 0.5 * (P + P^T)."""
+    """_sym for one (n, n) matrix, with one temporary: (P + P^T) * 0.5 is 0.5 * (P + P^T)."""
     S = P + P.T
     S *= 0.5
     return S
@@ -106,8 +159,10 @@ def _sym33(P: np.ndarray) -> np.ndarray:
 def _check_state(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
-    if x.shape[-1:] != (3,) or P.shape != x.shape + (3,):
-        raise ValueError(f"state must be (..., 3) with P (..., 3, 3), got {x.shape}, {P.shape}")
+    n = x.shape[-1] if x.ndim else 0
+    if n not in (3, 6) or P.shape != x.shape + (n,):
+        raise ValueError(f"state must be (..., 3) with P (..., 3, 3), or (..., 6) with P "
+                         f"(..., 6, 6) (drift calibration), got {x.shape}, {P.shape}")
     return x, P
 
 
@@ -119,8 +174,20 @@ def ekf_predict(
     Args:
         x: (N, 3) states [m, m, rad]; P: (N, 3, 3); delta: (N, 3) robot-frame odometry displacement
         [m, m, rad]; Q: (N, 3, 3) process noise. Leading dimensions broadcast.
+
+    With drift calibration x is (N, 6) (pose and kappa), P (N, 6, 6), ``delta`` the odometry as
+    measured (corrected here, :func:`drift_correction`) and Q the pose's process noise (N, 3, 3)
+    of the corrected displacement (kappa has none).
     """
     x, P = _check_state(x, P)
+    if x.shape[-1] == 6:
+        dc, _ = drift_correction(delta, x[..., 3:])
+        F = drift_jacobian(x[..., :3], delta, x[..., 3:])
+        x_new = x.copy()
+        x_new[..., :3] = motion_model(x[..., :3], dc)  # eq. 14 with dth'
+        Q6 = np.zeros(P.shape)
+        Q6[..., :3, :3] = Q
+        return x_new, _sym(F @ P @ np.swapaxes(F, -1, -2) + Q6)  # eq. 18
     F = motion_jacobian(x, delta)  # eq. 15-17, the true Jacobian of the model integrated
     x_new = motion_model(x, delta)  # eq. 14
     P_new = F @ P @ np.swapaxes(F, -1, -2) + Q  # eq. 18
@@ -141,23 +208,31 @@ def ekf_update(
 
     Equivalent to the update with the shrunk H (m x 3) and R (m x m): the selection M = diag(mask)
     embeds it in 3 x 3 form, ``S~ = M (P + R) M + (I - M)``, ``K = P M S~^-1 M``; the skipped rows
-    get zero gain. Joseph form, heading innovation and result wrapped, P symmetrized.
+    get zero gain. Joseph form, heading innovation and result wrapped, P symmetrized. With drift
+    calibration (x (N, 6), P (N, 6, 6)) the measurement is of the pose, H = [M 0] (3 x 6).
     """
     x, P = _check_state(x, P)
     z = np.asarray(z, dtype=np.float64)
-    Rin = _as_covariance(r, x.shape)
+    Rin = _as_covariance(r, x.shape[:-1] + (3,))
     mask = np.isfinite(np.diagonal(Rin, axis1=-2, axis2=-1))
     m = mask.astype(np.float64)
     eye = np.eye(3)
     M = m[..., :, None] * eye
     R = np.where(mask[..., :, None] & mask[..., None, :], Rin, 0.0)
-    S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
-    K = P @ M @ inv3(S) @ M  # eq. 19
-    y = np.where(mask, z - x, 0.0)
+    n = x.shape[-1]
+    if n == 6:  # H = [M 0]: the pose block of P is measured, the kappa rows get their gain
+        H = np.concatenate([M, np.zeros(M.shape)], axis=-1)
+        S = M @ (P[..., :3, :3] + R) @ M + (eye - M)  # eq. 19 (embedded)
+        K = P[..., :, :3] @ M @ inv3(S) @ M  # eq. 19, (N, 6, 3)
+        IKH = np.eye(6) - K @ H
+    else:
+        S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
+        K = P @ M @ inv3(S) @ M  # eq. 19
+        IKH = eye - K @ M
+    y = np.where(mask, z - x[..., :3], 0.0)
     y[..., 2] = np.where(mask[..., 2], wrap_angle(y[..., 2]), 0.0)
     x_new = x + np.einsum("...ij,...j->...i", K, y)  # eq. 21
     x_new[..., 2] = wrap_angle(x_new[..., 2])
-    IKH = eye - K @ M
     P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)  # eq. 20, Joseph
     return x_new, _sym(P_new)
 
@@ -191,24 +266,27 @@ def _as_covariance(r: np.ndarray, state_shape: tuple[int, ...]) -> np.ndarray:
 
 
 class _MotionFilter(ExtendedKalmanFilter):
-    """filterpy's EKF with the state prediction replaced by the odometry motion model."""
+    """filterpy's EKF with the state prediction replaced by the odometry motion model (on the
+    pose; calibration states, when there are, stay: constants)."""
 
     _next_x: np.ndarray | None = None  # the motion model already evaluated (Localizer's kernel)
 
     def predict_x(self, u: np.ndarray = 0) -> None:  # type: ignore[override]
         if self._next_x is not None:
             self.x, self._next_x = self._next_x, None  # = motion_model(x, u), computed upstream
+        elif self.x.shape == (6,):
+            self.x = np.concatenate([motion_model(self.x[:3], u), self.x[3:]])  # eq. 14
         else:
             self.x = motion_model(self.x, u)  # eq. 14
 
 
-def _selection(code: int) -> tuple:
-    """For a bit mask of measured components (bit j: component j has finite variance): the
-    index array, the flat indices of R's (m x m) block and filterpy's hooks (H (m x 3), h(x), and
-    the residual with the heading row wrapped)."""
+def _selection(code: int, n: int) -> tuple:
+    """For a bit mask of measured pose components (bit j: component j has finite variance) and
+    an n-state filter: the index array, the flat indices of R's (m x m) block and filterpy's
+    hooks (H (m x n), h(x), and the residual with the heading row wrapped)."""
     mask = np.array([(code >> j) & 1 for j in range(3)], dtype=bool)
     idx = np.flatnonzero(mask)
-    H = np.eye(3)[mask]
+    H = np.eye(n)[:3][mask]
     theta_row = len(idx) - 1 if mask[2] else -1
 
     def residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -221,7 +299,7 @@ def _selection(code: int) -> tuple:
     return idx, take, (lambda _x: H), (lambda x: x[idx]), residual
 
 
-_SELECTIONS = [None] + [_selection(c) for c in range(1, 8)]
+_SELECTIONS = {n: [None] + [_selection(c, n) for c in range(1, 8)] for n in (3, 6)}
 
 
 class PoseEKF:
@@ -231,32 +309,73 @@ class PoseEKF:
     The state is kept 1-D (3,): filterpy initialises ``x`` as (3, 1), and a (3, 1) state plus a 1-D
     correction ``K @ y`` broadcasts silently to (3, 3); we overwrite it with a (3,) array and check
     the shape after every step.
+
+    With ``drift_cov`` (3, 3) (the prior covariance of the odometry drift calibration states,
+    module docstring) the filter is the 6-state one, ``(x, y, theta, k_x, k_y, k_th)``, kappa
+    starting at 0; :attr:`x` and :attr:`P` stay the pose's (3,) and (3, 3), :attr:`kappa`,
+    :attr:`kappa_cov` and :attr:`cross_cov` hold the rest.
     """
 
-    def __init__(self, x0: np.ndarray, P0: np.ndarray) -> None:
-        self._f = _MotionFilter(dim_x=3, dim_z=3)
+    def __init__(self, x0: np.ndarray, P0: np.ndarray, drift_cov: np.ndarray | None = None
+                 ) -> None:
+        if drift_cov is not None:
+            drift_cov = np.asarray(drift_cov, dtype=np.float64)
+            if drift_cov.shape != (3, 3) or not np.all(np.isfinite(drift_cov)):
+                raise ValueError(f"drift_cov must be a finite (3, 3) covariance, got "
+                                 f"{drift_cov.shape}")
+        self._drift_cov = drift_cov
+        self._n = 3 if drift_cov is None else 6
+        self._f = _MotionFilter(dim_x=self._n, dim_z=3)
         self.reset(x0, P0)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        """Pose x0 (3,) with covariance P0 (3, 3); the calibration states (if any) at 0 with the
+        prior ``drift_cov``, uncorrelated with the pose."""
         x0 = np.asarray(x0, dtype=np.float64)
         P0 = np.asarray(P0, dtype=np.float64)
         if x0.shape != (3,) or P0.shape != (3, 3):
             raise ValueError(f"x0 must be (3,) and P0 (3, 3), got {x0.shape}, {P0.shape}")
         if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(P0)):
             raise ValueError("x0 and P0 must be finite")
-        self._f.x = np.array([x0[0], x0[1], wrap_angle(x0[2])])
-        self._f.P = _sym33(P0)
+        pose = np.array([x0[0], x0[1], wrap_angle(x0[2])])
+        if self._drift_cov is None:
+            self._f.x, self._f.P = pose, _sym33(P0)
+        else:
+            P = np.zeros((6, 6))
+            P[:3, :3], P[3:, 3:] = P0, self._drift_cov
+            self._f.x, self._f.P = np.concatenate([pose, np.zeros(3)]), _sym(P)
         self._check()
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the filter estimates the odometry drift (the 6-state filter)."""
+        return self._n == 6
 
     @property
     def x(self) -> np.ndarray:
         """State (3,) (x [m], y [m], theta [rad]), a copy."""
-        return self._f.x.copy()
+        return self._f.x[:3].copy()
 
     @property
     def P(self) -> np.ndarray:
-        """Covariance (3, 3), a copy."""
-        return self._f.P.copy()
+        """Covariance (3, 3) of the pose, a copy."""
+        return self._f.P[:3, :3].copy()
+
+    @property
+    def kappa(self) -> np.ndarray:
+        """Odometry drift estimate (3,) (k_x [rad/m], k_y [rad/m], k_th [-]), a copy (zeros
+        without calibration)."""
+        return self._f.x[3:].copy() if self._n == 6 else np.zeros(3)
+
+    @property
+    def kappa_cov(self) -> np.ndarray:
+        """Covariance (3, 3) of :attr:`kappa` (zeros without calibration)."""
+        return self._f.P[3:, 3:].copy() if self._n == 6 else np.zeros((3, 3))
+
+    @property
+    def cross_cov(self) -> np.ndarray:
+        """Cross covariance (3, 3) of the pose (rows) and kappa (columns)."""
+        return self._f.P[:3, 3:].copy() if self._n == 6 else np.zeros((3, 3))
 
     @property
     def filter(self) -> ExtendedKalmanFilter:
@@ -264,24 +383,36 @@ class PoseEKF:
         return self._f
 
     def _check(self) -> None:
-        if self._f.x.shape != (3,) or self._f.P.shape != (3, 3):
+        n = self._n
+        if self._f.x.shape != (n,) or self._f.P.shape != (n, n):
             raise RuntimeError(f"EKF state shape broke: x {self._f.x.shape}, P {self._f.P.shape}")
 
     def predict(self, delta: np.ndarray, Q: np.ndarray) -> None:
-        """Eq. 14-18 with the robot-frame odometry displacement ``delta`` (3,) [m, m, rad]."""
+        """Eq. 14-18 with the robot-frame odometry displacement ``delta`` (3,) [m, m, rad] (as
+        measured; corrected by kappa when calibrated) and the pose's process noise Q (3, 3)."""
         delta = np.asarray(delta, dtype=np.float64)
         if delta.shape != (3,) or np.shape(Q) != (3, 3):
             raise ValueError(f"delta must be (3,) and Q (3, 3), got {delta.shape}, {np.shape(Q)}")
         f = self._f
+        Q = np.asarray(Q, dtype=np.float64)
+        if self._n == 6:
+            kappa = f.x[3:]
+            dc, _ = drift_correction(delta, kappa)
+            F = drift_jacobian(f.x[:3], delta, kappa)  # at the prior state
+            Q6 = np.zeros((6, 6))
+            Q6[:3, :3] = Q
+            self.predict_prepared(F, Q6, dc, None)
+            return
         F = motion_jacobian(f.x, delta)  # at the prior state, before the state moves
-        self.predict_prepared(F, np.asarray(Q, dtype=np.float64), delta, None)
+        self.predict_prepared(F, Q, delta, None)
 
     def predict_prepared(
         self, F: np.ndarray, Q: np.ndarray, delta: np.ndarray, x_new: np.ndarray | None
     ) -> None:
-        """:meth:`predict` with F (3, 3) (the motion Jacobian at the prior) and optionally the
-        predicted state ``x_new = motion_model(x, delta)`` (3,) already evaluated (the
-        localizer's kernel does both); filterpy then computes ``P = F P F^T + Q`` (eq. 18)."""
+        """:meth:`predict` with F (n, n) (the motion Jacobian at the prior; n = 3, or 6 when
+        calibrated), Q (n, n), the displacement ``delta`` the pose moves by (corrected) and
+        optionally the predicted state ``x_new`` (n,) already evaluated (the localizer's
+        kernel does both); filterpy then computes ``P = F P F^T + Q`` (eq. 18)."""
         f = self._f
         f.F = F
         f.Q = Q
@@ -305,7 +436,7 @@ class PoseEKF:
         code = math.isfinite(var[0]) | (math.isfinite(var[1]) << 1) | (math.isfinite(var[2]) << 2)
         if code == 0:
             return False
-        idx, take, HJ, hx, residual = _SELECTIONS[code]
+        idx, take, HJ, hx, residual = _SELECTIONS[self._n][code]
         zl = z.tolist()
         for j in idx.tolist():
             if not (var[j] > 0 and math.isfinite(zl[j])):
