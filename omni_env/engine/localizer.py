@@ -147,9 +147,13 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     ey = c * d0 - s * d1
     # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
     C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
-    if drift:  # cov of the corrected displacement: J C J^T, J = I with row 2 (k0, k1, 1 + k2)
-        J = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, k0, k1, 1.0 + k2)
-        C = _mmt(_mm(J, C), J)
+    if drift:  # cov of the corrected displacement: J C J^T with J = I + e2 k^T, that is
+        # C + e2 v^T + v e2^T + (k . v) e2 e2^T for v = C k (C symmetric)
+        v0 = C[0] * k0 + C[1] * k1 + C[2] * k2
+        v1 = C[3] * k0 + C[4] * k1 + C[5] * k2
+        v2 = C[6] * k0 + C[7] * k1 + C[8] * k2
+        C = (C[0], C[1], C[2] + v0, C[3], C[4], C[5] + v1, C[6] + v0, C[7] + v1,
+             C[8] + 2.0 * v2 + (k0 * v0 + k1 * v1 + k2 * v2))
     G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
     Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
     Q = _sym(Q)
@@ -161,13 +165,29 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
     Pn = _add(_mmt(_mm(F, _load(P, i)), F), Q)
-    if drift:  # the block form of eq. 18 (docstring)
+    if drift:  # the block form of eq. 18 (docstring) with the rank-one Fk = g d^T:
+        # F Pxk Fk^T = f g^T (f = F Pxk d), Fk Pkk Fk^T = (d . w) g g^T and Fk Pkk = g w^T
+        # (w = Pkk d)
         g0, g1 = 0.5 * ex, 0.5 * ey
-        Fk = (g0 * d0, g0 * d1, g0 * r2, g1 * d0, g1 * d1, g1 * r2, d0, d1, r2)
-        Pxk_i, Pkk_i = _load(Pxk, i), _load(Pkk, i)
-        T = _mmt(_mm(F, Pxk_i), Fk)
-        Pn = _add(_add(Pn, _add(T, _tr(T))), _mmt(_mm(Fk, Pkk_i), Fk))
-        _store(Pxk, i, _add(_mm(F, Pxk_i), _mm(Fk, Pkk_i)))
+        X, Z = _load(Pxk, i), _load(Pkk, i)
+        u0 = X[0] * d0 + X[1] * d1 + X[2] * r2  # Pxk d
+        u1 = X[3] * d0 + X[4] * d1 + X[5] * r2
+        u2 = X[6] * d0 + X[7] * d1 + X[8] * r2
+        f0, f1, f2 = u0 + ex * u2, u1 + ey * u2, u2  # F (Pxk d)
+        w0 = Z[0] * d0 + Z[1] * d1 + Z[2] * r2  # Pkk d
+        w1 = Z[3] * d0 + Z[4] * d1 + Z[5] * r2
+        w2 = Z[6] * d0 + Z[7] * d1 + Z[8] * r2
+        q = d0 * w0 + d1 * w1 + r2 * w2
+        Pn = _add(Pn, (2.0 * f0 * g0 + q * g0 * g0, f0 * g1 + g0 * f1 + q * g0 * g1,
+                       f0 + g0 * f2 + q * g0,
+                       f1 * g0 + g1 * f0 + q * g1 * g0, 2.0 * f1 * g1 + q * g1 * g1,
+                       f1 + g1 * f2 + q * g1,
+                       f2 * g0 + f0 + q * g0, f2 * g1 + f1 + q * g1, 2.0 * f2 + q))
+        _store(Pxk, i, (X[0] + ex * X[6] + g0 * w0, X[1] + ex * X[7] + g0 * w1,
+                        X[2] + ex * X[8] + g0 * w2,
+                        X[3] + ey * X[6] + g1 * w0, X[4] + ey * X[7] + g1 * w1,
+                        X[5] + ey * X[8] + g1 * w2,
+                        X[6] + w0, X[7] + w1, X[8] + w2))  # F Pxk + g w^T
     _store(P_out, i, _sym(Pn))
     lat = npp.latency_periods
     if lat > 0.0:  # localization.push_step, latency_shift_batch
@@ -358,7 +378,8 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
 
     With ``drift`` the state is (pose, kappa), H = [M 0]: kappa's gain Kk = Pkx M S~^-1 M and
     the Joseph form's blocks with A = I - K, B = -Kk (in place in kap, Pxk, Pkk):
-    Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T."""
+    Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T
+    (computed with B = -Kk folded in)."""
     m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
     m1 = math.isfinite(Rin[4])
     m2 = math.isfinite(Rin[8])
@@ -376,19 +397,20 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     x_out[i, 1] = x[i, 1] + (K[3] * y0 + K[4] * y1 + K[5] * y2)
     x_out[i, 2] = _wrap(x[i, 2] + (K[6] * y0 + K[7] * y1 + K[8] * y2))
     A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(K))  # I - K M (K M = K)
-    Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
+    AP, KR = _mm(A, Pi), _mm(K, R)
+    Pn = _add(_mmt(AP, A), _mmt(KR, K))  # eq. 20, Joseph form
     _store(P_out, i, _sym(Pn))
-    if drift:  # the kappa blocks (docstring)
-        Pxk_i = _load(Pxk, i)
-        Kk = _cols(_mm(_cols(_tr(Pxk_i), m0, m1, m2), Sinv), m0, m1, m2)
+    if drift:  # the kappa blocks (docstring), with B = -Kk:
+        # Pxk = A Pxk + (K R - A P) Kk^T, Pkk = Kk (P + R) Kk^T - Kk Pxk - (Kk Pxk)^T + Pkk
+        X = _load(Pxk, i)
+        Kk = _cols(_mm(_cols(_tr(X), m0, m1, m2), Sinv), m0, m1, m2)
         kap[i, 0] = kap[i, 0] + (Kk[0] * y0 + Kk[1] * y1 + Kk[2] * y2)  # eq. 21
         kap[i, 1] = kap[i, 1] + (Kk[3] * y0 + Kk[4] * y1 + Kk[5] * y2)
         kap[i, 2] = kap[i, 2] + (Kk[6] * y0 + Kk[7] * y1 + Kk[8] * y2)
-        B = _neg(Kk)
-        _store(Pxk, i, _add(_add(_mmt(_mm(A, Pi), B), _mm(A, Pxk_i)), _mmt(_mm(K, R), Kk)))
-        BPxk = _mm(B, Pxk_i)
-        Pkk_n = _add(_add(_mmt(_mm(B, Pi), B), _add(BPxk, _tr(BPxk))),
-                     _add(_load(Pkk, i), _mmt(_mm(Kk, R), Kk)))
+        _store(Pxk, i, _add(_mm(A, X), _mmt(_add(KR, _neg(AP)), Kk)))
+        KX = _mm(Kk, X)
+        Pkk_n = _add(_add(_mmt(_mm(Kk, _add(Pi, R)), Kk), _neg(_add(KX, _tr(KX)))),
+                     _load(Pkk, i))
         _store(Pkk, i, _sym(Pkk_n))
 
 
