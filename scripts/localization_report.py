@@ -137,10 +137,10 @@ def run_monte_carlo(
     start = np.tile(world.start, (runs, 1))
     reset_rows(state, slice(None), start, world.walls, params)
     L0 = np.linalg.cholesky(model.init_cov)
-    x = start + init_rng.standard_normal((runs, 3)) @ L0.T
+    x, P = model.initial_state(start)  # (with drift calibration: the 6-state filter's)
+    x[:, :3] += init_rng.standard_normal((runs, 3)) @ L0.T
     x[:, 2] = wrap_angle(x[:, 2])
-    P = np.repeat(model.init_cov[None], runs, 0)
-    odo = x.copy()
+    odo = x[:, :3].copy()
     index = np.zeros(runs, dtype=np.int64)
     n_pairs = model.geometry.n_pairs
     out = MonteCarloResult(
@@ -153,7 +153,7 @@ def run_monte_carlo(
         pair_accept=np.empty((runs, steps, n_pairs, 2), dtype=bool),
         encoders=np.empty((runs, steps, 3), dtype=np.int64),
         ir=np.empty((runs, steps, params.n_sensors)),
-        start_est=x.copy(),
+        start_est=x[:, :3].copy(),
         period=robot.period,
     )
     it = range(steps)
@@ -169,8 +169,8 @@ def run_monte_carlo(
         x, P, fix = localize_step(x, P, po.encoders, po.ir, world.walls, model, history)
         odo = motion_model(odo, odometry(po.encoders, model)[0])
         out.true_pose[:, k] = state.pose
-        out.est_pose[:, k] = x
-        out.est_cov[:, k] = P
+        out.est_pose[:, k] = x[:, :3]
+        out.est_cov[:, k] = P[:, :3, :3]
         out.odo_pose[:, k] = odo
         out.abs_pose[:, k] = fix.z
         out.abs_var[:, k] = fix.var

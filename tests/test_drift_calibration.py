@@ -246,3 +246,19 @@ def test_envs_report_the_drift_estimate_when_calibrated():
     venv.reset(seed=1)
     _, _, _, _, info = venv.step(np.tile([0.5, -0.5, 0.1], (2, 1)))
     assert info["odometry_drift"].shape == (2, 3) and info["_odometry_drift"].all()
+
+
+def test_the_batched_monte_carlo_runs_the_calibrated_filter():
+    """``omni-nav localization-report``'s Monte Carlo (the batched localize_step) takes a
+    calibrated config: the same plant and draws, pose outputs (3,) / (3, 3), and a different
+    estimate than the 3-state filter's once kappa has moved."""
+    from scripts.localization_report import run_monte_carlo
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    on = run_monte_carlo(world, 3, 150, seed=2, config=LocalizerConfig(drift_std=(0.06, 0.06,
+                                                                                  0.01)))
+    off = run_monte_carlo(world, 3, 150, seed=2)
+    assert on.est_pose.shape == (3, 150, 3) and on.est_cov.shape == (3, 150, 3, 3)
+    np.testing.assert_array_equal(on.true_pose, off.true_pose)
+    np.testing.assert_array_equal(on.start_est, off.start_est)
+    assert np.abs(on.est_pose - off.est_pose).max() > 1e-6
