@@ -64,6 +64,9 @@ def test_zero_drift_std_is_the_three_state_filter():
     robot = default_robot()
     model = LocalizerModel.from_robot(robot, LocalizerConfig())
     assert model.drift_cov is None
+    for preset in ("ideal", "paper"):  # no wheel tolerances: no calibration
+        cfg = LocalizerConfig.from_tolerances(PRESETS[preset], robot)
+        assert LocalizerModel.from_robot(robot, cfg).drift_cov is None
     assert not PoseEKF(np.zeros(3), np.eye(3)).calibrated
     with pytest.raises(ValueError, match="drift_std"):
         LocalizerConfig(drift_std=(0.1, -0.1, 0.0))
