@@ -130,6 +130,11 @@ def cases() -> Iterator[tuple[str, Callable[[Any], None]]]:
     yield "vector random N=6 same", _vector("OmniEnv/RandomMaze-v0", 6, 150,
                                             autoreset_mode="SameStep")
     yield "vector random N=300 threads", _vector("OmniEnv/RandomMaze-v0", 300, 40)
+    # randomization: every plant effect, the beam cones of three rays and of five
+    yield "vector paper N=8 realistic", _vector(paper, 8, 150, randomize="realistic")
+    yield "vector paper N=8 harsh", _vector(paper, 8, 150, randomize="harsh")
+    yield "vector random N=300 realistic threads", _vector("OmniEnv/RandomMaze-v0", 300, 40,
+                                                           randomize="realistic")
     yield "sim plant", _plant
     yield "localizer", _localizer
 

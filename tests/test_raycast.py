@@ -13,7 +13,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omni_env.engine.geometry import _cast_one, _sweep_sel, line_selection, prepared
+from omni_env.engine.geometry import (
+    _cast_one,
+    _cast_three,
+    _sweep_sel,
+    line_selection,
+    prepared,
+)
 from omni_env.model import geometry
 from omni_env.model.geometry import WallBatch, circle_clearance, sensor_rays
 from omni_env.wallmap import WallMap
@@ -29,6 +35,16 @@ def _engine_casts(ox, oy, ux, uy, c, lo, hi, idx, off, max_range, dist, line):
             ok = best <= max_range and bi >= 0
             dist[g, r] = best if ok else np.inf
             line[g, r] = bi if ok else -1
+
+
+@numba.njit
+def _engine_fans(ox, oy, ux, uy, c, lo, hi, idx, off, dist):
+    # rays [3 i, 3 i + 3) of each group share their origin: cast together by _cast_three
+    for g in range(ox.shape[0]):
+        for r in range(0, ox.shape[1], 3):
+            dist[g, r], dist[g, r + 1], dist[g, r + 2] = _cast_three(
+                ox[g, r], oy[g, r], ux[g, r], uy[g, r], ux[g, r + 1], uy[g, r + 1], ux[g, r + 2],
+                uy[g, r + 2], c, lo, hi, idx, off, g)
 
 
 @numba.njit
@@ -287,6 +303,36 @@ def test_engine_equals_model_big_maze() -> None:
     d_nb, k_nb = cast_rays(o, a, walls, backend="engine")
     np.testing.assert_array_equal(k_np, k_nb)
     np.testing.assert_allclose(d_np, d_nb, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("big", [False, True])
+def test_three_rays_from_one_origin_equal_single_casts(big) -> None:
+    # a beam cone's rays cast together (_cast_three): each exactly _cast_one's distance, and
+    # the model's; cones across an axis direction (rays selecting different cast sets), exact
+    # axis rays, repeated rays and origins on a line's coordinate included
+    from omni_env.maze import maze_to_world, random_maze
+
+    walls = maze_to_world(random_maze(np.random.default_rng(3), 14, 14, 0.1)).walls if big \
+        else WALLS
+    rng = np.random.default_rng(6)
+    n = 3000
+    o = rng.uniform(-0.1, 2.3, (n, 2))
+    o[: n // 4] = np.round(o[: n // 4], 2)
+    axis = rng.uniform(-4, 4, n)
+    axis[: n // 3] = rng.integers(-4, 5, n // 3) * (math.pi / 2) + rng.uniform(-0.03, 0.03, n // 3)
+    half = rng.choice([0.0, 1e-13, 0.01, 0.026, 0.05], n)
+    a = axis[:, None] + half[:, None] * np.array([-1.0, 0.0, 1.0])
+    a[::7, 2] = a[::7, 1]  # a cone's last three repeating its last ray
+    origins = np.repeat(o[:, None], 3, axis=1).reshape(1, -1, 2)
+    angles = a.reshape(1, -1)
+    ux, uy = np.cos(angles), np.sin(angles)
+    fan = np.empty(angles.shape)
+    _engine_fans(origins[..., 0].copy(), origins[..., 1].copy(), ux, uy, *prepared(walls), fan)
+    single, _ = cast_rays(origins, angles, walls, backend="engine")
+    model, _ = cast_rays(origins, angles, walls, backend="model")
+    np.testing.assert_array_equal(fan, single)
+    np.testing.assert_allclose(fan, model, rtol=0, atol=1e-12)
+    assert np.isfinite(fan).mean() > 0.5
 
 
 def random_rays(rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, ...]:

@@ -151,6 +151,98 @@ def _cast_one_impl(px, py, dx, dy, c, lo, hi, idx, off, g):  # pragma: no cover
     return best, bi
 
 
+def _side_impl(u):  # pragma: no cover
+    # numba: the cast set side a direction component u selects: +1, -1, or 0 (parallel)
+    if u > PARALLEL_EPS:
+        return 1
+    if u < -PARALLEL_EPS:
+        return -1
+    return 0
+
+
+def _fan_axis_impl(pn, pa, dn0, da0, dn1, da1, dn2, da2, c, lo, hi, idx, off, g, j, b0, i0,
+                   b1, i1, b2, i2):  # pragma: no cover
+    """numba: three rays from one origin against cast set j of group g, the best hits
+    (distance, line) (b0, i0, b1, i1, b2, i2) so far updated. pn, pa: the origin across and
+    along the set's lines; (dn_q, da_q): ray q's direction across and along, all three of the
+    sign set j sees (dn_q beyond PARALLEL_EPS).
+
+    One pass for the three rays, the same visits and arithmetic per ray as _cast_one's for that
+    axis: the rays share the origin, so the first line not behind them (_first_ahead) and the
+    lines' coordinates across (c - pn); the pass stops when every ray has met a line farther
+    than its best hit. A ray past its own stop is not updated (d > best: the lines after it are
+    farther still, the distance being monotonic in c), so each ray's hit is the one _cast_one
+    finds."""
+    inv0 = 1.0 / dn0
+    inv1 = 1.0 / dn1
+    inv2 = 1.0 / dn2
+    k0 = _first_ahead(c, g, off[g, j], off[g, j + 1], 1.0 if dn0 > 0.0 else -1.0, pn)
+    for k in range(k0, off[g, j + 1]):
+        gap = c[g, k] - pn
+        d0 = gap * inv0  # eq. 7
+        d1 = gap * inv1
+        d2 = gap * inv2
+        if d0 > b0 and d1 > b1 and d2 > b2:
+            break
+        low = lo[g, k] - EXTENT_TOL
+        high = hi[g, k] + EXTENT_TOL
+        line = idx[g, k]
+        if 0.0 <= d0 <= b0:
+            along = pa + d0 * da0  # eq. 8
+            if low <= along <= high and (d0 < b0 or line < i0):
+                b0 = d0
+                i0 = line
+        if 0.0 <= d1 <= b1:
+            along = pa + d1 * da1
+            if low <= along <= high and (d1 < b1 or line < i1):
+                b1 = d1
+                i1 = line
+        if 0.0 <= d2 <= b2:
+            along = pa + d2 * da2
+            if low <= along <= high and (d2 < b2 or line < i2):
+                b2 = d2
+                i2 = line
+    return b0, i0, b1, i1, b2, i2
+
+
+def _cast_three_impl(px, py, dx0, dy0, dx1, dy1, dx2, dy2, c, lo, hi, idx, off,
+                     g):  # pragma: no cover
+    """numba: the distances (d0, d1, d2) of three rays of group g from one origin (px, py),
+    each exactly _cast_one's (no range limit, inf = no hit): a beam cone's rays in one pass
+    over each axis's lines (_fan_axis). On an axis where the rays do not all select the same
+    cast set (a cone across an axis direction), each ray passes alone (its direction three
+    times)."""
+    b0 = b1 = b2 = np.inf
+    i0 = i1 = i2 = -1
+    for axis in range(2):  # horizontal lines (y = c), then vertical lines (x = c)
+        if axis == 0:
+            pn, pa, n0, a0, n1, a1, n2, a2 = py, px, dy0, dx0, dy1, dx1, dy2, dx2
+        else:
+            pn, pa, n0, a0, n1, a1, n2, a2 = px, py, dx0, dy0, dx1, dy1, dx2, dy2
+        s0, s1, s2 = _side(n0), _side(n1), _side(n2)
+        if s0 == s1 == s2:
+            if s0 != 0:
+                b0, i0, b1, i1, b2, i2 = _fan_axis(pn, pa, n0, a0, n1, a1, n2, a2, c, lo, hi,
+                                                   idx, off, g, 2 * axis + (1 if s0 < 0 else 0),
+                                                   b0, i0,
+                                                   b1, i1, b2, i2)
+            continue
+        for q in range(3):
+            s, dn, da, b, i = (s0, n0, a0, b0, i0) if q == 0 else (
+                (s1, n1, a1, b1, i1) if q == 1 else (s2, n2, a2, b2, i2))
+            if s != 0:
+                b, i, _, _, _, _ = _fan_axis(pn, pa, dn, da, dn, da, dn, da, c, lo, hi, idx,
+                                             off, g, 2 * axis + (1 if s < 0 else 0), b, i, b, i,
+                                             b, i)
+            if q == 0:
+                b0, i0 = b, i
+            elif q == 1:
+                b1, i1 = b, i
+            else:
+                b2, i2 = b, i
+    return b0, b1, b2
+
+
 _SEL_CACHE: weakref.WeakKeyDictionary[object, tuple] = weakref.WeakKeyDictionary()
 
 
@@ -269,5 +361,8 @@ def _nearest2_impl(px, py, lines, g, rows, nrows):  # pragma: no cover
 _inline = numba.njit(cache=True, inline="always")
 _first_ahead = _inline(_first_ahead_impl)
 _cast_one = _inline(_cast_one_impl)
+_side = _inline(_side_impl)
+_fan_axis = _inline(_fan_axis_impl)
+_cast_three = _inline(_cast_three_impl)
 _sweep_sel = _inline(_sweep_sel_impl)
 _nearest2 = _inline(_nearest2_impl)

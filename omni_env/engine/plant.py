@@ -23,7 +23,7 @@ from ..model.geometry import CONTACT_SKIN
 from ..model.ir_sensor import HELD_SMALL_STD, HELD_TERMS
 from ..model.kinematics import wrap_angle_scalar
 from ..model.noise import STREAM_ADC, STREAM_FAULTS, STREAM_HOLD, STREAM_SLIP
-from .geometry import _cast_one, _nearest2, _sweep_sel
+from .geometry import _cast_one, _cast_three, _nearest2, _sweep_sel
 from .noise import normal as _normal
 from .noise import uniform as _uniform
 
@@ -346,7 +346,9 @@ def _cast_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
 def _cone_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
     # numba twin of model.plant._cone_distances: each sensor's beam cone at pose (x, y, th),
     # its rays' distances mixed as a triangulation sensor reads them (effects.mix_cone: the
-    # power-weighted harmonic mean, inf when no ray returns), into dist[r]
+    # power-weighted harmonic mean, inf when no ray returns), into dist[r]. The rays of a cone
+    # share its origin: they are cast three at a time (geometry._cast_three; the last three
+    # repeat the last ray when the count is not a multiple of three) and mixed in their order.
     c, lo, hi, idx, off = cast
     ct = np.cos(th)
     st = np.sin(th)
@@ -356,15 +358,35 @@ def _cone_row_impl(r, g, x, y, th, pp, cast, dist):  # pragma: no cover
         ox, oy, ux, uy = _beam(x, y, ct, st, pp, j)
         total = 0.0
         centroid = 0.0
-        for q in range(m):  # the ray at offset o_q: the axis turned by (cos, sin)(o_q)
-            rx = ux * pp.cone_cos[q] - uy * pp.cone_sin[q]
-            ry = uy * pp.cone_cos[q] + ux * pp.cone_sin[q]
-            d, _bi = _cast_one(ox, oy, rx, ry, c, lo, hi, idx, off, g)
-            if np.isfinite(d) and d > 0.0:
-                power = w / (d * d)
-                total += power
-                centroid += power / d
+        for q in range(0, m, 3):
+            q1 = min(q + 1, m - 1)
+            q2 = min(q + 2, m - 1)
+            rx0, ry0 = _cone_ray(ux, uy, pp, q)
+            rx1, ry1 = _cone_ray(ux, uy, pp, q1)
+            rx2, ry2 = _cone_ray(ux, uy, pp, q2)
+            d0, d1, d2 = _cast_three(ox, oy, rx0, ry0, rx1, ry1, rx2, ry2, c, lo, hi, idx,
+                                     off, g)
+            total, centroid = _cone_power(d0, w, total, centroid)
+            if q + 1 < m:
+                total, centroid = _cone_power(d1, w, total, centroid)
+            if q + 2 < m:
+                total, centroid = _cone_power(d2, w, total, centroid)
         dist[r, j] = total / centroid if total > 0.0 else np.inf
+
+
+def _cone_ray_impl(ux, uy, pp, q):  # pragma: no cover
+    # the direction of a cone's ray q at offset o_q: the axis (ux, uy) turned by (cos, sin)(o_q)
+    return ux * pp.cone_cos[q] - uy * pp.cone_sin[q], uy * pp.cone_cos[q] + ux * pp.cone_sin[q]
+
+
+def _cone_power_impl(d, w, total, centroid):  # pragma: no cover
+    # a ray at distance d [m] of weight w added to a cone's sums (effects.mix_cone): its power
+    # w / d^2 (none when it hits nothing) and the power over d
+    if np.isfinite(d) and d > 0.0:
+        power = w / (d * d)
+        total += power
+        centroid += power / d
+    return total, centroid
 
 
 def _readings_row_impl(r, g, pose, pp, cast, mode, adc_key, shift, ir_true, ir_delay, ir_adc,
@@ -414,5 +436,7 @@ _readings_row = _inline(_readings_row_impl)
 _past_pose = _inline(_past_pose_impl)
 _beam = _inline(_beam_impl)
 _cast_row = _inline(_cast_row_impl)
+_cone_ray = _inline(_cone_ray_impl)
+_cone_power = _inline(_cone_power_impl)
 _cone_row = _inline(_cone_row_impl)
 _plant_row = _inline(_plant_row_impl)
