@@ -197,9 +197,14 @@ def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
             zc = np.sqrt(h) * _normal(key, STREAM_HOLD, hold_f)
             b = np.sqrt(1.0 - h)
             total = 0.0
-            for k in range(int(ns)):
-                x = g * (zc + b * _normal(key, STREAM_ADC, base + k)) * sd + vs
-                total += min(max(np.rint(x), 0.0), amax)
+            if b == 0.0:  # one held output (h = 1): its samples' own normals count b z = 0
+                held = min(max(np.rint(g * zc * sd + vs), 0.0), amax)
+                for k in range(int(ns)):
+                    total += held
+            else:
+                for k in range(int(ns)):
+                    x = g * (zc + b * _normal(key, STREAM_ADC, base + k)) * sd + vs
+                    total += min(max(np.rint(x), 0.0), amax)
         elif mode == 1:
             sd = np.sqrt(ns * var_v) * scale
             vs = v * scale
