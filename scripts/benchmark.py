@@ -112,10 +112,11 @@ def _single_env_rate(env: Any, seconds: float, seed: int) -> float:
 
 
 def _randomize_rates(env_id: str, n: int, kwargs: dict[str, Any], seconds: float,
-                     seed: int, rounds: int = 3) -> dict[str, Any]:
+                     seed: int, rounds: int = 5) -> dict[str, Any]:
     """Env-steps/s of the vector env with ``randomize="ideal"`` and ``"realistic"`` (every
     plant effect on), timed in alternating rounds so that both see the same host: the medians
-    over the rounds and each round's ratio. Collisions do not end the episodes here: random
+    over the rounds, each round's ratio and their median (the figure: a round's two envs ran
+    in the same seconds, so its ratio is the least noisy). Collisions do not end the episodes here: random
     actions hit walls often, and the count of resets in a window (each draws a plant in
     Python) would make the figure a lottery; this is the step's cost."""
     import gymnasium as gym
@@ -129,9 +130,10 @@ def _randomize_rates(env_id: str, n: int, kwargs: dict[str, Any], seconds: float
             rates[name].append(_vector_rate(venv, seconds, seed)[0])
     for venv in envs.values():
         venv.close()
+    ratios = [r / i for r, i in zip(rates["realistic"], rates["ideal"], strict=True)]
     return {"ideal": float(np.median(rates["ideal"])),
             "realistic": float(np.median(rates["realistic"])),
-            "ratios": [r / i for r, i in zip(rates["realistic"], rates["ideal"], strict=True)]}
+            "ratios": ratios, "ratio": float(np.median(ratios))}
 
 
 def _vector_rate(venv: Any, seconds: float, seed: int) -> tuple[float, float, float]:
@@ -406,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
         fig["vector noise off"] = _vector_rate(venv, args.seconds, args.seed)[0]
         venv.close()
         bar.update()
-        fig["randomize"] = _randomize_rates(env_id, n_big, kwargs, args.seconds, args.seed)
+        fig["randomize"] = _randomize_rates(env_id, n_big, kwargs, args.seconds, args.seed,
+                                            rounds=3 if args.quick else 5)
         bar.update()
         fig["components N"] = n_big
         fig["components"] = _components(world, n_big, args.seconds, args.seed)
@@ -439,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{f'vector env N={n_big}, randomize=ideal':<34}{rz['ideal']:>14,.0f}   (no "
           "collision ends an episode)")
     print(f"{f'vector env N={n_big}, randomize=realistic':<34}{rz['realistic']:>14,.0f}   "
-          f"({rz['realistic'] / rz['ideal']:.2f}x ideal, alternating rounds "
+          f"({rz['ratio']:.2f}x ideal, the median of the alternating rounds' ratios "
           f"{', '.join(f'{r:.2f}' for r in rz['ratios'])}; issue 16's target: >= 0.70)")
     print(f"components at N={n_big} (robot-steps/s):")
     for name, rate in fig["components"].items():
