@@ -5,7 +5,9 @@ core, plus the per-map arrays they search (prepared once per wall object and cac
 
 - cast sets (:func:`prepared`): per wall group g, the lines sorted into four sets by axis and
   visible side, each in the order its beams meet them, so a ray visits only lines it can see,
-  from the first one not behind it, and stops after its nearest hit (:func:`_cast_one`);
+  from the first one not behind it, and stops after its nearest hit (:func:`_cast_one`); the
+  rays of a beam cone, which share their origin, three at a time in one pass
+  (:func:`_cast_three`);
 - the sweep selection (:func:`line_selection`): the valid lines of each group first, which the
   plant narrows to the lines a robot can reach in one period before it sweeps
   (:func:`_sweep_sel`), and over which :func:`_nearest2` finds the nearest wall (the body's

@@ -197,7 +197,8 @@ def _adc_one_impl(d, pp, j, key, base, mode, hold_f):  # pragma: no cover
             zc = np.sqrt(h) * _normal(key, STREAM_HOLD, hold_f)
             b = np.sqrt(1.0 - h)
             total = 0.0
-            if b == 0.0:  # one held output (h = 1): its samples' own normals count b z = 0
+            if b == 0.0:  # one held output (h = 1): the samples' own normals enter times
+                # b = 0, so every sample is the held value (the same sum, none drawn)
                 held = min(max(np.rint(g * zc * sd + vs), 0.0), amax)
                 for k in range(int(ns)):
                     total += held
