@@ -377,9 +377,11 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized.
 
     With ``drift`` the state is (pose, kappa), H = [M 0]: kappa's gain Kk = Pkx M S~^-1 M and
-    the Joseph form's blocks with A = I - K, B = -Kk (in place in kap, Pxk, Pkk):
-    Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T
-    (computed with B = -Kk folded in)."""
+    the blocks of the Joseph form with A = I - K, B = -Kk (in place in kap, Pxk, Pkk):
+    Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T.
+    With the optimal gains these are exactly Pxk = A Pxk and Pkk = Pkk - Kk Pxk (K S~ = P M
+    and Kk S~ = Pkx M make the other terms cancel), which is what is computed: three 3 x 3
+    products instead of seven; the pose block keeps the Joseph form (filterpy's)."""
     m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
     m1 = math.isfinite(Rin[4])
     m2 = math.isfinite(Rin[8])
@@ -397,21 +399,16 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     x_out[i, 1] = x[i, 1] + (K[3] * y0 + K[4] * y1 + K[5] * y2)
     x_out[i, 2] = _wrap(x[i, 2] + (K[6] * y0 + K[7] * y1 + K[8] * y2))
     A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(K))  # I - K M (K M = K)
-    AP, KR = _mm(A, Pi), _mm(K, R)
-    Pn = _add(_mmt(AP, A), _mmt(KR, K))  # eq. 20, Joseph form
+    Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
     _store(P_out, i, _sym(Pn))
-    if drift:  # the kappa blocks (docstring), with B = -Kk:
-        # Pxk = A Pxk + (K R - A P) Kk^T, Pkk = Kk (P + R) Kk^T - Kk Pxk - (Kk Pxk)^T + Pkk
+    if drift:  # the kappa blocks (docstring): Pxk = A Pxk, Pkk = Pkk - Kk Pxk
         X = _load(Pxk, i)
         Kk = _cols(_mm(_cols(_tr(X), m0, m1, m2), Sinv), m0, m1, m2)
         kap[i, 0] = kap[i, 0] + (Kk[0] * y0 + Kk[1] * y1 + Kk[2] * y2)  # eq. 21
         kap[i, 1] = kap[i, 1] + (Kk[3] * y0 + Kk[4] * y1 + Kk[5] * y2)
         kap[i, 2] = kap[i, 2] + (Kk[6] * y0 + Kk[7] * y1 + Kk[8] * y2)
-        _store(Pxk, i, _add(_mm(A, X), _mmt(_add(KR, _neg(AP)), Kk)))
-        KX = _mm(Kk, X)
-        Pkk_n = _add(_add(_mmt(_mm(Kk, _add(Pi, R)), Kk), _neg(_add(KX, _tr(KX)))),
-                     _load(Pkk, i))
-        _store(Pkk, i, _sym(Pkk_n))
+        _store(Pxk, i, _mm(A, X))
+        _store(Pkk, i, _sym(_add(_load(Pkk, i), _neg(_mm(Kk, X)))))
 
 
 def _tr(A):
