@@ -362,19 +362,20 @@ def _engine_absolute(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, 
 
     @numba.njit
     def run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz, fvar,
-            fcov, x_out, P_out, shift, Q, steps):
+            fcov, x_out, P_out, shift, Q, steps, kap, Pxk, Pkk):
         bad = 0
         for i in range(x.shape[0]):
             bad += _absolute_row(i, 0, x, P, ir, expected, line, wl, wv, nominal[0], pz, pvar,
                                  pacc, pline, pcross, fz, fvar, fcov, x_out, P_out, shift, Q,
-                                 steps)
+                                 steps, kap, Pxk, Pkk)
         return bad
 
-    # no IR latency in this robot's NOMINAL row: the shift, Q and the steps are not read
+    # no IR latency and no drift calibration in this robot's NOMINAL row: the shift, Q, the
+    # steps and the kappa blocks are not read
     n = x.shape[0]
     return run(x, P, ir, expected, line, wl, wv, nominal, pz, pvar, pacc, pline, pcross, fz,
                fvar, fcov, x_out, P_out, np.zeros((n, 3)), np.zeros((n, 3, 3)),
-               np.zeros((n, 4, 3)))
+               np.zeros((n, 4, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3)))
 
 
 @pytest.mark.parametrize("needs_angle", [True, False])
