@@ -129,14 +129,15 @@ def drift_correction(delta: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, 
     return out, J
 
 
-def drift_jacobian(pose: np.ndarray, delta: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+def drift_jacobian(pose: np.ndarray, delta: np.ndarray, corrected: np.ndarray) -> np.ndarray:
     """(..., 6, 6) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
-    delta'), kappa)`` with respect to the state ``(x, y, theta, k_x, k_y, k_th)``: the pose block
-    is eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
+    delta'), kappa)`` with respect to the state ``(x, y, theta, k_x, k_y, k_th)``, from the
+    odometry as measured ``delta`` and ``corrected`` = delta' (:func:`drift_correction`): the
+    pose block is eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
     ``d motion / d dth' * d dth' / d kappa = G[:, 2] delta^T`` (``G = motion_jacobian_delta``),
     kappa's own rows the identity (a constant)."""
     d = np.asarray(delta, dtype=np.float64)
-    dc, _ = drift_correction(d, kappa)
+    dc = np.asarray(corrected, dtype=np.float64)
     G = motion_jacobian_delta(pose, dc)
     F = np.zeros(dc.shape[:-1] + (6, 6))
     F[..., :3, :3] = motion_jacobian(pose, dc)
@@ -182,7 +183,7 @@ def ekf_predict(
     x, P = _check_state(x, P)
     if x.shape[-1] == 6:
         dc, _ = drift_correction(delta, x[..., 3:])
-        F = drift_jacobian(x[..., :3], delta, x[..., 3:])
+        F = drift_jacobian(x[..., :3], delta, dc)
         x_new = x.copy()
         x_new[..., :3] = motion_model(x[..., :3], dc)  # eq. 14 with dth'
         Q6 = np.zeros(P.shape)
@@ -398,7 +399,7 @@ class PoseEKF:
         if self._n == 6:
             kappa = f.x[3:]
             dc, _ = drift_correction(delta, kappa)
-            F = drift_jacobian(f.x[:3], delta, kappa)  # at the prior state
+            F = drift_jacobian(f.x[:3], delta, dc)  # at the prior state
             Q6 = np.zeros((6, 6))
             Q6[:3, :3] = Q
             self.predict_prepared(F, Q6, dc, None)
