@@ -36,8 +36,9 @@ route is done and this step had no collision: SB3's ``EvalCallback`` success rat
 overlap, inf = no walls, NaN when the plant has no ground truth). With ``randomize=`` also
 ``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``). With odometry drift
 calibration (``LocalizerConfig.drift_std``; ``from_tolerances``, the default with
-``randomize=``, sets it) also ``odometry_drift`` (3,): the EKF's estimate of (k_x [rad/m],
-k_y [rad/m], k_th [-]). All arrays are fresh every call.
+``randomize=``, sets it) also ``odometry_drift`` (7,): the EKF's estimate of the odometry's
+error map (``model.ekf.DRIFT_NAMES``: k_x, k_y [rad/m], k_th, t_xx, t_xy, t_yx, t_yy [-]). All
+arrays are fresh every call.
 
 Domain randomization (``randomize=``: None, a preset name of ``omni_env.randomization.PRESETS``,
 a ranges file or a ``Ranges``): each reset draws the episode's true robot from ``np_random``

@@ -87,8 +87,8 @@ class OmniNavVectorEnv(VectorEnv):
             env with seed + i), into its own row of the core's PLANT table; ``info`` then has
             ``plant_params`` (a dict of (N, ...) arrays). ``info["clearance"]`` (N,) [m] is
             always there; with drift calibration (``LocalizerConfig.drift_std``, on by
-            ``from_tolerances``) ``info["odometry_drift"]`` (N, 3) is the EKF's estimate of
-            (k_x [rad/m], k_y [rad/m], k_th [-]).
+            ``from_tolerances``) ``info["odometry_drift"]`` (N, 7) is the EKF's estimate of
+            the odometry's error map (``model.ekf.DRIFT_NAMES``).
     """
 
     metadata: ClassVar[dict[str, Any]] = {

@@ -1,7 +1,8 @@
 """Odometry drift calibration in the pose EKF (model.ekf, docs/localization.md "Odometry drift
 calibration"): the prior from the wheel tolerances against a Monte Carlo of sampled plants, one
-predict step by hand, the 6-state filterpy filter against the batched numpy one and the fused
-engine, the off switch, and the estimate moving to a known plant's drift."""
+predict step by hand, the 10-state filterpy filter against the batched numpy one and the fused
+engine, the off switch, and the estimate moving to a known plant's drift (heading row and
+translation block)."""
 
 from __future__ import annotations
 
@@ -31,16 +32,17 @@ from omni_env.world_xml import load_world
 
 
 def true_drift(truth: TrueRobot, robot) -> np.ndarray:
-    """kappa of a true plant, exactly: the heading row of A - I, A = M_true^-1 diag(r / r_nom)
-    M_nom, with M row i = (-sin b_i, cos b_i, L_i) (eq. 13 at theta = 0), written out here."""
+    """kappa of a true plant, exactly: the heading row of K = A - I, then its top-left 2 x 2
+    block row by row, A = M_true^-1 diag(r / r_nom) M_nom, with M row i = (-sin b_i, cos b_i,
+    L_i) (eq. 13 at theta = 0), written out here."""
     w = robot.wheels
     b_nom = np.asarray(w.angles_array, dtype=np.float64)
     M_nom = np.array([[-math.sin(b), math.cos(b), w.center_dist] for b in b_nom])
     M_true = np.array([[-math.sin(b), math.cos(b), L]
                        for b, L in zip(truth.wheel_angles, truth.center_dist, strict=True)])
     scale = np.diag(np.asarray(truth.wheel_radius) / w.radius)
-    A = np.linalg.solve(M_true, scale @ M_nom)
-    return A[2] - np.array([0.0, 0.0, 1.0])
+    K = np.linalg.solve(M_true, scale @ M_nom) - np.eye(3)
+    return np.array([K[2, 0], K[2, 1], K[2, 2], K[0, 0], K[0, 1], K[1, 0], K[1, 1]])
 
 
 @pytest.mark.parametrize("preset", ["realistic", "harsh"])
@@ -58,6 +60,7 @@ def test_prior_std_matches_a_monte_carlo_of_sampled_plants(preset):
                        for _ in range(2000)])
     np.testing.assert_allclose(kappas.std(axis=0), cfg.drift_std, rtol=0.10)
     assert cfg.drift_std[0] > 0.03  # a realistic robot: several 0.01 rad per metre driven
+    assert min(cfg.drift_std[3:]) > 0.003  # and a displacement scale error of several 0.1 %
 
 
 def test_zero_drift_std_is_the_three_state_filter():
@@ -77,25 +80,33 @@ def test_zero_drift_std_is_the_three_state_filter():
 
 
 def test_one_predict_step_by_hand():
-    """Pose (0.1, 0.2, 0.3), kappa (0.05, -0.02, 0.01), odometry delta (0.01, 0.004, 0.002):
-    dth' = 0.002 + 0.05 * 0.01 - 0.02 * 0.004 + 0.01 * 0.002 = 0.00244, the midpoint heading
-    0.30122; the kappa columns of F are g d^T with g = (dx/dth' , dy/dth', 1) = (ex / 2, ey / 2,
-    1); with P = 0 except Pkk and Q = 0, the predicted pose covariance is Fk Pkk Fk^T."""
-    x0, kappa, d = np.array([0.1, 0.2, 0.3]), np.array([0.05, -0.02, 0.01]), \
-        np.array([0.01, 0.004, 0.002])
-    pkk = np.diag([0.06**2, 0.05**2, 0.01**2])
+    """Pose (0.1, 0.2, 0.3), kappa (k_x, k_y, k_th, t_xx, t_xy, t_yx, t_yy) = (0.05, -0.02,
+    0.01, 0.02, -0.01, 0.005, 0.03), odometry delta (0.01, 0.004, 0.002):
+    dx' = 0.01 + 0.02 * 0.01 - 0.01 * 0.004 = 0.01016, dy' = 0.004 + 0.005 * 0.01 + 0.03 * 0.004
+    = 0.00417, dth' = 0.002 + 0.05 * 0.01 - 0.02 * 0.004 + 0.01 * 0.002 = 0.00244, the midpoint
+    heading 0.30122; the kappa columns of F are G D, G = d motion / d delta' at delta' (columns
+    (c, s, 0), (-s, c, 0), (ex / 2, ey / 2, 1)), D = d delta' / d kappa (written out); with P = 0
+    except Pkk and Q = 0, the predicted pose covariance is Fk Pkk Fk^T."""
+    x0 = np.array([0.1, 0.2, 0.3])
+    kappa = np.array([0.05, -0.02, 0.01, 0.02, -0.01, 0.005, 0.03])
+    d = np.array([0.01, 0.004, 0.002])
+    pkk = np.diag(np.square([0.06, 0.05, 0.01, 0.007, 0.008, 0.008, 0.007]))
     ekf = PoseEKF(x0, np.zeros((3, 3)), pkk)
     ekf.filter.x[3:] = kappa
     ekf.predict(d, np.zeros((3, 3)))
-    dth = 0.002 + 0.0005 - 0.00008 + 0.00002
+    dx, dy, dth = 0.01016, 0.00417, 0.00244
     mid = 0.3 + 0.5 * dth
     c, s = math.cos(mid), math.sin(mid)
-    want = [0.1 + c * 0.01 - s * 0.004, 0.2 + s * 0.01 + c * 0.004, 0.3 + dth]
+    want = [0.1 + c * dx - s * dy, 0.2 + s * dx + c * dy, 0.3 + dth]
     np.testing.assert_allclose(ekf.x, want, rtol=0, atol=1e-15)
     np.testing.assert_allclose(ekf.kappa, kappa, rtol=0, atol=0)
-    ex, ey = -s * 0.01 - c * 0.004, c * 0.01 - s * 0.004  # d(x, y) / d theta at mid
-    Fk = np.outer([0.5 * ex, 0.5 * ey, 1.0], d)
-    assert Fk[2, 0] == 0.01 and Fk[0, 1] == pytest.approx(0.5 * ex * 0.004, abs=1e-18)
+    ex, ey = -s * dx - c * dy, c * dx - s * dy  # d(x, y) / d theta at mid
+    G = np.array([[c, -s, 0.5 * ex], [s, c, 0.5 * ey], [0.0, 0.0, 1.0]])
+    D = np.array([[0, 0, 0, 0.01, 0.004, 0, 0],  # dx' / d (t_xx, t_xy) = (dx, dy)
+                  [0, 0, 0, 0, 0, 0.01, 0.004],  # dy' / d (t_yx, t_yy)
+                  [0.01, 0.004, 0.002, 0, 0, 0, 0]])  # dth' / d (k_x, k_y, k_th) = delta
+    Fk = G @ D
+    assert Fk[2, 0] == 0.01 and Fk[0, 3] == pytest.approx(c * 0.01, abs=1e-18)
     var_th = 0.01**2 * 0.06**2 + 0.004**2 * 0.05**2 + 0.002**2 * 0.01**2
     assert ekf.P[2, 2] == pytest.approx(var_th, rel=1e-12)
     np.testing.assert_allclose(ekf.P, Fk @ pkk @ Fk.T, rtol=1e-12, atol=1e-22)
@@ -103,7 +114,7 @@ def test_one_predict_step_by_hand():
     np.testing.assert_allclose(ekf.kappa_cov, pkk, rtol=0, atol=0)  # a constant: no noise
     # the batched numpy EKF, on the same numbers
     X = np.concatenate([x0, kappa])[None]
-    P = np.zeros((1, 6, 6))
+    P = np.zeros((1, 10, 10))
     P[0, 3:, 3:] = pkk
     Xn, Pn = ekf_predict(X, P, d[None], np.zeros((1, 3, 3)))
     np.testing.assert_allclose(Xn[0, :3], want, rtol=0, atol=1e-15)
@@ -112,8 +123,9 @@ def test_one_predict_step_by_hand():
 
 def test_the_update_moves_kappa_by_its_cross_covariance():
     """After a predict the heading is correlated with kappa; a heading fix then corrects kappa
-    by K_k = P_kx H^T S^-1 (filterpy's 6-state update), toward the measured drift's sign."""
-    pkk = np.diag([0.06**2, 0.06**2, 0.01**2])
+    by K_k = P_kx H^T S^-1 (filterpy's 10-state update), toward the measured drift's sign; a
+    position fix along the motion corrects t_xx the same way."""
+    pkk = np.diag(np.square([0.06, 0.06, 0.01, 0.01, 0.01, 0.01, 0.01]))
     ekf = PoseEKF(np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]), pkk)
     for _ in range(25):  # 0.25 m forward along robot x
         ekf.predict(np.array([0.01, 0.0, 0.0]), np.diag([1e-10, 1e-10, 1e-10]))
@@ -122,6 +134,10 @@ def test_the_update_moves_kappa_by_its_cross_covariance():
     assert 0.02 < ekf.kappa[0] < 0.045
     assert abs(ekf.kappa[1]) < 1e-9  # no motion along y: no information about k_y
     assert ekf.kappa_cov[0, 0] < 0.3 * pkk[0, 0]
+    np.testing.assert_array_equal(ekf.kappa[3:], 0.0)  # a heading fix says nothing of scale
+    ekf.update(np.array([0.2525, 0.0, 0.0]), np.diag([1e-8, np.inf, np.inf]))
+    assert 0.004 < ekf.kappa[3] < 0.011  # 2.5 mm more than 0.25 m odometry: t_xx ~ 0.01
+    assert abs(ekf.kappa[4]) < 1e-9  # no motion along y: nothing about t_xy
 
 
 def _engine_vs_model(world, config, steps, seed, slip_std=0.05):
@@ -165,17 +181,24 @@ def _engine_vs_model(world, config, steps, seed, slip_std=0.05):
 
 @pytest.mark.parametrize("config", [
     {"drift_std": (0.06, 0.05, 0.01)},
-    {"drift_std": (0.1, 0.1, 0.0), "wheel_rel": 0.01, "bias_periods": 16.0, "ir_latency": 0.035,
-     "ir_latency_std": 0.008},
+    {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006)},
+    {"drift_std": (0.1, 0.1, 0.0, 0.01, 0.0, 0.01, 0.01), "wheel_rel": 0.01,
+     "bias_periods": 16.0, "ir_latency": 0.035, "ir_latency_std": 0.008},
 ])
 def test_engine_equals_model_tier_with_calibration(config):
-    """The engine's block-form predict and update (3 x 3 tuples) equal filterpy's 6-state
-    filter and the batched numpy one to 1e-9 over a random drive with slip and IR noise (with
-    an IR latency: the step history uses the corrected heading); kappa moves."""
+    """The engine's block-form predict and update (3 x 3 tuples and the kappa blocks column by
+    column) equal filterpy's 10-state filter and the batched numpy one to 1e-9 over a random
+    drive with slip and IR noise (with an IR latency: the step history uses the corrected
+    odometry); kappa moves, and a state with a zero prior stays 0."""
     world = generate_maze(np.random.default_rng(12), 3, 4)
-    ekf = _engine_vs_model(world, LocalizerConfig(**config), 250, seed=9)
+    cfg = LocalizerConfig(**config)
+    ekf = _engine_vs_model(world, cfg, 250, seed=9)
     assert np.abs(ekf.kappa).max() > 1e-4
-    assert np.all(np.diag(ekf.kappa_cov) <= np.square(config["drift_std"]) + 1e-18)
+    assert np.all(np.diag(ekf.kappa_cov) <= np.square(cfg.drift_std) + 1e-18)
+    off = np.asarray(cfg.drift_std) == 0.0
+    np.testing.assert_array_equal(ekf.kappa[off], 0.0)
+    if len(config["drift_std"]) == 7:
+        assert np.abs(ekf.kappa[3:]).max() > 1e-5  # the translation block moves too
 
 
 def test_the_estimate_moves_to_a_known_plants_drift():
@@ -197,7 +220,7 @@ def test_the_estimate_moves_to_a_known_plants_drift():
     r = robot.wheels.radius
     truth = dataclasses.replace(TrueRobot.from_robot(robot), wheel_radius=(1.03 * r, r, r),
                                 slip_std=0.0)
-    want = true_drift(truth, robot)
+    want = true_drift(truth, robot)[:3]
     # wheels at -60, 60, 180 deg, L = 0.09 m: A - I = M^-1 diag(0.03, 0, 0) M exactly, its
     # heading row 0.03 / (3 L) times M's row 0, (sin 60 deg, cos 60 deg, L)
     assert robot.wheels.center_dist == 0.09
@@ -219,7 +242,7 @@ def test_the_estimate_moves_to_a_known_plants_drift():
     for _ in range(3000 * laps):
         action, _ = nav.predict(core.obs[0])
         core.step(action[None], None, rng)
-        kappas.append(core.kappa[0].copy())
+        kappas.append(core.kappa[0, :3].copy())
         deltas.append(core.delta[0].copy())
         if core.done[0]:
             break
@@ -234,6 +257,46 @@ def test_the_estimate_moves_to_a_known_plants_drift():
     assert err < 0.75 * prior, (err, prior)  # closer than the prior; measured: 0.61
 
 
+def test_the_translation_block_learns_a_wheel_scale_error():
+    """A plant whose three wheels are all 2 % larger than the file (no slip): the true
+    displacement is 1.02 times the odometry's, K = 0.02 I, so t_xx = t_yy = 0.02 and t_xy =
+    t_yx = 0 (and k_th = 0.02, which a drive without turns cannot show). One lap of the paper
+    maze's route with the navigator and a 3 % radius tolerance: the scale states end within
+    30 % of 0.02 (measured 0.0174, 0.0194), the skew states near 0 (0.0007, 0.0055), and their
+    stds below 0.6 of the prior's (measured 0.33-0.55)."""
+    from baselines.waypoint import WaypointNavigator
+    from omni_env.engine.core import SimCore
+
+    world = load_world(WORLDS_DIR / "paper_maze.xml")
+    robot = world.robot
+    r = robot.wheels.radius
+    truth = dataclasses.replace(TrueRobot.from_robot(robot), wheel_radius=(1.02 * r,) * 3,
+                                slip_std=0.0)
+    want = true_drift(truth, robot)
+    np.testing.assert_allclose(want, [0, 0, 0.02, 0.02, 0, 0, 0.02], atol=1e-12)
+    config = LocalizerConfig.from_tolerances(Ranges(radius_rel=0.03), robot)
+    core = SimCore(1, robot, tk.TaskParams(terminate_on_collision=False), slip=False,
+                   localizer=config)
+    core.set_walls(world.walls)
+    core.set_routes(np.zeros(1, np.int64), [world.route])
+    core.set_plant(np.zeros(1, np.int64), truth)
+    core.reset_rows(np.zeros(1, np.int64), world.start[None], np.random.default_rng(0))
+    nav = WaypointNavigator(robot)
+    nav.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        action, _ = nav.predict(core.obs[0])
+        core.step(action[None], None, rng)
+        if core.done[0]:
+            break
+    assert core.index[0] == core.count[0]  # the route was driven
+    t = core.kappa[0, 3:]
+    np.testing.assert_allclose(t[[0, 3]], 0.02, rtol=0.3)
+    assert np.abs(t[[1, 2]]).max() < 0.01
+    sd = np.sqrt(np.diag(core.P_kk[0]))[3:]
+    assert np.all(sd < 0.6 * np.asarray(config.drift_std[3:]))
+
+
 def test_envs_report_the_drift_estimate_when_calibrated():
     """``randomize=`` envs state the tolerances' margins (from_tolerances: calibration on) and
     report ``info["odometry_drift"]``; an env without calibration has no such key."""
@@ -243,16 +306,16 @@ def test_envs_report_the_drift_estimate_when_calibrated():
 
     env = gym.make("OmniEnv/RandomMaze-v0", randomize="realistic")
     _, info = env.reset(seed=3)
-    np.testing.assert_array_equal(info["odometry_drift"], np.zeros(3))
+    np.testing.assert_array_equal(info["odometry_drift"], np.zeros(7))
     for _ in range(30):
         _, _, _, _, info = env.step(np.array([0.6, -0.6, 0.0]))
-    assert info["odometry_drift"].shape == (3,) and np.any(info["odometry_drift"] != 0.0)
+    assert info["odometry_drift"].shape == (7,) and np.any(info["odometry_drift"] != 0.0)
     _, info = gym.make("OmniEnv/RandomMaze-v0").reset(seed=3)
     assert "odometry_drift" not in info
     venv = OmniNavVectorEnv(num_envs=2, world="paper_maze.xml", randomize="realistic")
     venv.reset(seed=1)
     _, _, _, _, info = venv.step(np.tile([0.5, -0.5, 0.1], (2, 1)))
-    assert info["odometry_drift"].shape == (2, 3) and info["_odometry_drift"].all()
+    assert info["odometry_drift"].shape == (2, 7) and info["_odometry_drift"].all()
 
 
 def test_the_batched_monte_carlo_runs_the_calibrated_filter():

@@ -265,10 +265,13 @@ def _reset_impl(rows, poses, est, S, L, PP, NP, T, collision, done, obs, lines, 
             x[r, q] = odo[r, q] = est[k, q]
         x[r, 2] = odo[r, 2] = th
         for a in range(3):
-            S.kappa[r, a] = 0.0  # the drift calibration's prior (zeros without it)
             for b in range(3):
                 P[r, a, b] = npp.init_cov[a, b]
-                S.P_xk[r, a, b] = 0.0
+        for a in range(S.kappa.shape[1]):  # the drift calibration's prior (zeros without it)
+            S.kappa[r, a] = 0.0
+            for b in range(3):
+                S.P_xk[r, b, a] = 0.0
+            for b in range(S.kappa.shape[1]):
                 S.P_kk[r, a, b] = npp.drift_cov[a, b]
         index[r] = 0
         if diagnostics:  # no absolute fix yet

@@ -112,6 +112,13 @@ def _odo_cov(M, w0, w1, w2):
             M[2, 0] * w0 * M[2, 0] + M[2, 1] * w1 * M[2, 1] + M[2, 2] * w2 * M[2, 2])
 
 
+def _dpkk(Pkk, i, j, r0, r1, r2):
+    """Column j of ``D Pkk`` (model.ekf.drift_input's D at the odometry (r0, r1, r2)): the x, y
+    and heading rows of D pick kappa's (t_xx, t_xy), (t_yx, t_yy) and (k_x, k_y, k_th)."""
+    return (r0 * Pkk[i, 3, j] + r1 * Pkk[i, 4, j], r0 * Pkk[i, 5, j] + r1 * Pkk[i, 6, j],
+            r0 * Pkk[i, 0, j] + r1 * Pkk[i, 1, j] + r2 * Pkk[i, 2, j])
+
+
 def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles, steps,
                  shift, kap, Pxk, Pkk):
     """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
@@ -120,11 +127,13 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     world step goes first into the history ``steps``, the motion since the sample time into
     ``shift``, and the rays are at the sample-time pose (predicted pose - shift).
 
-    With drift calibration (``npp.drift_on``, model.ekf.drift_correction) the heading increment
-    is ``d2 + kappa . d`` in the motion model, F, Q and the step history, and the block form of
-    eq. 18 for the state (pose, kappa) with F = [[F, Fk], [0, I]], ``Fk = g d^T`` (g = d pose /
-    d dth' = (ex / 2, ey / 2, 1)): P = F P F^T + F Pxk Fk^T + (F Pxk Fk^T)^T + Fk Pkk Fk^T + Q,
-    and Pxk = F Pxk + Fk Pkk in place (Pkk and kappa do not change)."""
+    With drift calibration (``npp.drift_on``, model.ekf.drift_correction) the odometry is
+    ``delta' = (I + K) delta`` in the motion model, F, Q and the step history, and the block
+    form of eq. 18 for the state (pose, kappa) with F = [[F, Fk], [0, I]], ``Fk = G D`` (G =
+    d pose / d delta' = ((c, -s, ex / 2), (s, c, ey / 2), (0, 0, 1)), D = d delta' / d kappa,
+    model.ekf.drift_input): with ``u = Pxk D^T``, ``W = D Pkk`` and ``q = D Pkk D^T``,
+    P = F P F^T + F u G^T + (F u G^T)^T + G q G^T + Q, and Pxk = F Pxk + G W in place (Pkk and
+    kappa do not change)."""
     ns = origins.shape[1]
     Minv = npp.wheel_inv
     mpc, c0, slip, qxy2, qth2 = npp.metres_per_count, npp.count_var, npp.slip, npp.q_xy2, \
@@ -135,11 +144,11 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     d2 = t0 * Minv[2, 0] + t1 * Minv[2, 1] + t2 * Minv[2, 2]
     delta_out[i, 0], delta_out[i, 1], delta_out[i, 2] = d0, d1, d2
     drift = npp.drift_on != 0
-    r2 = d2  # the heading increment as measured (the kappa Jacobian's)
-    k0 = k1 = k2 = 0.0
-    if drift:
-        k0, k1, k2 = kap[i, 0], kap[i, 1], kap[i, 2]
-        d2 = d2 + (k0 * d0 + k1 * d1 + k2 * d2)  # model.ekf.drift_correction
+    r0, r1, r2 = d0, d1, d2  # the odometry as measured (the kappa Jacobian's D)
+    if drift:  # model.ekf.drift_correction: delta' = delta + K delta
+        d0 = r0 + (kap[i, 3] * r0 + kap[i, 4] * r1)
+        d1 = r1 + (kap[i, 5] * r0 + kap[i, 6] * r1)
+        d2 = r2 + (kap[i, 0] * r0 + kap[i, 1] * r1 + kap[i, 2] * r2)
     th = x[i, 2]
     mid = th + 0.5 * d2
     c, s = math.cos(mid), math.sin(mid)
@@ -147,13 +156,10 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     ey = c * d0 - s * d1
     # Q = G Minv W Minv^T G^T + diag(q^2), W = diag(count^2/12 + (slip s_i)^2)
     C = _odo_cov(Minv, c0 + (slip * t0) ** 2, c0 + (slip * t1) ** 2, c0 + (slip * t2) ** 2)
-    if drift:  # cov of the corrected displacement: J C J^T with J = I + e2 k^T, that is
-        # C + e2 v^T + v e2^T + (k . v) e2 e2^T for v = C k (C symmetric)
-        v0 = C[0] * k0 + C[1] * k1 + C[2] * k2
-        v1 = C[3] * k0 + C[4] * k1 + C[5] * k2
-        v2 = C[6] * k0 + C[7] * k1 + C[8] * k2
-        C = (C[0], C[1], C[2] + v0, C[3], C[4], C[5] + v1, C[6] + v0, C[7] + v1,
-             C[8] + 2.0 * v2 + (k0 * v0 + k1 * v1 + k2 * v2))
+    if drift:  # cov of the corrected displacement: J C J^T with J = I + K
+        J = (1.0 + kap[i, 3], kap[i, 4], 0.0, kap[i, 5], 1.0 + kap[i, 6], 0.0, kap[i, 0],
+             kap[i, 1], 1.0 + kap[i, 2])
+        C = _mmt(_mm(J, C), J)
     G = (c, -s, 0.5 * ex, s, c, 0.5 * ey, 0.0, 0.0, 1.0)
     Q = _add(_mmt(_mm(G, C), G), (qxy2, 0.0, 0.0, 0.0, qxy2, 0.0, 0.0, 0.0, qth2))
     Q = _sym(Q)
@@ -165,29 +171,30 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
     x_out[i, 0], x_out[i, 1], x_out[i, 2] = xn, yn, tn
     F = (1.0, 0.0, ex, 0.0, 1.0, ey, 0.0, 0.0, 1.0)
     Pn = _add(_mmt(_mm(F, _load(P, i)), F), Q)
-    if drift:  # the block form of eq. 18 (docstring) with the rank-one Fk = g d^T:
-        # F Pxk Fk^T = f g^T (f = F Pxk d), Fk Pkk Fk^T = (d . w) g g^T and Fk Pkk = g w^T
-        # (w = Pkk d)
-        g0, g1 = 0.5 * ex, 0.5 * ey
-        X, Z = _load(Pxk, i), _load(Pkk, i)
-        u0 = X[0] * d0 + X[1] * d1 + X[2] * r2  # Pxk d
-        u1 = X[3] * d0 + X[4] * d1 + X[5] * r2
-        u2 = X[6] * d0 + X[7] * d1 + X[8] * r2
-        f0, f1, f2 = u0 + ex * u2, u1 + ey * u2, u2  # F (Pxk d)
-        w0 = Z[0] * d0 + Z[1] * d1 + Z[2] * r2  # Pkk d
-        w1 = Z[3] * d0 + Z[4] * d1 + Z[5] * r2
-        w2 = Z[6] * d0 + Z[7] * d1 + Z[8] * r2
-        q = d0 * w0 + d1 * w1 + r2 * w2
-        Pn = _add(Pn, (2.0 * f0 * g0 + q * g0 * g0, f0 * g1 + g0 * f1 + q * g0 * g1,
-                       f0 + g0 * f2 + q * g0,
-                       f1 * g0 + g1 * f0 + q * g1 * g0, 2.0 * f1 * g1 + q * g1 * g1,
-                       f1 + g1 * f2 + q * g1,
-                       f2 * g0 + f0 + q * g0, f2 * g1 + f1 + q * g1, 2.0 * f2 + q))
-        _store(Pxk, i, (X[0] + ex * X[6] + g0 * w0, X[1] + ex * X[7] + g0 * w1,
-                        X[2] + ex * X[8] + g0 * w2,
-                        X[3] + ey * X[6] + g1 * w0, X[4] + ey * X[7] + g1 * w1,
-                        X[5] + ey * X[8] + g1 * w2,
-                        X[6] + w0, X[7] + w1, X[8] + w2))  # F Pxk + g w^T
+    if drift:  # the block form of eq. 18 (docstring), D's rows (0, 0, 0, r0, r1, 0, 0),
+        # (0, 0, 0, 0, 0, r0, r1), (r0, r1, r2, 0, 0, 0, 0) (model.ekf.drift_input)
+        u = (Pxk[i, 0, 3] * r0 + Pxk[i, 0, 4] * r1, Pxk[i, 0, 5] * r0 + Pxk[i, 0, 6] * r1,
+             Pxk[i, 0, 0] * r0 + Pxk[i, 0, 1] * r1 + Pxk[i, 0, 2] * r2,
+             Pxk[i, 1, 3] * r0 + Pxk[i, 1, 4] * r1, Pxk[i, 1, 5] * r0 + Pxk[i, 1, 6] * r1,
+             Pxk[i, 1, 0] * r0 + Pxk[i, 1, 1] * r1 + Pxk[i, 1, 2] * r2,
+             Pxk[i, 2, 3] * r0 + Pxk[i, 2, 4] * r1, Pxk[i, 2, 5] * r0 + Pxk[i, 2, 6] * r1,
+             Pxk[i, 2, 0] * r0 + Pxk[i, 2, 1] * r1 + Pxk[i, 2, 2] * r2)  # Pxk D^T
+        w0, w1, w2 = _dpkk(Pkk, i, 0, r0, r1, r2), _dpkk(Pkk, i, 1, r0, r1, r2), \
+            _dpkk(Pkk, i, 2, r0, r1, r2)  # the columns of W = D Pkk
+        w3, w4, w5 = _dpkk(Pkk, i, 3, r0, r1, r2), _dpkk(Pkk, i, 4, r0, r1, r2), \
+            _dpkk(Pkk, i, 5, r0, r1, r2)
+        w6 = _dpkk(Pkk, i, 6, r0, r1, r2)
+        q = (w3[0] * r0 + w4[0] * r1, w5[0] * r0 + w6[0] * r1, w0[0] * r0 + w1[0] * r1 + w2[0] * r2,
+             w3[1] * r0 + w4[1] * r1, w5[1] * r0 + w6[1] * r1, w0[1] * r0 + w1[1] * r1 + w2[1] * r2,
+             w3[2] * r0 + w4[2] * r1, w5[2] * r0 + w6[2] * r1,
+             w0[2] * r0 + w1[2] * r1 + w2[2] * r2)  # W D^T = D Pkk D^T
+        FuG = _mmt(_mm(F, u), G)
+        Pn = _add(_add(Pn, _add(FuG, _tr(FuG))), _mmt(_mm(G, q), G))
+        for j, w in ((0, w0), (1, w1), (2, w2), (3, w3), (4, w4), (5, w5), (6, w6)):
+            X0, X1, X2 = Pxk[i, 0, j], Pxk[i, 1, j], Pxk[i, 2, j]  # Pxk = F Pxk + G W
+            Pxk[i, 0, j] = X0 + ex * X2 + (G[0] * w[0] + G[1] * w[1] + G[2] * w[2])
+            Pxk[i, 1, j] = X1 + ey * X2 + (G[3] * w[0] + G[4] * w[1] + G[5] * w[2])
+            Pxk[i, 2, j] = X2 + w[2]
     _store(P_out, i, _sym(Pn))
     lat = npp.latency_periods
     if lat > 0.0:  # localization.push_step, latency_shift_batch
@@ -380,8 +387,9 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     the blocks of the Joseph form with A = I - K, B = -Kk (in place in kap, Pxk, Pkk):
     Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T.
     With the optimal gains these are exactly Pxk = A Pxk and Pkk = Pkk - Kk Pxk (K S~ = P M
-    and Kk S~ = Pkx M make the other terms cancel), which is what is computed: three 3 x 3
-    products instead of seven; the pose block keeps the Joseph form (filterpy's)."""
+    and Kk S~ = Pkx M make the other terms cancel), which is what is computed (Pkk's upper
+    triangle, mirrored), with Pxk (3 x 7) and Pkk (7 x 7) column by column; the pose block
+    keeps the Joseph form (filterpy's)."""
     m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
     m1 = math.isfinite(Rin[4])
     m2 = math.isfinite(Rin[8])
@@ -401,14 +409,26 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     A = _add((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), _neg(K))  # I - K M (K M = K)
     Pn = _add(_mmt(_mm(A, Pi), A), _mmt(_mm(K, R), K))  # eq. 20, Joseph form
     _store(P_out, i, _sym(Pn))
-    if drift:  # the kappa blocks (docstring): Pxk = A Pxk, Pkk = Pkk - Kk Pxk
-        X = _load(Pxk, i)
-        Kk = _cols(_mm(_cols(_tr(X), m0, m1, m2), Sinv), m0, m1, m2)
-        kap[i, 0] = kap[i, 0] + (Kk[0] * y0 + Kk[1] * y1 + Kk[2] * y2)  # eq. 21
-        kap[i, 1] = kap[i, 1] + (Kk[3] * y0 + Kk[4] * y1 + Kk[5] * y2)
-        kap[i, 2] = kap[i, 2] + (Kk[6] * y0 + Kk[7] * y1 + Kk[8] * y2)
-        _store(Pxk, i, _mm(A, X))
-        _store(Pkk, i, _sym(_add(_load(Pkk, i), _neg(_mm(Kk, X)))))
+    if drift:  # the kappa blocks (docstring): Pkk = Pkk - Kk Pxk, then Pxk = A Pxk
+        nk = kap.shape[1]
+        for j in range(nk):  # row j of Kk = (M Pxk[:, j])^T S~^-1 M, and kappa's eq. 21
+            a0 = Pxk[i, 0, j] if m0 else 0.0
+            a1 = Pxk[i, 1, j] if m1 else 0.0
+            a2 = Pxk[i, 2, j] if m2 else 0.0
+            kj0 = a0 * Sinv[0] + a1 * Sinv[3] + a2 * Sinv[6] if m0 else 0.0
+            kj1 = a0 * Sinv[1] + a1 * Sinv[4] + a2 * Sinv[7] if m1 else 0.0
+            kj2 = a0 * Sinv[2] + a1 * Sinv[5] + a2 * Sinv[8] if m2 else 0.0
+            kap[i, j] = kap[i, j] + (kj0 * y0 + kj1 * y1 + kj2 * y2)  # eq. 21
+            for col in range(j, nk):  # the upper triangle from the old Pxk, mirrored
+                v = Pkk[i, j, col] - (kj0 * Pxk[i, 0, col] + kj1 * Pxk[i, 1, col]
+                                      + kj2 * Pxk[i, 2, col])
+                Pkk[i, j, col] = v
+                Pkk[i, col, j] = v
+        for j in range(nk):
+            X0, X1, X2 = Pxk[i, 0, j], Pxk[i, 1, j], Pxk[i, 2, j]
+            Pxk[i, 0, j] = A[0] * X0 + A[1] * X1 + A[2] * X2
+            Pxk[i, 1, j] = A[3] * X0 + A[4] * X1 + A[5] * X2
+            Pxk[i, 2, j] = A[6] * X0 + A[7] * X1 + A[8] * X2
 
 
 def _tr(A):
@@ -428,7 +448,7 @@ def _neg(A):
 # the one angle wrap (model.kinematics.wrap_angle_scalar), compiled
 _wrap = _numba.njit(cache=True, error_model="numpy")(wrap_angle_scalar)
 for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _neg, _scale,
-           _tr):
+           _tr, _dpkk):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy")(_f)
 # the row functions are inlined into their callers: as calls they re-read their array arguments
 # and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL

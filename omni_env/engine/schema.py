@@ -37,6 +37,7 @@ import numba
 import numpy as np
 
 from ..model.effects import cone_rays
+from ..model.ekf import DRIFT_STATES
 from ..model.motors import lag_gain
 from ..model.task import TERMS
 
@@ -140,10 +141,10 @@ STATE = _rec(
     ("odo_steps", F8, (LATENCY_STEPS, 3), ("odometry world steps of the last periods, newest "
      "first [m, m, rad] (IR latency compensation)")),
     ("shift", F8, (3,), "odometry motion since the IR sample time [m, m, rad]"),
-    ("kappa", F8, (3,), ("odometry drift calibration states k_x, k_y [rad/m], k_th [-] "
-     "(model.ekf; stay 0 without calibration)")),
-    ("P_xk", F8, (3, 3), "EKF cross covariance of the pose (rows) and kappa (columns)"),
-    ("P_kk", F8, (3, 3), "EKF covariance of kappa"),
+    ("kappa", F8, (DRIFT_STATES,), ("odometry drift calibration states k_x, k_y [rad/m], k_th, "
+     "t_xx, t_xy, t_yx, t_yy [-] (model.ekf.DRIFT_NAMES; stay 0 without calibration)")),
+    ("P_xk", F8, (3, DRIFT_STATES), "EKF cross covariance of the pose (rows) and kappa (columns)"),
+    ("P_kk", F8, (DRIFT_STATES, DRIFT_STATES), "EKF covariance of kappa"),
     # the task
     ("count", I8, (), "waypoints of the route"),
     ("index", I8, (), "next waypoint to reach (== count when done)"),
@@ -240,7 +241,8 @@ NOMINAL = _rec(
     ("range_var", F8, (), "R margin of a reading, constant part [m^2]"),
     ("range_rel", F8, (), "R margin of a reading, relative to the distance [-]"),
     ("drift_on", I8, (), "1: the EKF estimates the odometry drift (kappa), 0: 3-state EKF"),
-    ("drift_cov", F8, (3, 3), "prior covariance of kappa (LocalizerConfig.drift_std)"),
+    ("drift_cov", F8, (DRIFT_STATES, DRIFT_STATES),
+     "prior covariance of kappa (LocalizerConfig.drift_std)"),
     # the sensors as the localizer believes them
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),

@@ -9,6 +9,7 @@ See ``docs/localization.md``.
 """
 
 from ..model.ekf import (
+    DRIFT_NAMES,
     OdometryNoise,
     PoseEKF,
     drift_correction,
@@ -35,6 +36,7 @@ from .localizer import (
 )
 
 __all__ = [
+    "DRIFT_NAMES",
     "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
     "Estimate",

@@ -28,6 +28,8 @@ import numpy as np
 from ..frames import RobotFrame
 from ..model.effects import latency_shift
 from ..model.ekf import (
+    CALIBRATED_STATES,
+    DRIFT_STATES,
     OdometryNoise,
     PoseEKF,
     drift_correction,
@@ -100,11 +102,14 @@ class LocalizerConfig:
     that P0 around the true start (else at the true start, the paper's "correct initial
     estimate").
 
-    ``drift_std`` (k_x [rad/m], k_y [rad/m], k_th [-]): the prior std of the odometry drift
-    calibration states (``model.ekf``, docs/localization.md "Odometry drift calibration"): the
-    EKF estimates the heading error per metre driven sideways and forward and per radian
-    turned that the wheel geometry's errors give. All zero (the default): no calibration, the
-    3-state filter. :meth:`from_tolerances` derives it from the wheel tolerances.
+    ``drift_std``: the prior std of the odometry drift calibration states (``model.ekf``,
+    ``DRIFT_NAMES``; docs/localization.md "Odometry drift calibration"): the heading row
+    (k_x [rad/m], k_y [rad/m], k_th [-]: the heading error per metre driven forward and
+    sideways and per radian turned) and the translation block (t_xx, t_xy, t_yx, t_yy [-]: the
+    scale and skew errors of the displacement) that the wheel geometry's errors give. Seven
+    stds, or three for the heading row alone (the translation block then stays 0). All zero
+    (the default): no calibration, the 3-state filter. :meth:`from_tolerances` derives it from
+    the wheel tolerances.
     """
 
     gates: PairGates = field(default_factory=PairGates)
@@ -121,15 +126,19 @@ class LocalizerConfig:
     range_rel: float = 0.0  # [-] reading error beyond eq. 5, relative to the distance (std)
     ir_latency_std: float = 0.0  # [s] uncertainty of ir_latency (std)
     bias_periods: float = 1.0  # [periods] how long the systematic margins stay correlated
-    drift_std: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [rad/m, rad/m, -] prior of kappa
+    drift_std: tuple[float, ...] = (0.0,) * DRIFT_STATES  # prior std of kappa (see above)
 
     def __post_init__(self) -> None:
         if min(self.init_std) <= 0:
             raise ValueError(f"init_std must be positive, got {self.init_std}")
-        if len(self.drift_std) != 3 or not all(np.isfinite(v) and v >= 0.0
-                                               for v in self.drift_std):
-            raise ValueError(f"LocalizerConfig.drift_std must be 3 finite stds >= 0 "
-                             f"(k_x [rad/m], k_y [rad/m], k_th [-]), got {self.drift_std!r}")
+        drift = tuple(float(v) for v in self.drift_std)
+        if len(drift) not in (3, DRIFT_STATES) or not all(np.isfinite(v) and v >= 0.0
+                                                          for v in drift):
+            raise ValueError(f"LocalizerConfig.drift_std must be {DRIFT_STATES} finite stds >= 0 "
+                             f"(k_x, k_y [rad/m], k_th, t_xx, t_xy, t_yx, t_yy [-]) or the "
+                             f"first 3, got {self.drift_std!r}")
+        # three: the heading row alone, the translation block held at 0
+        object.__setattr__(self, "drift_std", drift + (0.0,) * (DRIFT_STATES - len(drift)))
         for name in ("slip", "q_xy", "q_theta", "ir_latency", "wheel_rel", "range_std",
                      "range_rel", "ir_latency_std", "bias_periods"):
             value = getattr(self, name)
@@ -170,8 +179,7 @@ class LocalizerConfig:
           often) is the smallest power of two that keeps the mean NEES inside its 95 % band
           on the "realistic" preset (docs/localization.md, "Stated margins");
         - ``drift_std``: the radius, axis angle and centre distance tolerances propagated to
-          first order through the rotation row of the wheel errors' map
-          (:func:`drift_prior_std`).
+          first order through the wheel errors' map (:func:`drift_prior_std`).
         """
         t = tolerances
         root3 = np.sqrt(3.0)
@@ -194,26 +202,29 @@ class LocalizerConfig:
 
 
 def drift_prior_std(robot: RobotParams, radius_rel: float, angle: float,
-                    center_dist_rel: float) -> tuple[float, float, float]:
-    """The std (k_x [rad/m], k_y [rad/m], k_th [-]) of the odometry's heading drift when each
-    wheel's radius, axis angle and centre distance are off their file by independent uniform
-    errors of half-widths ``radius_rel`` [-], ``angle`` [rad] and ``center_dist_rel`` [-].
+                    center_dist_rel: float) -> tuple[float, ...]:
+    """The std of the odometry drift states (``model.ekf.DRIFT_NAMES``: k_x, k_y [rad/m],
+    k_th, t_xx, t_xy, t_yx, t_yy [-]) when each wheel's radius, axis angle and centre distance
+    are off their file by independent uniform errors of half-widths ``radius_rel`` [-],
+    ``angle`` [rad] and ``center_dist_rel`` [-].
 
     The true displacement is ``A delta`` with ``A = M_true^-1 diag(r_true / r) M`` (M: eq. 13
-    at theta = 0, row i ``(-sin b_i, cos b_i, L)``). To first order ``A - I = M^-1 N`` with
+    at theta = 0, row i ``(-sin b_i, cos b_i, L)``). To first order ``K = A - I = M^-1 N`` with
     row i of N ``e_i M_i - db_i (-cos b_i, -sin b_i, 0) - dL_i (0, 0, 1)`` (e_i, db_i, dL_i the
-    radius, angle and distance errors), so kappa = (A - I)[2] = sum_i Minv[2, i] N_i and, the
-    errors independent with std h / sqrt(3),
-    ``var(kappa_j) = sum_i Minv[2, i]^2 (s_e^2 M_ij^2 + s_b^2 dM_ij^2 + s_L^2 [j = 2])``."""
+    radius, angle and distance errors), so ``K[r, j] = sum_i Minv[r, i] N_ij`` and, the errors
+    independent with std h / sqrt(3),
+    ``var(K[r, j]) = sum_i Minv[r, i]^2 (s_e^2 M_ij^2 + s_b^2 dM_ij^2 + s_L^2 [j = 2])``:
+    row 2 gives (k_x, k_y, k_th), the top-left 2 x 2 block (t_xx, t_xy, t_yx, t_yy)."""
     w = robot.wheels
     b = np.asarray(w.angles_array, dtype=np.float64)
     M = wheel_matrix_robot(b, w.center_dist)
-    row = np.linalg.inv(M)[2]  # the heading row of the inverse of eq. 13
+    Minv = np.linalg.inv(M)
     dM = np.column_stack([-np.cos(b), -np.sin(b), np.zeros(3)])  # d M_i / d b_i
     s_e, s_b = radius_rel / np.sqrt(3.0), angle / np.sqrt(3.0)
     s_L = center_dist_rel * w.center_dist / np.sqrt(3.0)
-    var = (row**2) @ (s_e**2 * M**2 + s_b**2 * dM**2 + s_L**2 * np.array([0.0, 0.0, 1.0]))
-    return tuple(float(v) for v in np.sqrt(var))
+    var = (Minv**2) @ (s_e**2 * M**2 + s_b**2 * dM**2 + s_L**2 * np.array([0.0, 0.0, 1.0]))
+    std = np.sqrt(var)  # (3, 3): the std of each entry of K
+    return tuple(float(v) for v in (*std[2], std[0, 0], std[0, 1], std[1, 0], std[1, 1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,7 +247,7 @@ class LocalizerModel:
     range_rel: float = 0.0  # [-] R margin of a reading, relative to the distance
     latency_var: float = 0.0  # [periods^2] variance of the IR latency (ir_latency_std / period)^2
     d_fix: np.ndarray | None = None  # (n,) [m] readings above this do not enter a pair (noise gate)
-    # (3, 3) prior covariance of the odometry drift states (LocalizerConfig.drift_std), None:
+    # (7, 7) prior covariance of the odometry drift states (LocalizerConfig.drift_std), None:
     # no calibration (the 3-state EKF)
     drift_cov: np.ndarray | None = None
 
@@ -277,14 +288,15 @@ class LocalizerModel:
 
     def initial_state(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The batched EKF's start at ``poses`` (k, 3): ``(x, P)``, (k, 3) and (k, 3, 3), or with
-        drift calibration (k, 6) and (k, 6, 6) (kappa 0 with its prior, uncorrelated)."""
+        drift calibration (k, 10) and (k, 10, 10) (kappa 0 with its prior, uncorrelated)."""
         poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
         k = len(poses)
         if self.drift_cov is None:
             return poses, np.repeat(self.init_cov[None], k, axis=0)
-        P = np.zeros((k, 6, 6))
+        n = CALIBRATED_STATES
+        P = np.zeros((k, n, n))
         P[:, :3, :3], P[:, 3:, 3:] = self.init_cov, self.drift_cov
-        return np.concatenate([poses, np.zeros((k, 3))], axis=1), P
+        return np.concatenate([poses, np.zeros((k, DRIFT_STATES))], axis=1), P
 
     def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         """(k, 3) starting estimates for robots starting at ``poses`` (k, 3): the poses
@@ -462,20 +474,20 @@ def localize_step(
 
     Args:
         x, P: (N, 3), (N, 3, 3) posterior of the previous period; with drift calibration
-            (``model.drift_cov``) the 6-state one, (N, 6) (pose, kappa) and (N, 6, 6)
+            (``model.drift_cov``) the 10-state one, (N, 10) (pose, kappa) and (N, 10, 10)
             (:meth:`LocalizerModel.initial_state` gives the start).
         encoders: (N, 3) encoder increments [counts]; ir: (N, n) IR distances [m] (NaN invalid).
         walls: one WallMap for all, or a WallBatch (one map per robot).
         steps: (N, MAX_LATENCY_PERIODS, 3) the last periods' odometry world steps, newest
             first (zeros after a reset), updated in place; needed with an IR latency.
     """
-    n = 3 if model.drift_cov is None else 6
+    n = 3 if model.drift_cov is None else CALIBRATED_STATES
     if np.shape(x)[-1:] != (n,):
         raise ValueError(f"the state must be (N, {n}) for this model (drift calibration "
-                         f"{'on' if n == 6 else 'off'}), got {np.shape(x)}")
+                         f"{'off' if n == 3 else 'on'}), got {np.shape(x)}")
     delta, travel = odometry(encoders, model)
     pose, moved, J = x[..., :3], delta, None
-    if n == 6:  # the heading increment corrected by the drift estimate
+    if n > 3:  # the odometry corrected by the drift estimate
         moved, J = drift_correction(delta, x[..., 3:])
     Q = process_noise(pose, moved, travel, model.inv_wheel_matrix, model.noise, J)
     shift = shift_cov = None
@@ -553,7 +565,7 @@ class Localizer:
         delta, travel = odometry(enc, self.model)
         self._odo = motion_model(self._odo, delta)  # dead reckoning: the odometry as measured
         moved, J = delta, None
-        if ekf.calibrated:  # the heading increment corrected by the drift estimate
+        if ekf.calibrated:  # the odometry corrected by the drift estimate
             moved, J = drift_correction(delta, ekf.kappa)
         Q = process_noise(ekf.x, moved, travel, self.model.inv_wheel_matrix, self.model.noise, J)
         shift = shift_cov = None

@@ -27,11 +27,14 @@ in Joseph form (filterpy's ``update`` does: ``P = (I-KH) P (I-KH)^T + K R K^T``)
 symmetrized.
 
 Odometry drift calibration (docs/localization.md, "Odometry drift calibration"): optionally the
-state is augmented with three constant calibration states ``kappa = (k_x [rad/m], k_y [rad/m],
-k_th [-])``, the rotation row of the wheel errors' linear map (true displacement ``A delta``,
-``kappa = (A - I)[2, :]``): the heading increment becomes ``dth' = dth + kappa . delta``
-(:func:`drift_correction`) wherever ``dth`` enters the model (eq. 14-18). The state is then
-``(x, y, theta, k_x, k_y, k_th)`` (6,), P (6, 6); kappa has no process noise and its prior is
+state is augmented with seven constant calibration states ``kappa`` (:data:`DRIFT_NAMES`), the
+entries of the wheel errors' linear map that matter (true displacement ``A delta``,
+``K = A - I``): the heading row ``(k_x [rad/m], k_y [rad/m], k_th [-]) = K[2, :]`` and the
+translation block ``(t_xx, t_xy, t_yx, t_yy) [-] = K[:2, :2]``; the translation a rotation
+gives, ``K[:2, 2]`` (about 1 mm per radian turned for the tolerances of docs/localization.md),
+is left out. The odometry becomes ``delta' = (I + K) delta`` (:func:`drift_correction`)
+wherever ``delta`` enters the model (eq. 14-18). The state is then
+``(x, y, theta, kappa)`` (10,), P (10, 10); kappa has no process noise and its prior is
 N(0, ``drift_cov``). The update measures the pose only (H = [I 0]).
 """
 
@@ -47,15 +50,27 @@ from ..robot import WheelParams
 from .kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wrap_angle
 
 __all__ = [
+    "CALIBRATED_STATES",
+    "DRIFT_NAMES",
+    "DRIFT_STATES",
     "OdometryNoise",
     "PoseEKF",
     "drift_correction",
+    "drift_input",
+    "drift_matrix",
     "drift_jacobian",
     "ekf_predict",
     "ekf_update",
     "odometry_covariance",
     "process_noise",
 ]
+
+
+# the odometry drift calibration states (module docstring): K = A - I's heading row [rad/m, rad/m,
+# -], then its translation block [-]
+DRIFT_NAMES = ("k_x", "k_y", "k_th", "t_xx", "t_xy", "t_yx", "t_yy")
+DRIFT_STATES = len(DRIFT_NAMES)
+CALIBRATED_STATES = 3 + DRIFT_STATES  # the calibrated filter's state: the pose, then kappa
 
 
 @dataclass(frozen=True)
@@ -108,41 +123,61 @@ def process_noise(
     return 0.5 * (Q + np.swapaxes(Q, -1, -2))
 
 
+def drift_matrix(kappa: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) ``K = A - I`` from the calibration states ``kappa`` (..., 7)
+    (:data:`DRIFT_NAMES`): rows ``(t_xx, t_xy, 0)``, ``(t_yx, t_yy, 0)``, ``(k_x, k_y, k_th)``."""
+    k = np.asarray(kappa, dtype=np.float64)
+    K = np.zeros(k.shape[:-1] + (3, 3))
+    K[..., 2, :] = k[..., 0:3]
+    K[..., 0, 0], K[..., 0, 1] = k[..., 3], k[..., 4]
+    K[..., 1, 0], K[..., 1, 1] = k[..., 5], k[..., 6]
+    return K
+
+
 def drift_correction(delta: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The odometry displacement with the heading drift corrected, and its Jacobian.
+    """The odometry displacement with the drift corrected, and its Jacobian.
 
     Args:
         delta: (..., 3) robot-frame odometry displacement (dx, dy, dth) [m, m, rad].
-        kappa: (..., 3) calibration states (k_x [rad/m], k_y [rad/m], k_th [-]).
+        kappa: (..., 7) calibration states (:data:`DRIFT_NAMES`).
 
-    Returns ``(delta', J)``: ``delta' = (dx, dy, dth + k_x dx + k_y dy + k_th dth)`` (..., 3)
-    and ``J = d delta' / d delta`` (..., 3, 3) (the identity with the row (k_x, k_y, 1 + k_th)
-    for the heading)."""
+    Returns ``(delta', J)``: ``delta' = (I + K) delta`` (..., 3) with ``K = drift_matrix(kappa)``,
+    that is ``(dx + t_xx dx + t_xy dy, dy + t_yx dx + t_yy dy, dth + k_x dx + k_y dy +
+    k_th dth)``, and ``J = d delta' / d delta = I + K`` (..., 3, 3)."""
     d = np.asarray(delta, dtype=np.float64)
-    k = np.asarray(kappa, dtype=np.float64)
-    out = np.array(np.broadcast_to(d, np.broadcast_shapes(d.shape, k.shape)))
-    out[..., 2] = d[..., 2] + np.sum(k * d, axis=-1)
-    J = np.zeros(out.shape + (3,))
-    J[..., 0, 0] = J[..., 1, 1] = 1.0
-    J[..., 2, :] = k
+    J = drift_matrix(kappa)
+    out = d + np.einsum("...ij,...j->...i", J, d)
+    J[..., 0, 0] += 1.0
+    J[..., 1, 1] += 1.0
     J[..., 2, 2] += 1.0
     return out, J
 
 
-def drift_jacobian(pose: np.ndarray, delta: np.ndarray, corrected: np.ndarray) -> np.ndarray:
-    """(..., 6, 6) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
-    delta'), kappa)`` with respect to the state ``(x, y, theta, k_x, k_y, k_th)``, from the
-    odometry as measured ``delta`` and ``corrected`` = delta' (:func:`drift_correction`): the
-    pose block is eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
-    ``d motion / d dth' * d dth' / d kappa = G[:, 2] delta^T`` (``G = motion_jacobian_delta``),
-    kappa's own rows the identity (a constant)."""
+def drift_input(delta: np.ndarray) -> np.ndarray:
+    """(..., 3, 7) ``D = d delta' / d kappa`` at the odometry as measured ``delta`` (..., 3)
+    (``delta'`` is linear in kappa): the heading row ``delta`` in the k columns, ``(dx, dy)``
+    in the t columns of the x and y rows."""
     d = np.asarray(delta, dtype=np.float64)
+    D = np.zeros(d.shape[:-1] + (3, DRIFT_STATES))
+    D[..., 2, 0:3] = d
+    D[..., 0, 3], D[..., 0, 4] = d[..., 0], d[..., 1]
+    D[..., 1, 5], D[..., 1, 6] = d[..., 0], d[..., 1]
+    return D
+
+
+def drift_jacobian(pose: np.ndarray, delta: np.ndarray, corrected: np.ndarray) -> np.ndarray:
+    """(..., 10, 10) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
+    delta'), kappa)`` with respect to the state ``(x, y, theta, kappa)``, from the odometry as
+    measured ``delta`` and ``corrected`` = delta' (:func:`drift_correction`): the pose block is
+    eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
+    ``d motion / d delta' * d delta' / d kappa = G D`` (``G = motion_jacobian_delta``,
+    ``D = drift_input(delta)``), kappa's own rows the identity (a constant)."""
     dc = np.asarray(corrected, dtype=np.float64)
-    G = motion_jacobian_delta(pose, dc)
-    F = np.zeros(dc.shape[:-1] + (6, 6))
+    n = CALIBRATED_STATES
+    F = np.zeros(dc.shape[:-1] + (n, n))
     F[..., :3, :3] = motion_jacobian(pose, dc)
-    F[..., :3, 3:] = G[..., :, 2:3] * d[..., None, :]
-    F[..., 3, 3] = F[..., 4, 4] = F[..., 5, 5] = 1.0
+    F[..., :3, 3:] = motion_jacobian_delta(pose, dc) @ drift_input(delta)
+    F[..., 3:, 3:] = np.eye(DRIFT_STATES)
     return F
 
 
@@ -161,9 +196,10 @@ def _check_state(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
     n = x.shape[-1] if x.ndim else 0
-    if n not in (3, 6) or P.shape != x.shape + (n,):
-        raise ValueError(f"state must be (..., 3) with P (..., 3, 3), or (..., 6) with P "
-                         f"(..., 6, 6) (drift calibration), got {x.shape}, {P.shape}")
+    if n not in (3, CALIBRATED_STATES) or P.shape != x.shape + (n,):
+        raise ValueError(f"state must be (..., 3) with P (..., 3, 3), or (..., {CALIBRATED_STATES}) "
+                         f"with P (..., {CALIBRATED_STATES}, {CALIBRATED_STATES}) (drift "
+                         f"calibration), got {x.shape}, {P.shape}")
     return x, P
 
 
@@ -176,19 +212,19 @@ def ekf_predict(
         x: (N, 3) states [m, m, rad]; P: (N, 3, 3); delta: (N, 3) robot-frame odometry displacement
         [m, m, rad]; Q: (N, 3, 3) process noise. Leading dimensions broadcast.
 
-    With drift calibration x is (N, 6) (pose and kappa), P (N, 6, 6), ``delta`` the odometry as
-    measured (corrected here, :func:`drift_correction`) and Q the pose's process noise (N, 3, 3)
-    of the corrected displacement (kappa has none).
+    With drift calibration x is (N, 10) (pose and kappa), P (N, 10, 10), ``delta`` the odometry
+    as measured (corrected here, :func:`drift_correction`) and Q the pose's process noise
+    (N, 3, 3) of the corrected displacement (kappa has none).
     """
     x, P = _check_state(x, P)
-    if x.shape[-1] == 6:
+    if x.shape[-1] == CALIBRATED_STATES:
         dc, _ = drift_correction(delta, x[..., 3:])
         F = drift_jacobian(x[..., :3], delta, dc)
         x_new = x.copy()
-        x_new[..., :3] = motion_model(x[..., :3], dc)  # eq. 14 with dth'
-        Q6 = np.zeros(P.shape)
-        Q6[..., :3, :3] = Q
-        return x_new, _sym(F @ P @ np.swapaxes(F, -1, -2) + Q6)  # eq. 18
+        x_new[..., :3] = motion_model(x[..., :3], dc)  # eq. 14 with delta'
+        Qa = np.zeros(P.shape)
+        Qa[..., :3, :3] = Q
+        return x_new, _sym(F @ P @ np.swapaxes(F, -1, -2) + Qa)  # eq. 18
     F = motion_jacobian(x, delta)  # eq. 15-17, the true Jacobian of the model integrated
     x_new = motion_model(x, delta)  # eq. 14
     P_new = F @ P @ np.swapaxes(F, -1, -2) + Q  # eq. 18
@@ -210,7 +246,7 @@ def ekf_update(
     Equivalent to the update with the shrunk H (m x 3) and R (m x m): the selection M = diag(mask)
     embeds it in 3 x 3 form, ``S~ = M (P + R) M + (I - M)``, ``K = P M S~^-1 M``; the skipped rows
     get zero gain. Joseph form, heading innovation and result wrapped, P symmetrized. With drift
-    calibration (x (N, 6), P (N, 6, 6)) the measurement is of the pose, H = [M 0] (3 x 6).
+    calibration (x (N, 10), P (N, 10, 10)) the measurement is of the pose, H = [M 0] (3 x 10).
     """
     x, P = _check_state(x, P)
     z = np.asarray(z, dtype=np.float64)
@@ -221,11 +257,11 @@ def ekf_update(
     M = m[..., :, None] * eye
     R = np.where(mask[..., :, None] & mask[..., None, :], Rin, 0.0)
     n = x.shape[-1]
-    if n == 6:  # H = [M 0]: the pose block of P is measured, the kappa rows get their gain
-        H = np.concatenate([M, np.zeros(M.shape)], axis=-1)
+    if n > 3:  # H = [M 0]: the pose block of P is measured, the kappa rows get their gain
+        H = np.concatenate([M, np.zeros(M.shape[:-1] + (n - 3,))], axis=-1)
         S = M @ (P[..., :3, :3] + R) @ M + (eye - M)  # eq. 19 (embedded)
-        K = P[..., :, :3] @ M @ inv3(S) @ M  # eq. 19, (N, 6, 3)
-        IKH = np.eye(6) - K @ H
+        K = P[..., :, :3] @ M @ inv3(S) @ M  # eq. 19, (N, n, 3)
+        IKH = np.eye(n) - K @ H
     else:
         S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
         K = P @ M @ inv3(S) @ M  # eq. 19
@@ -275,7 +311,7 @@ class _MotionFilter(ExtendedKalmanFilter):
     def predict_x(self, u: np.ndarray = 0) -> None:  # type: ignore[override]
         if self._next_x is not None:
             self.x, self._next_x = self._next_x, None  # = motion_model(x, u), computed upstream
-        elif self.x.shape == (6,):
+        elif self.x.shape == (CALIBRATED_STATES,):
             self.x = np.concatenate([motion_model(self.x[:3], u), self.x[3:]])  # eq. 14
         else:
             self.x = motion_model(self.x, u)  # eq. 14
@@ -300,7 +336,8 @@ def _selection(code: int, n: int) -> tuple:
     return idx, take, (lambda _x: H), (lambda x: x[idx]), residual
 
 
-_SELECTIONS = {n: [None] + [_selection(c, n) for c in range(1, 8)] for n in (3, 6)}
+_SELECTIONS = {n: [None] + [_selection(c, n) for c in range(1, 8)]
+               for n in (3, CALIBRATED_STATES)}
 
 
 class PoseEKF:
@@ -311,9 +348,9 @@ class PoseEKF:
     correction ``K @ y`` broadcasts silently to (3, 3); we overwrite it with a (3,) array and check
     the shape after every step.
 
-    With ``drift_cov`` (3, 3) (the prior covariance of the odometry drift calibration states,
-    module docstring) the filter is the 6-state one, ``(x, y, theta, k_x, k_y, k_th)``, kappa
-    starting at 0; :attr:`x` and :attr:`P` stay the pose's (3,) and (3, 3), :attr:`kappa`,
+    With ``drift_cov`` (7, 7) (the prior covariance of the odometry drift calibration states,
+    module docstring) the filter is the 10-state one, ``(x, y, theta, kappa)``, kappa starting
+    at 0; :attr:`x` and :attr:`P` stay the pose's (3,) and (3, 3), :attr:`kappa`,
     :attr:`kappa_cov` and :attr:`cross_cov` hold the rest.
     """
 
@@ -321,11 +358,12 @@ class PoseEKF:
                  ) -> None:
         if drift_cov is not None:
             drift_cov = np.asarray(drift_cov, dtype=np.float64)
-            if drift_cov.shape != (3, 3) or not np.all(np.isfinite(drift_cov)):
-                raise ValueError(f"drift_cov must be a finite (3, 3) covariance, got "
-                                 f"{drift_cov.shape}")
+            k = DRIFT_STATES
+            if drift_cov.shape != (k, k) or not np.all(np.isfinite(drift_cov)):
+                raise ValueError(f"drift_cov must be a finite ({k}, {k}) covariance of "
+                                 f"{', '.join(DRIFT_NAMES)}, got {drift_cov.shape}")
         self._drift_cov = drift_cov
-        self._n = 3 if drift_cov is None else 6
+        self._n = 3 if drift_cov is None else CALIBRATED_STATES
         self._f = _MotionFilter(dim_x=self._n, dim_z=3)
         self.reset(x0, P0)
 
@@ -342,15 +380,15 @@ class PoseEKF:
         if self._drift_cov is None:
             self._f.x, self._f.P = pose, _sym33(P0)
         else:
-            P = np.zeros((6, 6))
+            P = np.zeros((self._n, self._n))
             P[:3, :3], P[3:, 3:] = P0, self._drift_cov
-            self._f.x, self._f.P = np.concatenate([pose, np.zeros(3)]), _sym(P)
+            self._f.x, self._f.P = np.concatenate([pose, np.zeros(DRIFT_STATES)]), _sym(P)
         self._check()
 
     @property
     def calibrated(self) -> bool:
-        """Whether the filter estimates the odometry drift (the 6-state filter)."""
-        return self._n == 6
+        """Whether the filter estimates the odometry drift (the 10-state filter)."""
+        return self._n == CALIBRATED_STATES
 
     @property
     def x(self) -> np.ndarray:
@@ -364,19 +402,20 @@ class PoseEKF:
 
     @property
     def kappa(self) -> np.ndarray:
-        """Odometry drift estimate (3,) (k_x [rad/m], k_y [rad/m], k_th [-]), a copy (zeros
-        without calibration)."""
-        return self._f.x[3:].copy() if self._n == 6 else np.zeros(3)
+        """Odometry drift estimate (7,) (:data:`DRIFT_NAMES`), a copy (zeros without
+        calibration)."""
+        return self._f.x[3:].copy() if self.calibrated else np.zeros(DRIFT_STATES)
 
     @property
     def kappa_cov(self) -> np.ndarray:
-        """Covariance (3, 3) of :attr:`kappa` (zeros without calibration)."""
-        return self._f.P[3:, 3:].copy() if self._n == 6 else np.zeros((3, 3))
+        """Covariance (7, 7) of :attr:`kappa` (zeros without calibration)."""
+        k = DRIFT_STATES
+        return self._f.P[3:, 3:].copy() if self.calibrated else np.zeros((k, k))
 
     @property
     def cross_cov(self) -> np.ndarray:
-        """Cross covariance (3, 3) of the pose (rows) and kappa (columns)."""
-        return self._f.P[:3, 3:].copy() if self._n == 6 else np.zeros((3, 3))
+        """Cross covariance (3, 7) of the pose (rows) and kappa (columns)."""
+        return self._f.P[:3, 3:].copy() if self.calibrated else np.zeros((3, DRIFT_STATES))
 
     @property
     def filter(self) -> ExtendedKalmanFilter:
@@ -396,13 +435,12 @@ class PoseEKF:
             raise ValueError(f"delta must be (3,) and Q (3, 3), got {delta.shape}, {np.shape(Q)}")
         f = self._f
         Q = np.asarray(Q, dtype=np.float64)
-        if self._n == 6:
-            kappa = f.x[3:]
-            dc, _ = drift_correction(delta, kappa)
+        if self.calibrated:
+            dc, _ = drift_correction(delta, f.x[3:])
             F = drift_jacobian(f.x[:3], delta, dc)  # at the prior state
-            Q6 = np.zeros((6, 6))
-            Q6[:3, :3] = Q
-            self.predict_prepared(F, Q6, dc, None)
+            Qa = np.zeros((self._n, self._n))
+            Qa[:3, :3] = Q
+            self.predict_prepared(F, Qa, dc, None)
             return
         F = motion_jacobian(f.x, delta)  # at the prior state, before the state moves
         self.predict_prepared(F, Q, delta, None)
@@ -410,7 +448,7 @@ class PoseEKF:
     def predict_prepared(
         self, F: np.ndarray, Q: np.ndarray, delta: np.ndarray, x_new: np.ndarray | None
     ) -> None:
-        """:meth:`predict` with F (n, n) (the motion Jacobian at the prior; n = 3, or 6 when
+        """:meth:`predict` with F (n, n) (the motion Jacobian at the prior; n = 3, or 10 when
         calibrated), Q (n, n), the displacement ``delta`` the pose moves by (corrected) and
         optionally the predicted state ``x_new`` (n,) already evaluated (the localizer's
         kernel does both); filterpy then computes ``P = F P F^T + Q`` (eq. 18)."""
