@@ -42,7 +42,8 @@ class PlantCore:
     speed references (the env's action convention). A plant without ground truth
     (``frame.true_pose`` None) is judged on the estimate; ``ir_true`` is the plant's ``ir_true``
     attribute, NaN when it has none, and so is ``clearance`` (the true body's, from
-    ``model.geometry.circle_clearance`` against the map).
+    ``model.geometry.circle_clearance`` against the map) and the true position the ``loc``
+    term compares the estimate with.
     """
 
     n = 1
@@ -122,8 +123,10 @@ class PlantCore:
                                                  self.count[0], self.index[0],
                                                  self.task.waypoint_tolerance)
         self.index[0] = index
+        # the loc term: the EKF's position against the true one (NaN without ground truth)
+        true_xy = self.pose[0, :2] if frame.true_pose is not None else np.full(2, np.nan)
         terms, reward = reward_terms(progress, reached, self.collision[0], self.task,
-                                     self.ir_true[0], self.clearance[0])
+                                     self.ir_true[0], self.clearance[0], self.x[0], true_xy)
         self.terms[0] = [terms[k] for k in TERMS]
         self.reward[0] = reward
         self.done[0] = terminated(index, self.count[0], self.collision[0], self.task)

@@ -375,7 +375,7 @@ class OmniNavVectorEnv(VectorEnv):
         """The batched info of the core's current arrays (fresh arrays), with the masks."""
         n = self.num_envs
         out = self.core.outputs()
-        terms = out["terms"]  # (6, N): one contiguous row per term
+        terms = out["terms"]  # (len(TERMS), N): one contiguous row per term
         info: dict[str, Any] = {
             "true_pose": out["pose"],
             "pose_estimate": out["x"],

@@ -21,11 +21,13 @@ best success rate, among those the one with the largest worst body clearance (ca
   extra installs tensorboard).
 
 ``--randomize PRESET`` (or a ranges file) trains on randomized robots, each env drawing its own
-per episode, and the evaluations use the same randomization; ``--w-clear``, ``--clear-margin``
-and ``--w-near`` set the reward terms of docs/env.md (the clearance term: the engine's body
-clearance, off by default)::
+per episode, and the evaluations use the same randomization; ``--w-clear``, ``--clear-margin``,
+``--w-loc``, ``--loc-scale`` and ``--w-near`` set the reward terms of docs/env.md (the clearance
+term: the engine's body clearance; the localization term: the EKF's true position error; both
+off by default)::
 
     omni-nav train --randomize realistic --w-clear -0.1 --clear-margin 0.04 --out out/robust
+    omni-nav train --randomize realistic --w-clear -0.3 --w-loc -0.05 --out out/accurate
 
 While it runs it shows SB3's progress bar and, with ``--verbose 1`` (the default), SB3's table
 of rollout statistics after every update.
@@ -125,6 +127,11 @@ class Args:
     """weight of the body-clearance reward term (docs/env.md; e.g. -0.1; 0 = off)"""
     clear_margin: float = 0.04
     """body clearance [m] below which the clearance term grows"""
+    w_loc: float = 0.0
+    """weight of the localization reward term, the EKF's true position error up to --loc-scale
+    (docs/env.md; e.g. -0.05; 0 = off)"""
+    loc_scale: float = 0.02
+    """EKF position error [m] at which the localization term reaches its cap of 1"""
     w_near: float = 0.0
     """weight of the near-wall (nearest true IR distance) reward term (0 = off)"""
     select_clearance: float = 0.03
@@ -137,7 +144,8 @@ def task_params(args: Args) -> Any:
     """The training envs' reward (``model.task.TaskParams``) from the options."""
     from omni_env.model.task import TaskParams
 
-    return TaskParams(w_clear=args.w_clear, clear_margin=args.clear_margin, w_near=args.w_near)
+    return TaskParams(w_clear=args.w_clear, clear_margin=args.clear_margin, w_near=args.w_near,
+                      w_loc=args.w_loc, loc_scale=args.loc_scale)
 
 
 def _evaluate_policy(model: Any, worlds: list[Path], seed: int, action_mode: str,
@@ -415,6 +423,8 @@ def check_args(args: Args) -> None:
         raise UserError("--timesteps and --n-envs must be >= 1")
     if not args.clear_margin > 0:
         raise UserError(f"--clear-margin must be > 0 [m], got {args.clear_margin}")
+    if not args.loc_scale > 0:
+        raise UserError(f"--loc-scale must be > 0 [m], got {args.loc_scale}")
     _check_preset(args.randomize)
     suite_worlds(args.eval_suite)
 

@@ -139,22 +139,28 @@ def test_clearance_penalty_by_hand():
         tk.TaskParams(clear_margin=0.0)
 
 
+def vector_steps(task: tk.TaskParams, randomize: str, keys: tuple[str, ...]) -> list[tuple]:
+    """150 seeded random steps of a 4-env ``RandomMaze-v0`` vector env on ``task``: per step
+    ``(obs, reward, terminated, truncated, *info[k] for k in keys, weighted reward terms)``."""
+    venv = gym.make_vec("OmniEnv/RandomMaze-v0", num_envs=4, randomize=randomize, task=task,
+                        max_episode_steps=100, vectorization_mode="vector_entry_point")
+    venv.reset(seed=3)
+    rng = np.random.default_rng(8)
+    out = []
+    for _ in range(150):
+        obs, reward, term, trunc, info = venv.step(rng.uniform(-1, 1, (4, 3)))
+        out.append((obs, reward, term, trunc, *(info[k] for k in keys),
+                    {k: v for k, v in info["reward_terms"].items() if not k.startswith("_")}))
+    venv.close()
+    return out
+
+
 def test_clear_term_in_the_vector_env():
     """Weight 0 (the default) leaves every reward as it was (the same numbers with or without
     a margin, the term reported as 0); a weight adds exactly w_clear * clearance_penalty of the
     info's clearance to the reward and changes nothing else."""
     def run(task):
-        venv = gym.make_vec("OmniEnv/RandomMaze-v0", num_envs=4, randomize="ideal", task=task,
-                            max_episode_steps=100, vectorization_mode="vector_entry_point")
-        _, info = venv.reset(seed=3)
-        rng = np.random.default_rng(8)
-        out = []
-        for _ in range(150):
-            obs, reward, term, trunc, info = venv.step(rng.uniform(-1, 1, (4, 3)))
-            out.append((obs, reward, term, trunc, info["clearance"],
-                        {k: v for k, v in info["reward_terms"].items() if not k.startswith("_")}))
-        venv.close()
-        return out
+        return vector_steps(task, "ideal", ("clearance",))
 
     base = run(tk.TaskParams())
     other_margin = run(tk.TaskParams(clear_margin=0.1))
@@ -163,7 +169,7 @@ def test_clear_term_in_the_vector_env():
     for (o0, r0, t0, tr0, c0, k0), (o1, r1, _, _, _, k1), (o2, r2, t2, tr2, c2, k2) in zip(
             base, other_margin, weighted):
         np.testing.assert_array_equal(r0, r1)
-        np.testing.assert_array_equal(r0, sum(k0[k] for k in tk.TERMS[:-1]))
+        np.testing.assert_array_equal(r0, sum(k0[k] for k in tk.TERMS if k != "clear"))
         assert np.all(k0["clear"] == 0.0) and np.all(k1["clear"] == 0.0)
         # the same motion (the term only changes the reward), the reward moved by the term
         np.testing.assert_array_equal(o0, o2)

@@ -78,6 +78,8 @@ def test_observation_row_by_hand():
     tk.TaskParams(w_waypoint=0.0, w_collision=0.0),
     tk.TaskParams(w_clear=-0.1),
     tk.TaskParams(w_progress=0.0, w_near=-0.05, w_clear=-1.0, clear_margin=0.02),
+    tk.TaskParams(w_loc=-0.05),
+    tk.TaskParams(w_near=-0.05, w_clear=-0.3, w_loc=-0.5, loc_scale=0.01),
 ])
 def test_task_row_equals_batched(params):
     rng = np.random.default_rng(1)
@@ -94,21 +96,27 @@ def test_task_row_equals_batched(params):
         collision = bool(rng.random() < 0.3)
         ir_true = rng.choice([0.01, 0.03, 0.069, 0.07, 0.2, np.inf, np.nan], 6)
         clearance = rng.choice([-0.001, 0.0, 0.01, 0.02, 0.039, 0.04, 0.2, np.inf])
+        # the EKF's estimate: on the true position, within and beyond loc_scale of it
+        est = np.array([xy[0], xy[1], 0.3]) + np.append(
+            rng.choice([0.0, 0.001, 0.01, 0.02, 0.05]) * rng.normal(size=2), 0.0)
+        true = np.array([xy[0], xy[1], 0.0])
         if rng.random() < 0.1:
             ir_true[:] = np.nan  # no ground truth
             clearance = np.nan
+            est[:2] = np.nan  # an unknown error (the engine's pose is never NaN) gives no term
         want_index, reached, progress = tk.advance_route(prev, xy, route, n, index, 0.1)
         want_terms, want_reward = tk.reward_terms(progress, reached, collision, params, ir_true,
-                                                  clearance)
+                                                  clearance, est, true)
         want_done = tk.terminated(want_index, n, collision, params)
 
         idx = np.array([index])
         terms = np.zeros((1, len(tk.TERMS)))
         reward, done = np.zeros(1), np.zeros(1, dtype=bool)
-        task_row(0, prev[0], prev[1], np.array([[xy[0], xy[1], 0.0]]), route[None],
+        task_row(0, prev[0], prev[1], true[None], route[None],
                  np.array([n]), idx, 0.1, np.array([collision]), ir_true[None],
                  np.array([clearance]), weights, params.near_distance, params.clear_margin,
-                 params.terminate_on_collision, terms, reward, done)
+                 params.terminate_on_collision, terms, reward, done, est[None],
+                 params.loc_scale)
         assert idx[0] == int(want_index)
         for j, k in enumerate(tk.TERMS):
             assert terms[0, j] == float(want_terms[k]), k
@@ -169,7 +177,7 @@ def _component_run(world, task, mode, steps, seed, slip_std=None, robot=None, co
         index, reached, progress = tk.advance_route(prev[:2], frame.true_pose[:2], route, n,
                                                     index, task.waypoint_tolerance)
         terms, reward = tk.reward_terms(progress, reached, frame.collision, task, plant.ir_true,
-                                        clearance)
+                                        clearance, est.pose, frame.true_pose)
         assert core.index[0] == index
         np.testing.assert_allclose(core.terms[0], [float(terms[t]) for t in tk.TERMS], atol=1e-9)
         assert core.reward[0] == pytest.approx(float(reward), abs=1e-9)
@@ -191,7 +199,7 @@ def test_fused_core_equals_component_path_with_noise(mode):
     from omni_env.world_xml import load_world
 
     world = load_world(WORLDS_DIR / "paper_maze.xml")
-    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05, w_clear=-0.1)
+    task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05, w_clear=-0.1, w_loc=-0.05)
     assert _component_run(world, task, mode, 500, seed=7) == 500
 
 
@@ -254,7 +262,7 @@ def test_fused_core_equals_component_path_for_any_sensor_count(n_sensors):
     robot = SENSOR_ROBOTS[n_sensors]
     assert robot.n_sensors == n_sensors
     task = tk.TaskParams(terminate_on_collision=False, w_near=-0.05, w_clear=-0.1,
-                         clear_margin=0.1)
+                         clear_margin=0.1, w_loc=-0.1)
     assert _component_run(world, task, "body", 200, seed=21, slip_std=0.05, robot=robot) == 200
 
 
@@ -332,14 +340,16 @@ def test_each_robot_may_have_its_own_plant_parameters():
 
 def test_single_env_on_a_plant_equals_the_fused_env():
     """OmniNavEnv(plant=SimPlant) runs PlantCore (filterpy); without a plant, SimCore(1): the
-    two envs agree step by step on the same seed."""
+    two envs agree step by step on the same seed (with the ``loc`` term on: PlantCore compares
+    the filterpy estimate with the plant's true pose)."""
     from omni_env import WORLDS_DIR
     from omni_env.world_xml import load_world
 
     world = load_world(WORLDS_DIR / "paper_maze.xml")
-    fused = OmniNavEnv(world, terminate_on_collision=False)
+    task = tk.TaskParams(w_loc=-0.05, loc_scale=0.005)
+    fused = OmniNavEnv(world, terminate_on_collision=False, task=task)
     plant = SimPlant(world, np.random.default_rng(0))
-    comp = OmniNavEnv(world, terminate_on_collision=False, plant=plant)
+    comp = OmniNavEnv(world, terminate_on_collision=False, plant=plant, task=task)
     assert isinstance(fused._core, SimCore) and isinstance(comp._core, PlantCore)
     obs_a, _ = fused.reset(seed=3)
     # the fused env's episode streams (np_random -> plant stream -> sensor, slip) for the plant
@@ -347,12 +357,15 @@ def test_single_env_on_a_plant_equals_the_fused_env():
     obs_b, _ = comp.reset(seed=3)
     np.testing.assert_allclose(obs_a, obs_b, rtol=0, atol=1e-6)
     rng = np.random.default_rng(4)
+    loc = []
     for _ in range(300):
         a = rng.uniform(-1, 1, 3)
         oa, ra, ta, _, ia = fused.step(a)
         ob_, rb, tb, _, ib = comp.step(a)
         np.testing.assert_allclose(oa, ob_, rtol=0, atol=1e-6)
         assert ra == pytest.approx(rb, abs=1e-9) and ta == tb
+        assert ia["reward_terms"]["loc"] == pytest.approx(ib["reward_terms"]["loc"], abs=1e-9)
+        loc.append(ib["reward_terms"]["loc"])
         for key in ("true_pose", "pose_estimate", "pose_cov", "ir_true"):
             np.testing.assert_allclose(ia[key], ib[key], rtol=0, atol=1e-9)
         np.testing.assert_array_equal(ia["ir_measured"], ib["ir_measured"])
@@ -360,6 +373,7 @@ def test_single_env_on_a_plant_equals_the_fused_env():
         assert ia["collision"] == ib["collision"]
     assert fused.last_estimate.pose.tolist() == ia["pose_estimate"].tolist()
     assert comp.last_frame.seq == fused.last_frame.seq == 300
+    assert min(loc) < max(loc) < 0.0  # the term moved with the EKF's error, always a cost
 
 
 @pytest.mark.parametrize("n", [3, 300])  # 300: one chunk per thread, local records per thread

@@ -48,8 +48,9 @@ def test_train_smoke(tmp_path, capsys):
 
 
 def test_train_cli_passes_randomize_and_the_clearance_term(tmp_path):
-    """``--randomize``, ``--w-clear`` and ``--clear-margin`` reach the training envs (read back
-    from the env into model.json) and the evaluations; bad values are one-line errors."""
+    """``--randomize``, ``--w-clear``, ``--clear-margin``, ``--w-loc`` and ``--loc-scale`` reach
+    the training envs (read back from the env into model.json) and the evaluations; bad values
+    are one-line errors."""
     import pytest
 
     from scripts.cli import UserError
@@ -60,7 +61,7 @@ def test_train_cli_passes_randomize_and_the_clearance_term(tmp_path):
             "--eval-freq", "0", "--final-episodes", "1", "--eval-worlds", "1",
             "--eval-max-steps", "50", "--no-progress-bar", "--no-tensorboard", "--verbose", "0",
             "--randomize", "realistic", "--w-clear", "-0.2", "--clear-margin", "0.05",
-            "--out", str(tmp_path)]
+            "--w-loc", "-0.05", "--loc-scale", "0.01", "--out", str(tmp_path)]
     assert main(argv) == 0
     meta = json.loads((tmp_path / "model.json").read_text())
     assert meta["command"] == "omni-nav train " + " ".join(argv)
@@ -68,13 +69,17 @@ def test_train_cli_passes_randomize_and_the_clearance_term(tmp_path):
     assert meta["env"]["randomize"] == "realistic"
     task = meta["env"]["task"]
     assert task["w_clear"] == -0.2 and task["clear_margin"] == 0.05 and task["w_near"] == 0.0
+    assert task["w_loc"] == -0.05 and task["loc_scale"] == 0.01
+    assert meta["config"]["w_loc"] == -0.05 and meta["config"]["loc_scale"] == 0.01
     assert meta["learning_curve"][-1]["timesteps"] >= 1024  # the evaluation ran, randomized
     assert meta["final_eval"]["randomize"] == "realistic"
     assert meta["final_eval"]["episodes"] == len(suite_worlds("test"))
     with pytest.raises(UserError, match="--randomize"):
         main(argv[:-2] + ["--randomize", "nonsense", "--out", str(tmp_path)])
     with pytest.raises(UserError, match="--clear-margin"):
-        main(argv[:-6] + ["--clear-margin", "0", "--out", str(tmp_path)])
+        main(argv[:-10] + ["--clear-margin", "0", "--out", str(tmp_path)])
+    with pytest.raises(UserError, match="--loc-scale"):
+        main(argv[:-4] + ["--loc-scale", "0", "--out", str(tmp_path)])
 
 
 def test_checkpoint_selection_prefers_success_then_clearance():

@@ -132,6 +132,7 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
     weights, low, high = tk.weights, tk.obs_low, tk.obs_high
     body = tk.action_mode == 1
     tolerance, near_distance, clear_margin = tk.tolerance, tk.near_distance, tk.clear_margin
+    loc_scale = tk.loc_scale  # [m] the ``loc`` term's cap (EKF position error)
     term_on_collision = tk.terminate_on_collision != 0
     slip_key, adc_key, fault_key = keys[0], keys[1], keys[2]  # the period's keys (draw_key)
     p_state = (pose, wheel, enc_rem, seq, t, ir_delay, _bare(S.pose_hist))
@@ -209,7 +210,8 @@ def _period_impl(r0, r1, actions, skip, S, L, PP, NP, T, collision, done, obs, l
             odo[r, 1] = odo[r, 1] + sm * delta[r, 0] + cm * delta[r, 1]
             odo[r, 2] = lk._wrap(odo[r, 2] + delta[r, 2])
         task_row(r, px, py, pose, route, count, index, tolerance, collision, ir_true, clear,
-                 weights, near_distance, clear_margin, term_on_collision, terms, reward, done)
+                 weights, near_distance, clear_margin, term_on_collision, terms, reward, done,
+                 x, loc_scale)
         observation_row(r, x, P, ir, npp.d_max, route, count, index, low, high, obs)
         if gather:  # the info's fresh copies while the robot's records are in cache
             _gather_row(r, pose, x, P, ir_true, ir, terms, index, collision, clear, outs)

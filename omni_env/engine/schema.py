@@ -283,6 +283,7 @@ TASK = _rec(
     ("tolerance", F8, (), "waypoint reached within this distance [m]"),
     ("near_distance", F8, (), "the near-wall term grows below this [m]"),
     ("clear_margin", F8, (), "the clearance term grows below this body clearance [m]"),
+    ("loc_scale", F8, (), "the localization term reaches its cap at this EKF error [m]"),
     ("terminate_on_collision", I8, (), "1: a collision ends the episode"),
     ("obs_low", F8, ("obs",), "observation lower bounds"),
     ("obs_high", F8, ("obs",), "observation upper bounds"),
@@ -403,6 +404,7 @@ def task_table(task, action_mode: str, low: np.ndarray, high: np.ndarray, sensor
     r["tolerance"] = task.waypoint_tolerance
     r["near_distance"] = task.near_distance
     r["clear_margin"] = task.clear_margin
+    r["loc_scale"] = task.loc_scale
     r["terminate_on_collision"] = int(task.terminate_on_collision)
     r["obs_low"][:len(low)], r["obs_high"][:len(high)] = low, high
     return t

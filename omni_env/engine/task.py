@@ -14,12 +14,14 @@ __all__ = ["task_row"]
 
 def _task_row_impl(r, prev_x, prev_y, pose, route, count, index, tolerance, collision, ir_true,
                    clearance, weights, near_distance, clear_margin, terminate_on_collision,
-                   terms, reward, done):
+                   terms, reward, done, x, loc_scale):
     """Robot r of ``advance_route`` + ``reward_terms`` + ``terminated`` (the same float
     operations in the same order): advances ``index[r]`` and writes ``terms[r]`` (weighted, in
     ``TERMS`` order), ``reward[r]`` and ``done[r]``. ``prev_x``, ``prev_y``: the true position
     before the step [m]; ``pose`` (N, 3) after it; ``clearance`` (N,) the body's clearance
-    after it [m]; ``weights`` (6,) in ``TERMS`` order."""
+    after it [m]; ``weights`` (7,) in ``TERMS`` order; ``x`` (N, 3) the EKF's estimate after
+    the step (its position [m] against ``pose`` for the ``loc`` term, which reaches its cap of 1
+    at an error of ``loc_scale`` [m])."""
     n = count[r]
     i = index[r]
     reached = False
@@ -54,8 +56,14 @@ def _task_row_impl(r, prev_x, prev_y, pose, route, count, index, tolerance, coll
             u = min(max(u, 0.0), 1.0)
             clear = weights[5] * (u * u)
     terms[r, 5] = clear
-    reward[r] = ((((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4]) \
-        + terms[r, 5]
+    loc = 0.0
+    if weights[6] != 0.0:  # localization_penalty: NaN (no ground truth) gives no term
+        u = np.hypot(x[r, 0] - pose[r, 0], x[r, 1] - pose[r, 1]) / loc_scale
+        if not np.isnan(u):
+            loc = weights[6] * min(u, 1.0)
+    terms[r, 6] = loc
+    reward[r] = (((((terms[r, 0] + terms[r, 1]) + terms[r, 2]) + terms[r, 3]) + terms[r, 4])
+                 + terms[r, 5]) + terms[r, 6]
     done[r] = i >= n or (terminate_on_collision and hit)
 
 

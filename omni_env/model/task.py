@@ -17,6 +17,8 @@ Reward = sum of the weighted terms of ``TaskParams`` (defaults below), each also
 |           | ``clip((near_distance - min ir_true) / near_distance, 0, 1)``  |             |         |
 | clear     | ``clip(1 - clearance / clear_margin, 0, 1) ** 2``, ``clearance`` the true | w_clear | 0 (off) |
 |           | distance from the body's edge to the nearest wall [m]          |             |         |
+| loc       | ``min(err / loc_scale, 1)``, ``err`` the distance between the EKF's | w_loc   | 0 (off) |
+|           | position estimate and the true position after the step [m]      |             |         |
 
 The ``clear`` term (opt-in, e.g. ``TaskParams(w_clear=-0.1)``) penalises the body itself coming
 closer to a wall than ``clear_margin`` (4 cm by default, twice the issue's 2 cm target): 0 at the
@@ -26,6 +28,17 @@ Unlike ``near`` it sees every wall, not only those on a beam, and it is judged o
 on the sensor faces. ``clearance`` is the engine's per-period value (``info["clearance"]``),
 whose numpy reference is ``circle_clearance(centre) - body_radius``; NaN (no ground truth) gives
 no term, inf (no walls) gives 0.
+
+The ``loc`` term (opt-in, e.g. ``TaskParams(w_loc=-0.05)``) is a privileged training signal on
+the localizer's true error: ``err = |x_est[:2] - x_true[:2]|`` [m] after the step, linear up to
+``loc_scale`` (2 cm by default, four times the 5 mm position RMSE target) and capped at 1
+beyond it, so one lost episode cannot dominate the return. Why: under domain randomization
+(the "realistic" preset) the shipped PPO drives at about 1 m/s with an oblique heading, and the
+EKF's position RMSE along its episodes is 6.3 mm against the 5 mm target, where the slower
+waypoint navigator gets 5.2 mm; this term lets the policy learn to drive so that the EKF stays
+accurate. The simulator knows the true pose, so the term is legitimate in training (a
+privileged reward: the agent still observes only the estimate); a plant without ground truth
+(true position NaN) gets no term.
 
 The ``near`` term (opt-in, ``TaskParams(w_near=-0.05)``) penalises sensor faces closer to a wall
 than the GP2D120's minimum range (7 cm, where its curve folds back). The shipped PPO model was
@@ -54,12 +67,13 @@ __all__ = [
     "advance_route",
     "clearance_penalty",
     "current_waypoint",
+    "localization_penalty",
     "reward_terms",
     "route_fraction",
     "terminated",
 ]
 
-TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time", "near", "clear")
+TERMS: tuple[str, ...] = ("progress", "waypoint", "collision", "time", "near", "clear", "loc")
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,8 @@ class TaskParams:
     near_distance: float = 0.07  # [m] true IR distance below which ``near`` grows (sensor d_min)
     w_clear: float = 0.0  # [-] per step at contact, the ``clear`` term's weight (off by default)
     clear_margin: float = 0.04  # [m] body clearance below which ``clear`` grows
+    w_loc: float = 0.0  # [-] per step at an EKF position error >= loc_scale (off by default)
+    loc_scale: float = 0.02  # [m] EKF position error at which ``loc`` reaches its cap of 1
     terminate_on_collision: bool = True
 
     def __post_init__(self) -> None:
@@ -84,6 +100,8 @@ class TaskParams:
             raise ValueError(f"near_distance must be > 0, got {self.near_distance}")
         if not self.clear_margin > 0:
             raise ValueError(f"clear_margin must be > 0, got {self.clear_margin}")
+        if not self.loc_scale > 0:
+            raise ValueError(f"loc_scale must be > 0, got {self.loc_scale}")
 
     @property
     def weights(self) -> dict[str, float]:
@@ -94,6 +112,7 @@ class TaskParams:
             "time": self.w_time,
             "near": self.w_near,
             "clear": self.w_clear,
+            "loc": self.w_loc,
         }
 
 
@@ -183,6 +202,26 @@ def clearance_penalty(clearance: np.ndarray | None, margin: float) -> np.ndarray
     return np.where(np.isnan(u), 0.0, u * u)
 
 
+def localization_penalty(estimate_xy: np.ndarray | None, true_xy: np.ndarray | None,
+                         scale: float) -> np.ndarray | float:
+    """(...,) the ``loc`` term's raw value in [0, 1]: ``min(|estimate - true| / scale, 1)``.
+
+    Args:
+        estimate_xy: (..., >=2) the EKF's estimate after the step, its first two entries the
+            position [m] (a (..., 3) pose will do). None gives 0.
+        true_xy: (..., >=2) the true position (or pose) after the step [m]; NaN: unknown (no
+            ground truth), 0. None gives 0.
+        scale: the position error at which the term reaches its cap of 1 [m].
+    """
+    if estimate_xy is None or true_xy is None:
+        return 0.0
+    e = np.asarray(estimate_xy, dtype=np.float64)
+    t = np.asarray(true_xy, dtype=np.float64)
+    err = np.hypot(e[..., 0] - t[..., 0], e[..., 1] - t[..., 1])
+    u = np.minimum(err / scale, 1.0)
+    return np.where(np.isnan(u), 0.0, u)
+
+
 def reward_terms(
     progress: np.ndarray,
     reached: np.ndarray,
@@ -190,11 +229,15 @@ def reward_terms(
     params: TaskParams,
     ir_true: np.ndarray | None = None,
     clearance: np.ndarray | None = None,
+    estimate_xy: np.ndarray | None = None,
+    true_xy: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The weighted reward terms (name -> (...,) float64) and their sum, the reward.
 
     ``ir_true`` (..., n) are the exact beam distances [m] for the ``near`` term, ``clearance``
-    (...,) the body's clearance [m] for the ``clear`` term (None: no term).
+    (...,) the body's clearance [m] for the ``clear`` term, ``estimate_xy`` and ``true_xy``
+    (..., >=2) the EKF's and the true position after the step [m] for the ``loc`` term (None:
+    no term).
     """
     progress = np.asarray(progress, dtype=np.float64)
     shape = np.shape(progress)
@@ -212,9 +255,12 @@ def reward_terms(
         elif k == "near":
             raw = progress if w[k] == 0.0 else np.broadcast_to(
                 near_wall(ir_true, params.near_distance), shape)
-        else:
+        elif k == "clear":
             raw = progress if w[k] == 0.0 else np.broadcast_to(
                 clearance_penalty(clearance, params.clear_margin), shape)
+        else:
+            raw = progress if w[k] == 0.0 else np.broadcast_to(
+                localization_penalty(estimate_xy, true_xy, params.loc_scale), shape)
         terms[k] = np.zeros(np.shape(raw)) if w[k] == 0.0 else w[k] * raw
     reward = sum(terms[k] for k in TERMS)
     return terms, reward
