@@ -24,6 +24,7 @@ from omni_env.localization import (
     localize_step,
 )
 from omni_env.maze import generate_maze
+from omni_env.model.pairs import PairGates
 from omni_env.model import task as tk
 from omni_env.randomization import PRESETS, Ranges, TrueRobot, sample_plant
 from omni_env.robot import default_robot
@@ -184,6 +185,9 @@ def _engine_vs_model(world, config, steps, seed, slip_std=0.05):
     {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006)},
     {"drift_std": (0.1, 0.1, 0.0, 0.01, 0.0, 0.01, 0.01), "wheel_rel": 0.01,
      "bias_periods": 16.0, "ir_latency": 0.035, "ir_latency_std": 0.008},
+    # a tight innovation gate (1.5 sigma: it rejects often) with the latency's sample-time prior
+    {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006), "ir_latency": 0.035,
+     "gates": PairGates(innovation=1.5)},
 ])
 def test_engine_equals_model_tier_with_calibration(config):
     """The engine's block-form predict and update (3 x 3 tuples and the kappa blocks column by

@@ -53,6 +53,37 @@ def test_fig16_tilted_by_hand():
     np.testing.assert_allclose(est.var[0, 0], 1.4142136**2 * 1e-6 + 2.1213203**2 * 4e-6, rtol=1e-6)
 
 
+def test_innovation_gate_by_hand():
+    """Square to the wall at 0.30 m: x = 0.7 with var (1e-6 + 4e-6) / 4 = 1.25e-6 m^2, theta 0
+    with var 5e-6 / 0.06^2 = 1.389e-3 rad^2. A prior x of 0.7 + 0.0032 with var 1e-6 gives a
+    difference of 0.0032 against sqrt(2.25e-6) = 0.0015 (2.13 sigma): kept at 3 sigma, out at 2;
+    a prior heading 0.12 rad off (3.22 sigma of sqrt(1.389e-3)) is out at 3 sigma while its
+    position stays; inf (the default, the paper) gates nothing and needs no prior."""
+    est = _estimate(0.30, 0.30, gates=PairGates(innovation=np.inf))
+    assert est.accept[0].tolist() == [True, True]
+    prior, pvar = np.array([0.7032, 5.0, 0.0]), np.array([1e-6, 1e-6, 0.0])
+
+    def gated(g, prior=prior):
+        meas = np.array([0.30, 0.30])
+        return pair_estimates(meas, np.array([1e-6, 4e-6]), meas, np.array([0, 0]), WALL_X1,
+                              FIG16, PairGates(innovation=g), prior, pvar)
+
+    kept = gated(3.0)
+    assert kept.accept[0].tolist() == [True, True]
+    np.testing.assert_allclose(kept.z[0, [0, 2]], [0.7, 0.0], atol=1e-15)
+    out = gated(2.0)
+    assert out.accept[0].tolist() == [True, False]  # (angle, position)
+    assert np.isnan(out.z[0, 0]) and out.var[0, 0] == np.inf and out.cross[0] == 0.0
+    turned = gated(3.0, np.array([0.7, 5.0, 0.12]))
+    assert turned.accept[0].tolist() == [False, True]
+    assert np.isnan(turned.z[0, 2]) and turned.var[0, 2] == np.inf
+    with pytest.raises(ValueError, match="innovation needs the prior"):
+        pair_estimates(np.array([0.3, 0.3]), np.array([1e-6, 4e-6]), np.array([0.3, 0.3]),
+                       np.array([0, 0]), WALL_X1, FIG16, PairGates(innovation=3.0))
+    with pytest.raises(ValueError, match="positive"):
+        PairGates(innovation=0.0)
+
+
 def _rot(p, k):
     a = k * math.pi / 2
     c, s = round(math.cos(a)), round(math.sin(a))

@@ -269,6 +269,8 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
     bad = 0
     lat = npp.latency_periods
     ref = x[i, 2] if lat <= 0.0 else _wrap(x[i, 2] - shift[i, 2])  # the readings' heading
+    g_inn2 = npp.gate_innovation**2
+    gate_innovation = math.isfinite(g_inn2)
     for p in range(npair):
         a, b = npp.pair_first[p], npp.pair_second[p]
         # the noise gate (localization.fix_range): NaN beyond d_fix (and NaN stays NaN)
@@ -286,12 +288,11 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         if needs_angle:
             acc_p = acc_p & acc_a  # eq. 10 uses eq. 9's angle
         pline[i, p] = l1 if same else -1
-        pacc[i, p, 0] = acc_a
-        pacc[i, p, 1] = acc_p
         pz[i, p, 0] = pz[i, p, 1] = pz[i, p, 2] = np.nan
         pvar[i, p, 0] = pvar[i, p, 1] = pvar[i, p, 2] = np.inf
         pcross[i, p] = 0.0
         if not (acc_a or acc_p):
+            pacc[i, p, 0] = pacc[i, p, 1] = False
             continue
         # the wall's normal (pairs.wall_normal)
         vertical = wl[gi, l1, 0] == VERTICAL
@@ -312,8 +313,17 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         dq_dbeta = -s * (-(mean + ce) * sb - cl * cb)
         dq1 = -s * 0.5 * cb + dq_dbeta * db1
         dq2 = -s * 0.5 * cb + dq_dbeta * db2
+        cq = 0 if vertical else 1
+        if gate_innovation:  # model.pairs.pair_estimates: the estimates far from the prior out
+            var_q = dq1**2 * v1 + dq2**2 * v2
+            var_t = db1**2 * v1 + db2**2 * v2
+            dqv = q - (x[i, cq] if lat <= 0.0 else x[i, cq] - shift[i, cq])
+            dth = _wrap(_wrap(psi - npp.pair_axis[p] + beta) - ref)
+            acc_p = acc_p & (dqv * dqv <= g_inn2 * (P[i, cq, cq] + var_q))
+            acc_a = acc_a & (dth * dth <= g_inn2 * (P[i, 2, 2] + var_t))
+        pacc[i, p, 0] = acc_a
+        pacc[i, p, 1] = acc_p
         if acc_p:
-            cq = 0 if vertical else 1
             pz[i, p, cq] = q
             pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
         if acc_a:

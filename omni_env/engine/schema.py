@@ -269,6 +269,7 @@ NOMINAL = _rec(
     # gates and options (model.pairs.PairGates, localization.LocalizerConfig)
     ("gate_angle", F8, (), "angle estimate gate on |measured - expected| [m]"),
     ("gate_position", F8, (), "position estimate gate [m]"),
+    ("gate_innovation", F8, (), "innovation gate on the pair estimates [sigma] (inf: off)"),
     ("position_needs_angle", I8, (), "1: a position estimate needs its angle accepted"),
     ("quantization_in_r", I8, (), "1: the ADC quantization variance enters eq. 5"),
     ("cross_terms", I8, (), "1: R keeps each pair's position-angle covariance"),
@@ -382,6 +383,7 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
                         ("centre_lateral", g.centre_lateral)):
         r[name][:k] = value
     r["gate_angle"], r["gate_position"] = gt.angle, gt.position
+    r["gate_innovation"] = gt.innovation
     r["position_needs_angle"] = int(gt.position_needs_angle)
     r["quantization_in_r"] = int(model.quantization_in_r)
     r["cross_terms"] = int(model.cross_terms)

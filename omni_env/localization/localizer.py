@@ -45,11 +45,16 @@ from ..model.kinematics import motion_model, wheel_matrix_robot, wrap_angle
 from ..model.pairs import PairEstimates, PairGates, PairGeometry, pair_estimates
 from ..robot import RobotParams
 
+# [sigma] the innovation gate from_tolerances states (PairGates.innovation): 3 standard deviations
+# of the difference between a pair estimate and the prior, 0.27 % of consistent estimates out
+INNOVATION_GATE = 3.0
+
 # periods of odometry steps the localizer keeps to predict a late reading to its sample time (the
 # engine's STATE.odo_steps capacity): IR latencies up to this many periods
 MAX_LATENCY_PERIODS = 4
 
 __all__ = [
+    "INNOVATION_GATE",
     "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
     "Estimate",
@@ -179,7 +184,11 @@ class LocalizerConfig:
           often) is the smallest power of two that keeps the mean NEES inside its 95 % band
           on the "realistic" preset (docs/localization.md, "Stated margins");
         - ``drift_std``: the radius, axis angle and centre distance tolerances propagated to
-          first order through the wheel errors' map (:func:`drift_prior_std`).
+          first order through the wheel errors' map (:func:`drift_prior_std`);
+        - ``gates``: the default gates with the innovation gate at 3 sigma
+          (``PairGates.innovation``): a plant off its file by these tolerances sees walls where
+          its prior does not expect them, and the distance gates alone let such a pair through
+          (docs/localization.md, "Innovation gate").
         """
         t = tolerances
         root3 = np.sqrt(3.0)
@@ -194,6 +203,7 @@ class LocalizerConfig:
             "bias_periods": 16.0,
             "drift_std": drift_prior_std(robot, t.radius_rel, np.radians(t.angle_deg),
                                          t.center_dist_rel),
+            "gates": PairGates(innovation=INNOVATION_GATE),
         }
         if t.slip_max is not None and t.slip_max > 0.0:
             ticks = max(1, round(robot.period / robot.wheels.loop_dt))
@@ -396,6 +406,7 @@ def absolute_pose(
     model: LocalizerModel,
     shift: np.ndarray | None = None,
     shift_cov: np.ndarray | None = None,
+    prior_cov: np.ndarray | None = None,
 ) -> AbsoluteFix:
     """Steps 3-5: expected readings (eq. 6-8), pair estimates (eq. 9, 10, 12), fusion (eq. 11).
 
@@ -407,6 +418,9 @@ def absolute_pose(
             measurement model is evaluated at the sample time (``prior - shift``), and the fused
             pose moved forward by ``shift`` with ``shift_cov`` added to its covariance (on the
             measured components). ``expected`` is then from the sample-time pose.
+        prior_cov: (..., 3, 3) the prior's covariance, for the innovation gate
+            (``PairGates.innovation``; the gate compares the pair estimates with the
+            sample-time pose, and takes the prior's covariance now for its: a little wider).
     """
     ir = np.asarray(ir, dtype=np.float64)
     prior = np.asarray(prior, dtype=np.float64)
@@ -422,7 +436,9 @@ def absolute_pose(
         ir = np.where(ir <= model.d_fix, ir, np.nan)
     var_d = distance_variance(ir, model.ir, include_quantization=model.quantization_in_r)  # eq. 5
     var_d = var_d + model.range_var + (model.range_rel * np.where(np.isfinite(ir), ir, 0.0)) ** 2
-    pairs = pair_estimates(ir, var_d, exp_gated, line, walls, model.geometry, model.gates)
+    pairs = pair_estimates(ir, var_d, exp_gated, line, walls, model.geometry, model.gates, at,
+                           None if prior_cov is None else np.diagonal(prior_cov, axis1=-2,
+                                                                      axis2=-1))
     z, var = fuse(pairs.z, pairs.var, at[..., 2])  # eq. 11
     if model.cross_terms:
         cov = fused_covariance(pairs.cov)
@@ -497,7 +513,7 @@ def localize_step(
         push_step(steps, world_step(pose, moved))
         shift, shift_cov = latency_shift_batch(steps, Q, model)
     x, P = ekf_predict(x, P, delta, Q)  # eq. 14-18
-    fix = absolute_pose(x[..., :3], ir, walls, model, shift, shift_cov)
+    fix = absolute_pose(x[..., :3], ir, walls, model, shift, shift_cov, P[..., :3, :3])
     x, P = ekf_update(x, P, fix.z, fix.cov)  # eq. 19-21
     return x, P, fix
 
@@ -576,7 +592,7 @@ class Localizer:
                                   self.robot.period)
             shift_cov = shift_covariance(Q, self._steps[-1], self.model)
         ekf.predict(delta, Q)  # eq. 14-18
-        fix = absolute_pose(ekf.x, ir, self.walls, self.model, shift, shift_cov)  # eq. 6-12
+        fix = absolute_pose(ekf.x, ir, self.walls, self.model, shift, shift_cov, ekf.P)  # eq. 6-12
         ekf.update(fix.z, fix.cov)  # eq. 19-21
         return Estimate(
             pose=ekf.x,

@@ -66,9 +66,18 @@ class PairGates:
     # the filter then takes as news what mostly echoes its own prediction (overconfident: mean
     # NEES 23 in the open room, docs/localization.md). inf = the paper's gates literally.
     noise_ratio: float = 0.5
+    # [sigma] the innovation gate: a pair's position (angle) estimate is rejected where it is
+    # more than this many standard deviations from the prior's, the std of the difference
+    # sqrt(P_cc + var_c) (P the predicted covariance, var the estimate's, eq. 12). The distance
+    # gates above compare each reading with its expectation and let a pair whose beams hit
+    # another wall than the expected one (a corner, a beam past an edge) through when both
+    # readings happen to be within 5 cm: one such fix pulled an estimate 4 cm off
+    # (docs/localization.md, "Innovation gate"). inf = off (the paper).
+    innovation: float = np.inf
 
     def __post_init__(self) -> None:
-        if not (self.angle > 0 and self.position > 0 and self.noise_ratio > 0):
+        if not (self.angle > 0 and self.position > 0 and self.noise_ratio > 0
+                and self.innovation > 0):
             raise ValueError(f"gates must be positive, got {self}")
 
 
@@ -245,12 +254,18 @@ def pair_estimates(
     walls: Walls,
     geometry: PairGeometry,
     gates: PairGates = PairGates(),
+    prior: np.ndarray | None = None,
+    prior_var: np.ndarray | None = None,
 ) -> PairEstimates:
     """Eq. 9, 10 and 12 with the gates of section IV.D, for every pair.
 
     Both sensors must expect the same wall, have valid (finite) readings and expectations; the
     angle is accepted if both |measured - expected| <= ``gates.angle``, the position if both are
     <= ``gates.position`` (and, with ``gates.position_needs_angle``, the angle is accepted).
+    With a finite ``gates.innovation`` an accepted component is then rejected where
+    ``(z_c - prior_c)^2 > innovation^2 (prior_var_c + var_c)`` (the angle's difference wrapped);
+    that needs ``prior`` (..., 3) [m, m, rad], the pose the expectations are from, and
+    ``prior_var`` (..., 3) its variances.
 
     Args:
         measured: (..., n) IR distances [m]; NaN = invalid reading.
@@ -323,6 +338,22 @@ def pair_estimates(
     var[..., 0] = np.where(pos_x, var_q, np.inf)
     var[..., 1] = np.where(pos_y, var_q, np.inf)
     var[..., 2] = np.where(acc_angle, var_theta, np.inf)
+    if np.isfinite(gates.innovation):  # reject the components far from the prior
+        if prior is None or prior_var is None:
+            raise ValueError("a finite PairGates.innovation needs the prior pose and variances")
+        x0 = np.asarray(prior, dtype=np.float64)[..., None, :]
+        v0 = np.asarray(prior_var, dtype=np.float64)[..., None, :]
+        g2 = gates.innovation**2
+        with np.errstate(invalid="ignore"):
+            dq = np.where(vertical, z[..., 0] - x0[..., 0], z[..., 1] - x0[..., 1])
+            vq = np.where(vertical, v0[..., 0], v0[..., 1]) + var_q
+            acc_pos = acc_pos & (dq * dq <= g2 * vq)
+            dth = wrap_angle(z[..., 2] - x0[..., 2])
+            acc_angle = acc_angle & (dth * dth <= g2 * (v0[..., 2] + var_theta))
+        pos_x, pos_y = acc_pos & vertical, acc_pos & ~vertical
+        for c, keep in ((0, pos_x), (1, pos_y), (2, acc_angle)):
+            z[..., c] = np.where(keep, z[..., c], np.nan)
+            var[..., c] = np.where(keep, var[..., c], np.inf)
     accept = np.stack([acc_angle, acc_pos], -1)
     cross = np.where(acc_pos & acc_angle, cov_q_theta, 0.0)
     return PairEstimates(z=z, var=var, accept=accept, line=line, cross=cross)
