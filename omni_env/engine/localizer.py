@@ -314,21 +314,22 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         dq1 = -s * 0.5 * cb + dq_dbeta * db1
         dq2 = -s * 0.5 * cb + dq_dbeta * db2
         cq = 0 if vertical else 1
+        var_q = dq1**2 * v1 + dq2**2 * v2  # eq. 12
+        var_t = db1**2 * v1 + db2**2 * v2  # eq. 12
+        theta = _wrap(psi - npp.pair_axis[p] + beta)
         if gate_innovation:  # model.pairs.pair_estimates: the estimates far from the prior out
-            var_q = dq1**2 * v1 + dq2**2 * v2
-            var_t = db1**2 * v1 + db2**2 * v2
             dqv = q - (x[i, cq] if lat <= 0.0 else x[i, cq] - shift[i, cq])
-            dth = _wrap(_wrap(psi - npp.pair_axis[p] + beta) - ref)
+            dth = _wrap(theta - ref)
             acc_p = acc_p & (dqv * dqv <= g_inn2 * (P[i, cq, cq] + var_q))
             acc_a = acc_a & (dth * dth <= g_inn2 * (P[i, 2, 2] + var_t))
         pacc[i, p, 0] = acc_a
         pacc[i, p, 1] = acc_p
         if acc_p:
             pz[i, p, cq] = q
-            pvar[i, p, cq] = dq1**2 * v1 + dq2**2 * v2  # eq. 12
+            pvar[i, p, cq] = var_q
         if acc_a:
-            pz[i, p, 2] = _wrap(psi - npp.pair_axis[p] + beta)
-            pvar[i, p, 2] = db1**2 * v1 + db2**2 * v2  # eq. 12
+            pz[i, p, 2] = theta
+            pvar[i, p, 2] = var_t
         if acc_p and acc_a:
             pcross[i, p] = dq1 * db1 * v1 + dq2 * db2 * v2  # eq. 12's cross term
     # eq. 11: inverse-variance weights, angles as residuals around the prior heading
