@@ -37,8 +37,9 @@ overlap, inf = no walls, NaN when the plant has no ground truth). With ``randomi
 ``plant_params`` (the episode's true robot, ``TrueRobot.as_info()``). With odometry drift
 calibration (``LocalizerConfig.drift_std``; ``from_tolerances``, the default with
 ``randomize=``, sets it) also ``odometry_drift`` (7,): the EKF's estimate of the odometry's
-error map (``model.ekf.DRIFT_NAMES``: k_x, k_y [rad/m], k_th, t_xx, t_xy, t_yx, t_yy [-]). All
-arrays are fresh every call.
+error map (``model.ekf.DRIFT_NAMES``: k_x, k_y [rad/m], k_th, t_xx, t_xy, t_yx, t_yy [-]) and
+``ir_latency_offset`` [s]: its estimate of the IR readings' age minus the stated
+``ir_latency`` (0 without the latency state). All arrays are fresh every call.
 
 Domain randomization (``randomize=``: None, a preset name of ``omni_env.randomization.PRESETS``,
 a ranges file or a ``Ranges``): each reset draws the episode's true robot from ``np_random``
@@ -64,6 +65,7 @@ from .engine.core import SimCore
 from .env_checks import check_action, check_pose
 from .frames import RobotFrame
 from .localization import Estimate, LocalizerConfig
+from .model.ekf import DRIFT_STATES, LATENCY_STATE
 from .model import observation as obs_lib
 from .model.action import (
     DEFAULT_ACTION_MODE,
@@ -372,8 +374,9 @@ class OmniNavEnv(gym.Env):
             "is_success": bool(core.index[0] >= len(self.route) and not core.collision[0]),
             "clearance": float(core.clearance[0]),
         } | ({} if self._truth is None else {"plant_params": self._truth.as_info()}) | (
-            {"odometry_drift": core.kappa[0].copy()} if any(self.localizer_config.drift_std)
-            else {})
+            {"odometry_drift": core.kappa[0, :DRIFT_STATES].copy(),
+             "ir_latency_offset": float(core.kappa[0, LATENCY_STATE])}
+            if any(self.localizer_config.drift_std) else {})
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -15,7 +15,7 @@ import numpy as np
 from .frames import RobotFrame
 from .localization import Estimate, Localizer, LocalizerConfig
 from .model import observation as obs_lib
-from .model.ekf import DRIFT_STATES
+from .model.ekf import CALIBRATION_STATES
 from .model.geometry import circle_clearance
 from .model.observation import build_observation
 from .model.task import (
@@ -64,7 +64,7 @@ class PlantCore:
         self.d_max = np.array([sn.d_max for sn in robot.sensors], dtype=np.float64)
         z = np.zeros
         self.pose, self.x, self.P = z((1, 3)), z((1, 3)), np.eye(3)[None].copy()
-        self.kappa = z((1, DRIFT_STATES))  # the EKF's odometry drift estimate (zeros: no calibration)
+        self.kappa = z((1, CALIBRATION_STATES))  # the EKF's calibration estimate (zeros: none)
         self.refs = z((1, 3))
         self.ir, self.ir_true = np.full((1, ns), np.nan), np.full((1, ns), np.nan)
         self.collision = z(1, dtype=bool)

@@ -54,6 +54,7 @@ from .env import (
 )
 from .env_checks import check_pose, check_reset_mask
 from .localization import LocalizerConfig
+from .model.ekf import DRIFT_STATES, LATENCY_STATE
 from .model import observation as obs_lib
 from .model.action import DEFAULT_ACTION_MODE, action_space, check_action_mode
 from .model.geometry import WallBatch
@@ -88,7 +89,9 @@ class OmniNavVectorEnv(VectorEnv):
             ``plant_params`` (a dict of (N, ...) arrays). ``info["clearance"]`` (N,) [m] is
             always there; with drift calibration (``LocalizerConfig.drift_std``, on by
             ``from_tolerances``) ``info["odometry_drift"]`` (N, 7) is the EKF's estimate of
-            the odometry's error map (``model.ekf.DRIFT_NAMES``).
+            the odometry's error map (``model.ekf.DRIFT_NAMES``) and
+            ``info["ir_latency_offset"]`` (N,) [s] that of the IR latency's offset from the
+            stated one.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -390,7 +393,8 @@ class OmniNavVectorEnv(VectorEnv):
             "clearance": out["clearance"],  # the engine's, per period
         }
         if any(self.localizer_config.drift_std):  # the EKF's odometry drift estimates
-            info["odometry_drift"] = self.core.kappa.copy()
+            info["odometry_drift"] = self.core.kappa[:, :DRIFT_STATES].copy()
+            info["ir_latency_offset"] = self.core.kappa[:, LATENCY_STATE].copy()
         if self.randomize is not None:  # the episodes' true robots (filled at their resets)
             info["plant_params"] = {k: v.copy() for k, v in self._plant_info.items()}
         every = self._all if len(self._all) == n else np.ones(n, dtype=bool)
@@ -398,7 +402,8 @@ class OmniNavVectorEnv(VectorEnv):
         for k in TERMS:
             info["reward_terms"]["_" + k] = every.copy()
         keys = _INFO_KEYS if self.randomize is None else _INFO_KEYS + _RANDOMIZED_KEYS
-        for k in keys + (("odometry_drift",) if "odometry_drift" in info else ()):
+        calibration = ("odometry_drift", "ir_latency_offset") if "odometry_drift" in info else ()
+        for k in keys + calibration:
             info["_" + k] = every.copy()
         return info
 

@@ -1,8 +1,8 @@
 """Odometry drift calibration in the pose EKF (model.ekf, docs/localization.md "Odometry drift
 calibration"): the prior from the wheel tolerances against a Monte Carlo of sampled plants, one
-predict step by hand, the 10-state filterpy filter against the batched numpy one and the fused
-engine, the off switch, and the estimate moving to a known plant's drift (heading row and
-translation block)."""
+predict step by hand, the 11-state filterpy filter (the drift and the IR latency offset) against
+the batched numpy one and the fused engine, the off switch, and the estimate moving to a known
+plant's drift (heading row and translation block)."""
 
 from __future__ import annotations
 
@@ -30,6 +30,12 @@ from omni_env.randomization import PRESETS, Ranges, TrueRobot, sample_plant
 from omni_env.robot import default_robot
 from omni_env.sim_plant import SimPlant
 from omni_env.world_xml import load_world
+
+
+def calibration_cov(drift_var, latency_var: float = 0.0) -> np.ndarray:
+    """(8, 8) diagonal prior of the calibration states: the seven drift variances, then the
+    latency offset's [s^2]."""
+    return np.diag([*drift_var, latency_var])
 
 
 def true_drift(truth: TrueRobot, robot) -> np.ndarray:
@@ -82,16 +88,18 @@ def test_zero_drift_std_is_the_three_state_filter():
 
 def test_one_predict_step_by_hand():
     """Pose (0.1, 0.2, 0.3), kappa (k_x, k_y, k_th, t_xx, t_xy, t_yx, t_yy) = (0.05, -0.02,
-    0.01, 0.02, -0.01, 0.005, 0.03), odometry delta (0.01, 0.004, 0.002):
+    0.01, 0.02, -0.01, 0.005, 0.03) and the latency offset 0.004 s, odometry delta (0.01, 0.004,
+    0.002):
     dx' = 0.01 + 0.02 * 0.01 - 0.01 * 0.004 = 0.01016, dy' = 0.004 + 0.005 * 0.01 + 0.03 * 0.004
     = 0.00417, dth' = 0.002 + 0.05 * 0.01 - 0.02 * 0.004 + 0.01 * 0.002 = 0.00244, the midpoint
     heading 0.30122; the kappa columns of F are G D, G = d motion / d delta' at delta' (columns
-    (c, s, 0), (-s, c, 0), (ex / 2, ey / 2, 1)), D = d delta' / d kappa (written out); with P = 0
-    except Pkk and Q = 0, the predicted pose covariance is Fk Pkk Fk^T."""
+    (c, s, 0), (-s, c, 0), (ex / 2, ey / 2, 1)), D = d delta' / d kappa (written out; the
+    odometry does not depend on the latency: its column is 0); with P = 0 except Pkk and Q = 0,
+    the predicted pose covariance is Fk Pkk Fk^T."""
     x0 = np.array([0.1, 0.2, 0.3])
-    kappa = np.array([0.05, -0.02, 0.01, 0.02, -0.01, 0.005, 0.03])
+    kappa = np.array([0.05, -0.02, 0.01, 0.02, -0.01, 0.005, 0.03, 0.004])
     d = np.array([0.01, 0.004, 0.002])
-    pkk = np.diag(np.square([0.06, 0.05, 0.01, 0.007, 0.008, 0.008, 0.007]))
+    pkk = calibration_cov(np.square([0.06, 0.05, 0.01, 0.007, 0.008, 0.008, 0.007]), 0.008**2)
     ekf = PoseEKF(x0, np.zeros((3, 3)), pkk)
     ekf.filter.x[3:] = kappa
     ekf.predict(d, np.zeros((3, 3)))
@@ -103,9 +111,9 @@ def test_one_predict_step_by_hand():
     np.testing.assert_allclose(ekf.kappa, kappa, rtol=0, atol=0)
     ex, ey = -s * dx - c * dy, c * dx - s * dy  # d(x, y) / d theta at mid
     G = np.array([[c, -s, 0.5 * ex], [s, c, 0.5 * ey], [0.0, 0.0, 1.0]])
-    D = np.array([[0, 0, 0, 0.01, 0.004, 0, 0],  # dx' / d (t_xx, t_xy) = (dx, dy)
-                  [0, 0, 0, 0, 0, 0.01, 0.004],  # dy' / d (t_yx, t_yy)
-                  [0.01, 0.004, 0.002, 0, 0, 0, 0]])  # dth' / d (k_x, k_y, k_th) = delta
+    D = np.array([[0, 0, 0, 0.01, 0.004, 0, 0, 0],  # dx' / d (t_xx, t_xy) = (dx, dy)
+                  [0, 0, 0, 0, 0, 0.01, 0.004, 0],  # dy' / d (t_yx, t_yy)
+                  [0.01, 0.004, 0.002, 0, 0, 0, 0, 0]])  # dth' / d (k_x, k_y, k_th) = delta
     Fk = G @ D
     assert Fk[2, 0] == 0.01 and Fk[0, 3] == pytest.approx(c * 0.01, abs=1e-18)
     var_th = 0.01**2 * 0.06**2 + 0.004**2 * 0.05**2 + 0.002**2 * 0.01**2
@@ -115,7 +123,7 @@ def test_one_predict_step_by_hand():
     np.testing.assert_allclose(ekf.kappa_cov, pkk, rtol=0, atol=0)  # a constant: no noise
     # the batched numpy EKF, on the same numbers
     X = np.concatenate([x0, kappa])[None]
-    P = np.zeros((1, 10, 10))
+    P = np.zeros((1, 11, 11))
     P[0, 3:, 3:] = pkk
     Xn, Pn = ekf_predict(X, P, d[None], np.zeros((1, 3, 3)))
     np.testing.assert_allclose(Xn[0, :3], want, rtol=0, atol=1e-15)
@@ -124,9 +132,10 @@ def test_one_predict_step_by_hand():
 
 def test_the_update_moves_kappa_by_its_cross_covariance():
     """After a predict the heading is correlated with kappa; a heading fix then corrects kappa
-    by K_k = P_kx H^T S^-1 (filterpy's 10-state update), toward the measured drift's sign; a
-    position fix along the motion corrects t_xx the same way."""
-    pkk = np.diag(np.square([0.06, 0.06, 0.01, 0.01, 0.01, 0.01, 0.01]))
+    by K_k = P_kx H^T S^-1 (filterpy's 11-state update), toward the measured drift's sign; a
+    position fix along the motion corrects t_xx the same way. The latency offset, whose prior
+    is 0 here, stays 0."""
+    pkk = calibration_cov(np.square([0.06, 0.06, 0.01, 0.01, 0.01, 0.01, 0.01]))
     ekf = PoseEKF(np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]), pkk)
     for _ in range(25):  # 0.25 m forward along robot x
         ekf.predict(np.array([0.01, 0.0, 0.0]), np.diag([1e-10, 1e-10, 1e-10]))
@@ -139,6 +148,7 @@ def test_the_update_moves_kappa_by_its_cross_covariance():
     ekf.update(np.array([0.2525, 0.0, 0.0]), np.diag([1e-8, np.inf, np.inf]))
     assert 0.004 < ekf.kappa[3] < 0.011  # 2.5 mm more than 0.25 m odometry: t_xx ~ 0.01
     assert abs(ekf.kappa[4]) < 1e-9  # no motion along y: nothing about t_xy
+    assert ekf.kappa[7] == 0.0
 
 
 def _engine_vs_model(world, config, steps, seed, slip_std=0.05):
@@ -183,39 +193,45 @@ def _engine_vs_model(world, config, steps, seed, slip_std=0.05):
 @pytest.mark.parametrize("config", [
     {"drift_std": (0.06, 0.05, 0.01)},
     {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006)},
+    # the latency state (H's d_tau column)
     {"drift_std": (0.1, 0.1, 0.0, 0.01, 0.0, 0.01, 0.01), "wheel_rel": 0.01,
      "bias_periods": 16.0, "ir_latency": 0.035, "ir_latency_std": 0.008},
+    # the latency's spread in R instead
+    {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006), "ir_latency": 0.035,
+     "ir_latency_std": 0.008, "latency_state": False},
     # a tight innovation gate (1.5 sigma: it rejects often) with the latency's sample-time prior
     {"drift_std": (0.06, 0.05, 0.01, 0.008, 0.007, 0.009, 0.006), "ir_latency": 0.035,
      "gates": PairGates(innovation=1.5)},
 ])
 def test_engine_equals_model_tier_with_calibration(config):
-    """The engine's block-form predict and update (3 x 3 tuples and the kappa blocks column by
-    column) equal filterpy's 10-state filter and the batched numpy one to 1e-9 over a random
-    drive with slip and IR noise (with an IR latency: the step history uses the corrected
-    odometry); kappa moves, and a state with a zero prior stays 0."""
+    """The engine's block-form predict and update (3 x 3 tuples, the kappa blocks column by
+    column, the latency offset through its change of coordinates) equal filterpy's 11-state
+    filter (a general H) and the batched numpy one to 1e-9 over a random drive with slip and
+    IR noise (with an IR latency: the step history uses the corrected odometry); kappa moves,
+    and a state with a zero prior stays 0."""
     world = generate_maze(np.random.default_rng(12), 3, 4)
     cfg = LocalizerConfig(**config)
     ekf = _engine_vs_model(world, cfg, 250, seed=9)
+    prior = np.square([*cfg.drift_std, cfg.ir_latency_std if cfg.latency_state else 0.0])
     assert np.abs(ekf.kappa).max() > 1e-4
-    assert np.all(np.diag(ekf.kappa_cov) <= np.square(cfg.drift_std) + 1e-18)
-    off = np.asarray(cfg.drift_std) == 0.0
-    np.testing.assert_array_equal(ekf.kappa[off], 0.0)
+    assert np.all(np.diag(ekf.kappa_cov) <= prior + 1e-18)
+    np.testing.assert_array_equal(ekf.kappa[prior == 0.0], 0.0)
     if len(config["drift_std"]) == 7:
-        assert np.abs(ekf.kappa[3:]).max() > 1e-5  # the translation block moves too
+        assert np.abs(ekf.kappa[3:7]).max() > 1e-5  # the translation block moves too
+    if prior[7] > 0.0:  # the latency offset moves and is learnt from
+        assert abs(ekf.kappa[7]) > 1e-5 and ekf.kappa_cov[7, 7] < 0.9 * prior[7]
 
 
 def test_the_estimate_moves_to_a_known_plants_drift():
     """A plant whose wheel 0 is 3 % larger than its file (no slip): its odometry turns by
     kappa_true = (0.096, 0.056, 0.01) . delta too little. The navigator drives the paper maze's
     route three times with the margins ``from_tolerances`` states for a 3 % radius tolerance;
-    over the second half of the run the estimate removes at least 40 % of the heading drift the
+    over the second half of the run the estimate removes at least 85 % of the heading drift the
     odometry makes along the path driven (sum |(kappa_true - kappa) . delta| against
-    sum |kappa_true . delta|), k_x has the true sign and at least 20 % of its size, and the
-    (k_x, k_y) error ends below the prior's (kappa = 0). The learning is slow: Q's wheel
-    margin (16 periods of bias) explains much of the heading drift as noise, and with the
-    default independent pair gates the position fixes absorb more of it (one lap with the gates
-    paired: 0.41 of the drift left, k_x 0.049; independent: 0.73, 0.023)."""
+    sum |kappa_true . delta|; measured: 97.6 %), k_x ends within 30 % of the truth (0.0956
+    against 0.096), and the (k_x, k_y) error below 0.2 of the prior's (kappa = 0; 0.035). With
+    the margins correlated over 16 periods instead of 4 the learning was slow (k_x 0.030, 48 %
+    of the drift removed): Q's wheel margin explained the drift as noise."""
     from baselines.waypoint import WaypointNavigator
     from omni_env.engine.core import SimCore
 
@@ -255,10 +271,10 @@ def test_the_estimate_moves_to_a_known_plants_drift():
     half = len(K) // 2
     drift = np.abs(D[half:] @ want).sum()
     residual = np.abs(np.sum((want - K[half:]) * D[half:], axis=1)).sum()
-    assert residual < 0.6 * drift, (residual, drift)  # measured: 0.52
-    assert 0.2 * want[0] < K[-1, 0] < 1.5 * want[0]  # measured: 0.030 against 0.096
+    assert residual < 0.15 * drift, (residual, drift)  # measured: 0.024
+    assert 0.7 * want[0] < K[-1, 0] < 1.3 * want[0]  # measured: 0.0956 against 0.096
     err, prior = np.hypot(*(want - K[-1])[:2]), np.hypot(*want[:2])
-    assert err < 0.75 * prior, (err, prior)  # closer than the prior; measured: 0.61
+    assert err < 0.2 * prior, (err, prior)  # measured: 0.035
 
 
 def test_the_translation_block_learns_a_wheel_scale_error():
@@ -266,8 +282,8 @@ def test_the_translation_block_learns_a_wheel_scale_error():
     displacement is 1.02 times the odometry's, K = 0.02 I, so t_xx = t_yy = 0.02 and t_xy =
     t_yx = 0 (and k_th = 0.02, which a drive without turns cannot show). One lap of the paper
     maze's route with the navigator and a 3 % radius tolerance: the scale states end within
-    30 % of 0.02 (measured 0.0174, 0.0194), the skew states near 0 (0.0007, 0.0055), and their
-    stds below 0.6 of the prior's (measured 0.33-0.55)."""
+    15 % of 0.02 (measured 0.0182, 0.0202), the skew states near 0 (-0.0007, -0.0001), and
+    their stds below 0.55 of the prior's (measured 0.23-0.45)."""
     from baselines.waypoint import WaypointNavigator
     from omni_env.engine.core import SimCore
 
@@ -294,16 +310,17 @@ def test_the_translation_block_learns_a_wheel_scale_error():
         if core.done[0]:
             break
     assert core.index[0] == core.count[0]  # the route was driven
-    t = core.kappa[0, 3:]
-    np.testing.assert_allclose(t[[0, 3]], 0.02, rtol=0.3)
-    assert np.abs(t[[1, 2]]).max() < 0.01
-    sd = np.sqrt(np.diag(core.P_kk[0]))[3:]
-    assert np.all(sd < 0.6 * np.asarray(config.drift_std[3:]))
+    t = core.kappa[0, 3:7]
+    np.testing.assert_allclose(t[[0, 3]], 0.02, rtol=0.15)
+    assert np.abs(t[[1, 2]]).max() < 0.003
+    sd = np.sqrt(np.diag(core.P_kk[0]))[3:7]
+    assert np.all(sd < 0.55 * np.asarray(config.drift_std[3:]))
 
 
 def test_envs_report_the_drift_estimate_when_calibrated():
     """``randomize=`` envs state the tolerances' margins (from_tolerances: calibration on) and
-    report ``info["odometry_drift"]``; an env without calibration has no such key."""
+    report ``info["odometry_drift"]`` and ``info["ir_latency_offset"]`` [s]; an env without
+    calibration has no such keys."""
     import gymnasium as gym
 
     from omni_env.vector_env import OmniNavVectorEnv
@@ -314,12 +331,14 @@ def test_envs_report_the_drift_estimate_when_calibrated():
     for _ in range(30):
         _, _, _, _, info = env.step(np.array([0.6, -0.6, 0.0]))
     assert info["odometry_drift"].shape == (7,) and np.any(info["odometry_drift"] != 0.0)
+    assert isinstance(info["ir_latency_offset"], float) and info["ir_latency_offset"] != 0.0
     _, info = gym.make("OmniEnv/RandomMaze-v0").reset(seed=3)
-    assert "odometry_drift" not in info
+    assert "odometry_drift" not in info and "ir_latency_offset" not in info
     venv = OmniNavVectorEnv(num_envs=2, world="paper_maze.xml", randomize="realistic")
     venv.reset(seed=1)
     _, _, _, _, info = venv.step(np.tile([0.5, -0.5, 0.1], (2, 1)))
     assert info["odometry_drift"].shape == (2, 7) and info["_odometry_drift"].all()
+    assert info["ir_latency_offset"].shape == (2,) and info["_ir_latency_offset"].all()
 
 
 def test_the_batched_monte_carlo_runs_the_calibrated_filter():

@@ -156,3 +156,102 @@ def test_report_writes_the_latency_table(tmp_path, capsys):
     table = (tmp_path / "latency.md").read_text().splitlines()
     assert len(table) == 5 and "compensated (`ir_latency=0.04`)" in table[-1]
     assert "latency, compensated" in capsys.readouterr().out
+
+
+# -- the latency state: the readings' true age estimated (model.ekf, d_tau) ----------------------
+
+
+@pytest.mark.parametrize("periods, newest", [(0.875, 0), (1.5, 1), (2.3, 2), (2.0 + 1e-9, 2), (0.0, None),
+                                             (4.0, None)])
+def test_latency_rate_is_the_step_the_sample_time_falls_in(periods, newest):
+    """d shift / d latency: the shift sum_j clip(L - j, 0, 1) step_j grows by step j per period
+    for L in (j, j + 1), so its rate is that step over the period; at L = 0 and at the history's
+    reach the shift does not grow (0). Checked against a central difference of the effects
+    reference (model.effects.latency_shift)."""
+    from omni_env.localization.localizer import latency_rate
+
+    steps = np.random.default_rng(3).normal(size=(MAX_LATENCY_PERIODS, 3))  # newest first
+    rate = latency_rate(steps, periods, 0.04)
+    want = np.zeros(3) if newest is None else steps[newest] / 0.04
+    np.testing.assert_allclose(rate, want, rtol=0, atol=1e-12)
+    if newest is not None and periods % 1.0 > 1e-3:  # a central difference off the kinks
+        e = 1e-4
+        fd = (latency_shift(steps[::-1], (periods + e) * 0.04, 0.04)
+              - latency_shift(steps[::-1], (periods - e) * 0.04, 0.04)) / (2 * e * 0.04)
+        np.testing.assert_allclose(rate, fd, rtol=1e-9, atol=1e-9)
+
+
+def test_a_fix_corrects_the_latency_offset_by_hand():
+    """The update with H's d_tau column h, worked by hand: the prior has only d_tau uncertain
+    (variance v = (8 ms)^2; the pose exact but for a tiny 1e-12) and the fix measures x alone
+    with variance r; h_x = -0.5 m/s (driving at 0.5 m/s along x, the fix moved forward over
+    too short a latency is behind). Scalar Kalman: S = h_x^2 v + r, d_tau += v h_x y / S,
+    var(d_tau) = v - (v h_x)^2 / S; the pose then sits at x + h_x (d_tau's correction). The
+    filterpy filter and the batched one agree with it."""
+    from omni_env.localization import PoseEKF, ekf_update
+
+    v, r, hx, y = 0.008**2, 0.002**2, -0.5, -0.003  # the fix 3 mm behind the prior
+    P8 = np.diag([0.0] * 7 + [v])
+    ekf = PoseEKF(np.zeros(3), np.eye(3) * 1e-12, P8)
+    ekf.update(np.array([y, np.nan, np.nan]), np.array([r, np.inf, np.inf]),
+               np.array([hx, 0.0, 0.0]))
+    S = hx * hx * v + r + 1e-12
+    want_tau = v * hx * y / S  # a fix behind the pose: the readings older than stated
+    assert want_tau > 0.0
+    assert ekf.kappa[7] == pytest.approx(want_tau, rel=1e-9)
+    assert ekf.kappa_cov[7, 7] == pytest.approx(v - (v * hx) ** 2 / S, rel=1e-9)
+    np.testing.assert_array_equal(ekf.kappa[:7], 0.0)
+    x = np.zeros((1, 11))
+    P = np.zeros((1, 11, 11))
+    P[0, :3, :3], P[0, 3:, 3:] = np.eye(3) * 1e-12, P8
+    xb, Pb = ekf_update(x, P, np.array([[y, np.nan, np.nan]]), np.array([[r, np.inf, np.inf]]),
+                        np.array([[hx, 0.0, 0.0]]))
+    np.testing.assert_allclose(xb[0], ekf.filter.x, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(Pb[0], ekf.filter.P, rtol=1e-9, atol=1e-20)
+
+
+def test_the_latency_state_is_on_only_with_calibration_and_a_stated_spread(world):
+    """The spread of the stated latency goes to the state (drift_cov's last entry [s^2], R's
+    latency term 0) with calibration on and ``latency_state``; else to R as before."""
+    robot = world.robot
+    drift = (0.05, 0.05, 0.01)
+    on = LocalizerModel.from_robot(robot, LocalizerConfig(ir_latency=0.035, ir_latency_std=0.008,
+                                                          drift_std=drift))
+    assert on.drift_cov[7, 7] == pytest.approx(0.008**2) and on.latency_var == 0.0
+    for cfg in (LocalizerConfig(ir_latency=0.035, ir_latency_std=0.008, drift_std=drift,
+                                latency_state=False),
+                LocalizerConfig(ir_latency=0.035, ir_latency_std=0.008)):
+        m = LocalizerModel.from_robot(robot, cfg)
+        assert m.latency_var == pytest.approx((0.008 / robot.period) ** 2)
+        assert m.drift_cov is None or m.drift_cov[7, 7] == 0.0
+
+
+def test_envs_learn_each_plants_latency():
+    """``randomize="realistic"`` draws each episode's IR latency from 20-50 ms; the filter states
+    35 ms with the range's spread (8.7 ms) and estimates the offset. With the navigator on 8
+    unseen random mazes the offset's RMS error after an episode is below 0.45 of the prior's
+    std (measured 2.5 ms against 8.7) and follows the truth (correlation > 0.8)."""
+    import gymnasium as gym
+
+    from baselines.waypoint import WaypointNavigator
+
+    env = gym.make("OmniEnv/RandomMaze-v0", action_mode="wheels", randomize="realistic",
+                   max_episode_steps=3000)
+    nav = WaypointNavigator(env.unwrapped.robot, action_mode="wheels")
+    true, est = [], []
+    for seed in range(8):
+        obs, info = env.reset(seed=seed)
+        nav.reset()
+        assert info["ir_latency_offset"] == 0.0
+        offset = info["plant_params"]["ir_latency"] - 0.035
+        done = False
+        while not done:
+            action, _ = nav.predict(obs)
+            obs, _, term, trunc, info = env.step(action)
+            done = term or trunc
+        true.append(offset)
+        est.append(info["ir_latency_offset"])
+    true, est = np.array(true), np.array(est)
+    prior = 0.03 / np.sqrt(12.0)
+    assert np.sqrt(np.mean((est - true) ** 2)) < 0.45 * prior, (true, est)
+    assert np.corrcoef(true, est)[0, 1] > 0.8

@@ -38,7 +38,7 @@ def test_from_tolerances_of_the_realistic_preset_by_hand():
     assert cfg.ir_latency == pytest.approx(0.035)  # the middle of 20-50 ms
     assert cfg.ir_latency_std == pytest.approx(0.03 / math.sqrt(12.0))
     assert cfg.slip == pytest.approx(0.06 / 2.0)  # 6 % per 10 ms tick, 4 ticks a period
-    assert cfg.bias_periods == 16.0
+    assert cfg.bias_periods == 4.0
     assert LocalizerConfig.from_tolerances(PRESETS["realistic"], robot, slip=0.1).slip == 0.1
 
 
@@ -133,7 +133,7 @@ def test_envs_derive_the_margins_from_randomize():
     want = LocalizerConfig.from_tolerances(PRESETS["realistic"], default_robot())
     env = gym.make("OmniEnv/RandomMaze-v0", randomize="realistic").unwrapped
     assert env.localizer_config == want
-    assert env._core.model.range_var == pytest.approx(16 * want.range_std**2)
+    assert env._core.model.range_var == pytest.approx(4 * want.range_std**2)  # bias_periods
     own = LocalizerConfig(slip=0.04)
     assert gym.make("OmniEnv/RandomMaze-v0", randomize="realistic",
                     localizer=own).unwrapped.localizer_config == own

@@ -20,6 +20,7 @@ import math
 import numba as _numba
 import numpy as np
 
+from ..model.ekf import LATENCY_STATE
 from ..model.kinematics import wrap_angle_scalar
 from ..wallmap import VERTICAL
 from .schema import LATENCY_STEPS
@@ -119,6 +120,15 @@ def _dpkk(Pkk, i, j, r0, r1, r2):
             r0 * Pkk[i, 0, j] + r1 * Pkk[i, 1, j] + r2 * Pkk[i, 2, j])
 
 
+def _latency_now(npp, kap, i, reach):
+    """localization.latency_periods_now: the stated latency [periods] plus the latency offset
+    kappa[LATENCY_STATE] [s] with calibration, within [0, reach]."""
+    lat = npp.latency_periods
+    if npp.drift_on != 0:
+        lat = min(max(lat + kap[i, LATENCY_STATE] / npp.period, 0.0), reach)
+    return lat
+
+
 def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, angles, steps,
                  shift, kap, Pxk, Pkk):
     """Robot i's odometry, Q, EKF predict (eq. 13-18) and sensor rays at the predicted pose,
@@ -190,14 +200,15 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
              w0[2] * r0 + w1[2] * r1 + w2[2] * r2)  # W D^T = D Pkk D^T
         FuG = _mmt(_mm(F, u), G)
         Pn = _add(_add(Pn, _add(FuG, _tr(FuG))), _mmt(_mm(G, q), G))
-        for j, w in ((0, w0), (1, w1), (2, w2), (3, w3), (4, w4), (5, w5), (6, w6)):
+        w7 = _dpkk(Pkk, i, 7, r0, r1, r2)  # d_tau's column (D's is zero: u and q have none)
+        for j, w in ((0, w0), (1, w1), (2, w2), (3, w3), (4, w4), (5, w5), (6, w6), (7, w7)):
             X0, X1, X2 = Pxk[i, 0, j], Pxk[i, 1, j], Pxk[i, 2, j]  # Pxk = F Pxk + G W
             Pxk[i, 0, j] = X0 + ex * X2 + (G[0] * w[0] + G[1] * w[1] + G[2] * w[2])
             Pxk[i, 1, j] = X1 + ey * X2 + (G[3] * w[0] + G[4] * w[1] + G[5] * w[2])
             Pxk[i, 2, j] = X2 + w[2]
     _store(P_out, i, _sym(Pn))
-    lat = npp.latency_periods
-    if lat > 0.0:  # localization.push_step, latency_shift_batch
+    if npp.latency_periods > 0.0:  # localization.push_step, latency_shift_batch
+        lat = _latency_now(npp, kap, i, float(steps.shape[1]))
         for j in range(steps.shape[1] - 1, 0, -1):
             for q in range(3):
                 steps[i, j, q] = steps[i, j - 1, q]
@@ -259,16 +270,19 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
     (x, P) into (x_out, P_out); returns its count of non-positive variances. With an IR
     latency the fused pose is at the sample time and moves forward by ``shift`` with the
     period's ``Q`` per period of latency and the latency's own variance times this period's
-    world step ``steps[i, 0]`` squared added to R (localization.shift_covariance). With drift
-    calibration the update also corrects kappa and its covariances (:func:`_update_one`)."""
+    world step ``steps[i, 0]`` squared added to R (localization.shift_covariance; 0 with the
+    latency state). With drift calibration the latency is the stated one plus the offset
+    kappa[LATENCY_STATE] (:func:`_latency_now`), and the update also corrects kappa and its
+    covariances, with H's d_tau column from the step the sample time falls in
+    (localization.latency_rate; :func:`_update_one`)."""
     npair = pz.shape[1]  # the robot's pairs (the caller cuts the views to them)
     g_angle, g_pos = npp.gate_angle, npp.gate_position
     needs_angle = npp.position_needs_angle != 0
     use_q = npp.quantization_in_r != 0
     cross_terms = npp.cross_terms != 0
     bad = 0
-    lat = npp.latency_periods
-    ref = x[i, 2] if lat <= 0.0 else _wrap(x[i, 2] - shift[i, 2])  # the readings' heading
+    late = npp.latency_periods > 0.0
+    ref = _wrap(x[i, 2] - shift[i, 2]) if late else x[i, 2]  # the readings' heading
     g_inn2 = npp.gate_innovation**2
     gate_innovation = math.isfinite(g_inn2)
     for p in range(npair):
@@ -318,7 +332,7 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         var_t = db1**2 * v1 + db2**2 * v2  # eq. 12
         theta = _wrap(psi - npp.pair_axis[p] + beta)
         if gate_innovation:  # model.pairs.pair_estimates: the estimates far from the prior out
-            dqv = q - (x[i, cq] if lat <= 0.0 else x[i, cq] - shift[i, cq])
+            dqv = q - (x[i, cq] - shift[i, cq] if late else x[i, cq])
             dth = _wrap(theta - ref)
             acc_p = acc_p & (dqv * dqv <= g_inn2 * (P[i, cq, cq] + var_q))
             acc_a = acc_a & (dth * dth <= g_inn2 * (P[i, 2, 2] + var_t))
@@ -369,10 +383,16 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
                 if w1 > 0 and math.isfinite(pvar[i, p, 1]):
                     cy += ((1.0 / pvar[i, p, 1]) / w1) * ((1.0 / vt) / w2) * pcross[i, p]
         R = (R[0], 0.0, cx, 0.0, R[4], cy, cx, cy, R[8])
-    if lat > 0.0:  # forward to now: z + shift, R + cov(shift) on the measured block
+    h0 = h1 = h2 = 0.0  # H's d_tau column (localization.latency_rate, negated)
+    if late:  # forward to now: z + shift, R + cov(shift) on the measured block
+        lat = _latency_now(npp, kap, i, float(LATENCY_STEPS))
         wsum = 0.0
         for j in range(LATENCY_STEPS):
             wsum += min(max(lat - j, 0.0), 1.0)
+            if (lat - j > 0.0) & (lat - j < 1.0):  # the period the sample time falls in
+                h0 = -steps[i, j, 0] / npp.period
+                h1 = -steps[i, j, 1] / npp.period
+                h2 = -steps[i, j, 2] / npp.period
         m0, m1, m2 = math.isfinite(fvar[i, 0]), math.isfinite(fvar[i, 1]), \
             math.isfinite(fvar[i, 2])
         v0, v1, v2 = steps[i, 0, 0], steps[i, 0, 1], steps[i, 0, 2]
@@ -386,11 +406,11 @@ def _absolute_row(i, gi, x, P, ir, expected, eline, wl, wvis, npp, pz, pvar, pac
         fz[i, 2] = _wrap(fz[i, 2] + shift[i, 2])
         fvar[i, 0], fvar[i, 1], fvar[i, 2] = R[0], R[4], R[8]
     _store(fcov, i, R)
-    _update_one(x, P, i, fz, R, x_out, P_out, npp.drift_on != 0, kap, Pxk, Pkk)
+    _update_one(x, P, i, fz, R, x_out, P_out, npp.drift_on != 0, kap, Pxk, Pkk, h0, h1, h2)
     return bad
 
 
-def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
+def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk, h0, h1, h2):
     """Eq. 19-21 for robot i as ekf.ekf_update: S~ = M (P + R) M + (I - M), K = P M S~^-1 M
     (closed-form inverse), Joseph form, heading innovation and result wrapped, P symmetrized.
 
@@ -399,13 +419,25 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
     Pxk = A P B^T + A Pxk + K R Kk^T, Pkk = B P B^T + B Pxk + (B Pxk)^T + Pkk + Kk R Kk^T.
     With the optimal gains these are exactly Pxk = A Pxk and Pkk = Pkk - Kk Pxk (K S~ = P M
     and Kk S~ = Pkx M make the other terms cancel), which is what is computed (Pkk's upper
-    triangle, mirrored), with Pxk (3 x 7) and Pkk (7 x 7) column by column; the pose block
-    keeps the Joseph form (filterpy's)."""
+    triangle, mirrored), with Pxk (3 x 8) and Pkk (8 x 8) column by column; the pose block
+    keeps the Joseph form (filterpy's).
+
+    With the latency offset's column h = (h0, h1, h2) (H = [M 0 M h], model.ekf) the update is
+    the one above in the coordinates ``p' = p + h (d_tau - d_tau^)``, which the fix measures
+    alone (H' = [M 0]); a linear change of the state leaves the Kalman update the same. Into
+    them: P' = P + h c^T + c h^T + v h h^T, Pxk'[:, j] = Pxk[:, j] + h Pkk[L, j] (c = Pxk[:, L],
+    v = Pkk[L, L]; the mean is unchanged at the estimate); back out after it: the same with
+    -h, and the pose minus h times d_tau's correction."""
     m0 = math.isfinite(Rin[0])  # the measured components: the 0/1 diagonal of M
     m1 = math.isfinite(Rin[4])
     m2 = math.isfinite(Rin[8])
     R = _cols(_rows(Rin, m0, m1, m2), m0, m1, m2)  # M R M
     Pi = _load(P, i)
+    lat = drift & ((h0 != 0.0) | (h1 != 0.0) | (h2 != 0.0))
+    L = LATENCY_STATE
+    if lat:  # into p' = p + h (d_tau - d_tau^)
+        Pi = _to_latency_frame(Pi, Pxk, Pkk, i, h0, h1, h2, 1.0)
+        d_tau = kap[i, L]
     IM = (0.0 if m0 else 1.0, 0.0, 0.0, 0.0, 0.0 if m1 else 1.0, 0.0, 0.0, 0.0,
           0.0 if m2 else 1.0)
     S = _add(_cols(_rows(_add(Pi, R), m0, m1, m2), m0, m1, m2), IM)  # eq. 19 (embedded)
@@ -440,6 +472,33 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk):
             Pxk[i, 0, j] = A[0] * X0 + A[1] * X1 + A[2] * X2
             Pxk[i, 1, j] = A[3] * X0 + A[4] * X1 + A[5] * X2
             Pxk[i, 2, j] = A[6] * X0 + A[7] * X1 + A[8] * X2
+    if lat:  # back to p = p' - h (d_tau - d_tau^)
+        dk = kap[i, L] - d_tau
+        x_out[i, 0] = x_out[i, 0] - h0 * dk
+        x_out[i, 1] = x_out[i, 1] - h1 * dk
+        x_out[i, 2] = _wrap(x_out[i, 2] - h2 * dk)
+        _store(P_out, i, _sym(_to_latency_frame(_load(P_out, i), Pxk, Pkk, i, h0, h1, h2,
+                                                -1.0)))
+
+
+def _to_latency_frame(Pi, Pxk, Pkk, i, h0, h1, h2, sign):
+    """The pose block (returned) and Pxk (in place) of robot i's covariance in the coordinates
+    ``p + sign h d_tau`` (:func:`_update_one`): P + s (h c^T + c h^T) + v h h^T with
+    c = Pxk[:, L], v = Pkk[L, L], and Pxk[:, j] + s h Pkk[L, j]."""
+    L = LATENCY_STATE
+    g0, g1, g2 = sign * h0, sign * h1, sign * h2
+    c0, c1, c2, v = Pxk[i, 0, L], Pxk[i, 1, L], Pxk[i, 2, L], Pkk[i, L, L]
+    Pn = (Pi[0] + 2.0 * g0 * c0 + v * g0 * g0, Pi[1] + g0 * c1 + c0 * g1 + v * g0 * g1,
+          Pi[2] + g0 * c2 + c0 * g2 + v * g0 * g2, Pi[3] + g1 * c0 + c1 * g0 + v * g1 * g0,
+          Pi[4] + 2.0 * g1 * c1 + v * g1 * g1, Pi[5] + g1 * c2 + c1 * g2 + v * g1 * g2,
+          Pi[6] + g2 * c0 + c2 * g0 + v * g2 * g0, Pi[7] + g2 * c1 + c2 * g1 + v * g2 * g1,
+          Pi[8] + 2.0 * g2 * c2 + v * g2 * g2)
+    for j in range(Pkk.shape[1]):
+        k = Pkk[i, L, j]
+        Pxk[i, 0, j] = Pxk[i, 0, j] + g0 * k
+        Pxk[i, 1, j] = Pxk[i, 1, j] + g1 * k
+        Pxk[i, 2, j] = Pxk[i, 2, j] + g2 * k
+    return Pn
 
 
 def _tr(A):
@@ -464,6 +523,7 @@ for _f in (_mm, _mmt, _add, _sym, _load, _store, _rows, _cols, _inv3, _wsum, _ne
 # the row functions are inlined into their callers: as calls they re-read their array arguments
 # and count references on them (docs/benchmarks.md); so are the helpers that take the NOMINAL
 # record or one of its arrays
-for _f in (_odo_cov, _var_d, _exp_gated, _update_one, _predict_row, _absolute_row):
+for _f in (_odo_cov, _var_d, _exp_gated, _update_one, _predict_row, _absolute_row,
+           _latency_now, _to_latency_frame):
     globals()[_f.__name__] = _numba.njit(cache=True, error_model="numpy", inline="always")(_f)
 del _f

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 
 from ..model.effects import cone_rays
-from ..model.ekf import DRIFT_STATES
+from ..model.ekf import CALIBRATION_STATES
 from ..model.motors import lag_gain
 from ..model.task import TERMS
 
@@ -141,10 +141,12 @@ STATE = _rec(
     ("odo_steps", F8, (LATENCY_STEPS, 3), ("odometry world steps of the last periods, newest "
      "first [m, m, rad] (IR latency compensation)")),
     ("shift", F8, (3,), "odometry motion since the IR sample time [m, m, rad]"),
-    ("kappa", F8, (DRIFT_STATES,), ("odometry drift calibration states k_x, k_y [rad/m], k_th, "
-     "t_xx, t_xy, t_yx, t_yy [-] (model.ekf.DRIFT_NAMES; stay 0 without calibration)")),
-    ("P_xk", F8, (3, DRIFT_STATES), "EKF cross covariance of the pose (rows) and kappa (columns)"),
-    ("P_kk", F8, (DRIFT_STATES, DRIFT_STATES), "EKF covariance of kappa"),
+    ("kappa", F8, (CALIBRATION_STATES,), ("calibration states: the odometry drift k_x, k_y "
+     "[rad/m], k_th, t_xx, t_xy, t_yx, t_yy [-], the IR latency offset d_tau [s] "
+     "(model.ekf.CALIBRATION_NAMES; stay 0 without calibration)")),
+    ("P_xk", F8, (3, CALIBRATION_STATES), ("EKF cross covariance of the pose (rows) and kappa "
+     "(columns)")),
+    ("P_kk", F8, (CALIBRATION_STATES, CALIBRATION_STATES), "EKF covariance of kappa"),
     # the task
     ("count", I8, (), "waypoints of the route"),
     ("index", I8, (), "next waypoint to reach (== count when done)"),
@@ -237,12 +239,14 @@ NOMINAL = _rec(
     ("wheel_inv", F8, (3, 3), "inverse of eq. 13: body displacement from rim travel"),
     ("init_cov", F8, (3, 3), "initial EKF covariance"),
     ("latency_periods", F8, (), "IR latency the localizer predicts back over [periods]"),
-    ("latency_var", F8, (), "variance of the stated IR latency [periods^2]"),
+    ("latency_var", F8, (), ("R's variance of the stated IR latency [periods^2] (0 with the "
+     "latency state)")),
+    ("period", F8, (), "control period [s] (the latency offset's unit)"),
     ("range_var", F8, (), "R margin of a reading, constant part [m^2]"),
     ("range_rel", F8, (), "R margin of a reading, relative to the distance [-]"),
-    ("drift_on", I8, (), "1: the EKF estimates the odometry drift (kappa), 0: 3-state EKF"),
-    ("drift_cov", F8, (DRIFT_STATES, DRIFT_STATES),
-     "prior covariance of kappa (LocalizerConfig.drift_std)"),
+    ("drift_on", I8, (), "1: the EKF estimates the calibration states (kappa), 0: 3-state EKF"),
+    ("drift_cov", F8, (CALIBRATION_STATES, CALIBRATION_STATES),
+     "prior covariance of kappa (LocalizerConfig.drift_std, ir_latency_std)"),
     # the sensors as the localizer believes them
     ("mount_x", F8, ("sensors",), "sensor position x [m]"),
     ("mount_y", F8, ("sensors",), "sensor position y [m]"),
@@ -363,6 +367,7 @@ def nominal_table(model, robot, action_mode: str) -> np.ndarray:
     r["init_cov"] = model.init_cov
     r["latency_periods"] = model.latency_periods
     r["latency_var"] = model.latency_var
+    r["period"] = model.period
     r["range_var"], r["range_rel"] = model.range_var, model.range_rel
     if model.drift_cov is not None:
         r["drift_on"], r["drift_cov"] = 1, model.drift_cov

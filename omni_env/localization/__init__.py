@@ -9,6 +9,7 @@ See ``docs/localization.md``.
 """
 
 from ..model.ekf import (
+    CALIBRATION_NAMES,
     DRIFT_NAMES,
     OdometryNoise,
     PoseEKF,
@@ -30,12 +31,14 @@ from .localizer import (
     LocalizerModel,
     absolute_pose,
     drift_prior_std,
+    latency_rate,
     latency_weights,
     localize_step,
     odometry,
 )
 
 __all__ = [
+    "CALIBRATION_NAMES",
     "DRIFT_NAMES",
     "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
@@ -55,6 +58,7 @@ __all__ = [
     "ekf_update",
     "expected_readings",
     "fuse",
+    "latency_rate",
     "latency_weights",
     "localize_step",
     "odometry",

@@ -29,7 +29,9 @@ from ..frames import RobotFrame
 from ..model.effects import latency_shift
 from ..model.ekf import (
     CALIBRATED_STATES,
+    CALIBRATION_STATES,
     DRIFT_STATES,
+    LATENCY_STATE,
     OdometryNoise,
     PoseEKF,
     drift_correction,
@@ -48,6 +50,9 @@ from ..robot import RobotParams
 # [sigma] the innovation gate from_tolerances states (PairGates.innovation): 3 standard deviations
 # of the difference between a pair estimate and the prior, 0.27 % of consistent estimates out
 INNOVATION_GATE = 3.0
+# [periods] how long from_tolerances takes the stated margins to stay correlated
+# (LocalizerConfig.bias_periods; docs/localization.md, "Stated margins")
+BIAS_PERIODS = 4.0
 
 # periods of odometry steps the localizer keeps to predict a late reading to its sample time (the
 # engine's STATE.odo_steps capacity): IR latencies up to this many periods
@@ -63,6 +68,8 @@ __all__ = [
     "LocalizerModel",
     "absolute_pose",
     "drift_prior_std",
+    "latency_periods_now",
+    "latency_rate",
     "latency_weights",
     "localize_step",
     "odometry",
@@ -99,9 +106,12 @@ class LocalizerConfig:
 
     ``ir_latency`` [s] is the IR readings' age at the frame (0: none; one period = the
     GP2D120's ~38 ms refresh); the measurement is predicted to the sample time (see
-    :func:`absolute_pose`). ``ir_latency_std`` [s] is the stated uncertainty of that age: R
-    gains ``(ir_latency_std / period)^2 step step^T`` (``step``: this period's world-frame
-    odometry step), the error of moving the fix forward by a wrong time. ``init_std`` is the
+    :func:`absolute_pose`). ``ir_latency_std`` [s] is the stated uncertainty of that age. With
+    drift calibration on and ``latency_state`` (the default) the filter estimates the offset
+    of the true age from ``ir_latency`` as a calibration state (``model.ekf``, ``d_tau``) with
+    that prior std; otherwise R gains ``(ir_latency_std / period)^2 step step^T`` (``step``:
+    this period's world-frame odometry step), the error of moving the fix forward by a wrong
+    time. ``init_std`` is the
     initial standard deviation of
     (x, y, theta) [m, m, rad]; ``init_from_p0``: envs start the estimate at a pose drawn from
     that P0 around the true start (else at the true start, the paper's "correct initial
@@ -132,6 +142,7 @@ class LocalizerConfig:
     ir_latency_std: float = 0.0  # [s] uncertainty of ir_latency (std)
     bias_periods: float = 1.0  # [periods] how long the systematic margins stay correlated
     drift_std: tuple[float, ...] = (0.0,) * DRIFT_STATES  # prior std of kappa (see above)
+    latency_state: bool = True  # with drift_std: estimate the IR latency's offset (see above)
 
     def __post_init__(self) -> None:
         if min(self.init_std) <= 0:
@@ -176,13 +187,13 @@ class LocalizerConfig:
         - ``ir_latency`` the middle of the latency range and ``ir_latency_std`` its spread;
         - ``slip``: the top of the slip range per loop tick, per period (ticks independent);
           kept at the default when the ranges keep the file's slip;
-        - ``bias_periods`` 16: these errors are per unit, constant over an episode, but the
+        - ``bias_periods`` 4: these errors are per unit, constant over an episode, but the
           filter takes R and Q as white. Fusing N fixes with one bias divides a white R by N
           while the bias stays, and a per-period bias summed over N periods grows as N, not
-          sqrt(N); scaling the margins' variances by N makes them honest over N periods. 16
-          periods (0.64 s, about 22 cm at 0.35 m/s: the robot meets new walls about that
-          often) is the smallest power of two that keeps the mean NEES inside its 95 % band
-          on the "realistic" preset (docs/localization.md, "Stated margins");
+          sqrt(N); scaling the margins' variances by N makes them honest over N periods. 4
+          periods (0.16 s) is the smallest power of two that keeps the mean NEES inside its
+          95 % band on the "realistic" preset with the drift states on, which model the wheel
+          errors' biases themselves (docs/localization.md, "Stated margins");
         - ``drift_std``: the radius, axis angle and centre distance tolerances propagated to
           first order through the wheel errors' map (:func:`drift_prior_std`);
         - ``gates``: the default gates with the innovation gate at 3 sigma
@@ -200,7 +211,7 @@ class LocalizerConfig:
             "range_rel": float(np.hypot(t.k2_rel, np.radians(t.mount_deg)) / root3),
             "ir_latency": 0.5 * float(t.latency_min + t.latency_max),
             "ir_latency_std": float(t.latency_max - t.latency_min) / np.sqrt(12.0),
-            "bias_periods": 16.0,
+            "bias_periods": BIAS_PERIODS,
             "drift_std": drift_prior_std(robot, t.radius_rel, np.radians(t.angle_deg),
                                          t.center_dist_rel),
             "gates": PairGates(innovation=INNOVATION_GATE),
@@ -255,11 +266,14 @@ class LocalizerModel:
     init_from_p0: bool = False  # start estimates drawn from N(start, init_cov)
     range_var: float = 0.0  # [m^2] R margin of a reading, constant part (range_std^2)
     range_rel: float = 0.0  # [-] R margin of a reading, relative to the distance
-    latency_var: float = 0.0  # [periods^2] variance of the IR latency (ir_latency_std / period)^2
+    # [periods^2] R's latency variance (ir_latency_std / period)^2; 0 with the latency state
+    latency_var: float = 0.0
     d_fix: np.ndarray | None = None  # (n,) [m] readings above this do not enter a pair (noise gate)
-    # (7, 7) prior covariance of the odometry drift states (LocalizerConfig.drift_std), None:
-    # no calibration (the 3-state EKF)
+    # (8, 8) prior covariance of the calibration states (LocalizerConfig.drift_std, then the
+    # latency offset's ir_latency_std^2 [s^2] with the latency state), None: no calibration
+    # (the 3-state EKF)
     drift_cov: np.ndarray | None = None
+    period: float = 0.04  # [s] the control period (the latency offset's unit conversion)
 
     @classmethod
     def from_robot(
@@ -269,6 +283,8 @@ class LocalizerModel:
         w = robot.wheels  # the nominal file: never its slip_std (the simulator's)
         latency = cfg.ir_latency / robot.period
         bias_scale = float(np.sqrt(cfg.bias_periods))
+        calibrated = any(cfg.drift_std)
+        lat_state = calibrated and cfg.latency_state and cfg.ir_latency_std > 0.0
         ir = IRModel.from_params(robot.sensors)
         if latency > MAX_LATENCY_PERIODS + 1e-9:
             raise ValueError(f"ir_latency {cfg.ir_latency} s is more than the "
@@ -291,14 +307,16 @@ class LocalizerModel:
             init_from_p0=cfg.init_from_p0,
             range_var=(cfg.range_std * bias_scale) ** 2,
             range_rel=cfg.range_rel * bias_scale,
-            latency_var=(cfg.ir_latency_std / robot.period) ** 2,
+            latency_var=0.0 if lat_state else (cfg.ir_latency_std / robot.period) ** 2,
             d_fix=fix_range(ir, cfg.gates, cfg.quantization_in_r),
-            drift_cov=np.diag(np.square(cfg.drift_std)) if any(cfg.drift_std) else None,
+            drift_cov=(np.diag(np.square((*cfg.drift_std, cfg.ir_latency_std if lat_state
+                                          else 0.0))) if calibrated else None),
+            period=float(robot.period),
         )
 
     def initial_state(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The batched EKF's start at ``poses`` (k, 3): ``(x, P)``, (k, 3) and (k, 3, 3), or with
-        drift calibration (k, 10) and (k, 10, 10) (kappa 0 with its prior, uncorrelated)."""
+        drift calibration (k, 11) and (k, 11, 11) (kappa 0 with its prior, uncorrelated)."""
         poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
         k = len(poses)
         if self.drift_cov is None:
@@ -306,7 +324,7 @@ class LocalizerModel:
         n = CALIBRATED_STATES
         P = np.zeros((k, n, n))
         P[:, :3, :3], P[:, 3:, 3:] = self.init_cov, self.drift_cov
-        return np.concatenate([poses, np.zeros((k, DRIFT_STATES))], axis=1), P
+        return np.concatenate([poses, np.zeros((k, CALIBRATION_STATES))], axis=1), P
 
     def initial_estimate(self, poses: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         """(k, 3) starting estimates for robots starting at ``poses`` (k, 3): the poses
@@ -374,12 +392,33 @@ def odometry(encoders: np.ndarray, model: LocalizerModel) -> tuple[np.ndarray, n
     return travel @ model.inv_wheel_matrix.T, travel  # eq. 13 inverse
 
 
-def latency_weights(latency_periods: float) -> np.ndarray:
-    """(MAX_LATENCY_PERIODS,) share of each of the last periods' odometry steps (newest first)
-    that falls inside the latency: ``clip(L - j, 0, 1)`` for step j back; the shift is
-    ``sum_j w_j step_j`` (``model.effects.latency_shift`` in closed form)."""
+def latency_weights(latency_periods: float | np.ndarray) -> np.ndarray:
+    """(..., MAX_LATENCY_PERIODS) share of each of the last periods' odometry steps (newest
+    first) that falls inside the latency L (...,) [periods]: ``clip(L - j, 0, 1)`` for step j
+    back; the shift is ``sum_j w_j step_j`` (``model.effects.latency_shift`` in closed form)."""
     j = np.arange(MAX_LATENCY_PERIODS, dtype=np.float64)
-    return np.clip(latency_periods - j, 0.0, 1.0)
+    return np.clip(np.asarray(latency_periods, dtype=np.float64)[..., None] - j, 0.0, 1.0)
+
+
+def latency_periods_now(model: LocalizerModel, kappa: np.ndarray | None) -> np.ndarray:
+    """(...,) [periods] the latency the fix is moved forward over: the stated one plus the
+    estimated offset d_tau [s] (kappa (..., 8); None: the stated one), within
+    [0, MAX_LATENCY_PERIODS] (the step history's reach)."""
+    lat = np.asarray(model.latency_periods, dtype=np.float64)
+    if kappa is not None:
+        lat = lat + np.asarray(kappa, dtype=np.float64)[..., LATENCY_STATE] / model.period
+    return np.clip(lat, 0.0, float(MAX_LATENCY_PERIODS))
+
+
+def latency_rate(steps: np.ndarray, latency_periods: float | np.ndarray, period: float
+                 ) -> np.ndarray:
+    """(..., 3) d shift / d latency [m/s, m/s, rad/s]: the world step (..., K, 3) (newest
+    first) of the period the sample time falls in, per second (the derivative of
+    ``sum_j clip(L - j, 0, 1) step_j``: step j where 0 < L - j < 1). The fix moved forward over
+    a latency short by d_tau is off by about ``-rate d_tau``: H's d_tau column (model.ekf)."""
+    u = np.asarray(latency_periods, dtype=np.float64)[..., None] - np.arange(steps.shape[-2])
+    inside = (u > 0.0) & (u < 1.0)
+    return np.einsum("...j,...jk->...k", inside.astype(np.float64), steps) / period
 
 
 def fix_range(ir: IRModel, gates: PairGates, include_quantization: bool) -> np.ndarray:
@@ -453,22 +492,29 @@ def absolute_pose(
     return AbsoluteFix(z=z, var=var, cov=cov, pairs=pairs, expected=expected, line=line)
 
 
-def shift_covariance(Q: np.ndarray, step: np.ndarray, model: LocalizerModel) -> np.ndarray:
+def shift_covariance(Q: np.ndarray, step: np.ndarray, model: LocalizerModel,
+                     latency_periods: float | np.ndarray | None = None) -> np.ndarray:
     """(..., 3, 3) covariance of the latency shift: the period's process noise ``Q`` per period
-    of latency (``sum_j w_j`` periods; the older periods' noise is taken as this period's), plus
-    the stated latency's uncertainty, ``latency_var step step^T`` for this period's world step
-    ``step`` (..., 3) (a latency off by dL periods moves the fix by about dL steps)."""
-    w = float(latency_weights(model.latency_periods).sum())
+    of latency (``sum_j w_j`` periods at ``latency_periods`` (...,), default the stated one; the
+    older periods' noise is taken as this period's), plus the stated latency's uncertainty,
+    ``latency_var step step^T`` for this period's world step ``step`` (..., 3) (a latency off
+    by dL periods moves the fix by about dL steps; 0 with the latency state, which carries it)."""
+    lat = model.latency_periods if latency_periods is None else latency_periods
+    w = latency_weights(lat).sum(axis=-1)[..., None, None]
     return w * Q + model.latency_var * (step[..., :, None] * step[..., None, :])
 
 
 def latency_shift_batch(
-    steps: np.ndarray, Q: np.ndarray, model: LocalizerModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """The shift (..., 3) over ``model.latency_periods`` of the odometry ``steps``
-    (..., MAX_LATENCY_PERIODS, 3), newest first, and its covariance (:func:`shift_covariance`)."""
-    w = latency_weights(model.latency_periods)
-    return np.einsum("j,...jk->...k", w, steps), shift_covariance(Q, steps[..., 0, :], model)
+    steps: np.ndarray, Q: np.ndarray, model: LocalizerModel, kappa: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The shift (..., 3) of the odometry ``steps`` (..., MAX_LATENCY_PERIODS, 3), newest
+    first, over the latency (:func:`latency_periods_now` with the calibration states ``kappa``),
+    its covariance (:func:`shift_covariance`) and its rate (:func:`latency_rate`)."""
+    lat = latency_periods_now(model, kappa)
+    w = latency_weights(lat)
+    return (np.einsum("...j,...jk->...k", w, steps),
+            shift_covariance(Q, steps[..., 0, :], model, lat),
+            latency_rate(steps, lat, model.period))
 
 
 def push_step(steps: np.ndarray, step: np.ndarray) -> None:
@@ -490,7 +536,7 @@ def localize_step(
 
     Args:
         x, P: (N, 3), (N, 3, 3) posterior of the previous period; with drift calibration
-            (``model.drift_cov``) the 10-state one, (N, 10) (pose, kappa) and (N, 10, 10)
+            (``model.drift_cov``) the 11-state one, (N, 11) (pose, kappa) and (N, 11, 11)
             (:meth:`LocalizerModel.initial_state` gives the start).
         encoders: (N, 3) encoder increments [counts]; ir: (N, n) IR distances [m] (NaN invalid).
         walls: one WallMap for all, or a WallBatch (one map per robot).
@@ -506,15 +552,17 @@ def localize_step(
     if n > 3:  # the odometry corrected by the drift estimate
         moved, J = drift_correction(delta, x[..., 3:])
     Q = process_noise(pose, moved, travel, model.inv_wheel_matrix, model.noise, J)
-    shift = shift_cov = None
+    shift = shift_cov = rate = None
     if model.latency_periods > 0:
         if steps is None:
             raise ValueError("an IR latency needs the odometry step history (steps=)")
         push_step(steps, world_step(pose, moved))
-        shift, shift_cov = latency_shift_batch(steps, Q, model)
+        shift, shift_cov, rate = latency_shift_batch(steps, Q, model,
+                                                     x[..., 3:] if n > 3 else None)
     x, P = ekf_predict(x, P, delta, Q)  # eq. 14-18
     fix = absolute_pose(x[..., :3], ir, walls, model, shift, shift_cov, P[..., :3, :3])
-    x, P = ekf_update(x, P, fix.z, fix.cov)  # eq. 19-21
+    # the latency offset's H column: the fix is off by -rate d_tau
+    x, P = ekf_update(x, P, fix.z, fix.cov, None if rate is None or n == 3 else -rate)
     return x, P, fix
 
 
@@ -585,15 +633,19 @@ class Localizer:
             moved, J = drift_correction(delta, ekf.kappa)
         Q = process_noise(ekf.x, moved, travel, self.model.inv_wheel_matrix, self.model.noise, J)
         shift = shift_cov = None
+        lat_col = None
         if self.model.latency_periods > 0:  # late readings: the odometry since their sample
             self._steps = np.roll(self._steps, -1, axis=0)
             self._steps[-1] = world_step(ekf.x, moved)
-            shift = latency_shift(self._steps, self.model.latency_periods * self.robot.period,
-                                  self.robot.period)
-            shift_cov = shift_covariance(Q, self._steps[-1], self.model)
+            period = self.robot.period
+            lat = float(latency_periods_now(self.model, ekf.kappa if ekf.calibrated else None))
+            shift = latency_shift(self._steps, lat * period, period)
+            shift_cov = shift_covariance(Q, self._steps[-1], self.model, lat)
+            if ekf.calibrated:  # H's d_tau column: the fix is off by -rate d_tau
+                lat_col = -latency_rate(self._steps[::-1], lat, period)
         ekf.predict(delta, Q)  # eq. 14-18
         fix = absolute_pose(ekf.x, ir, self.walls, self.model, shift, shift_cov, ekf.P)  # eq. 6-12
-        ekf.update(fix.z, fix.cov)  # eq. 19-21
+        ekf.update(fix.z, fix.cov, lat_col)  # eq. 19-21
         return Estimate(
             pose=ekf.x,
             cov=ekf.P,

@@ -34,8 +34,16 @@ translation block ``(t_xx, t_xy, t_yx, t_yy) [-] = K[:2, :2]``; the translation 
 gives, ``K[:2, 2]`` (about 1 mm per radian turned for the tolerances of docs/localization.md),
 is left out. The odometry becomes ``delta' = (I + K) delta`` (:func:`drift_correction`)
 wherever ``delta`` enters the model (eq. 14-18). The state is then
-``(x, y, theta, kappa)`` (10,), P (10, 10); kappa has no process noise and its prior is
-N(0, ``drift_cov``). The update measures the pose only (H = [I 0]).
+``(x, y, theta, kappa)`` (11,), P (11, 11); kappa has no process noise and its prior is
+N(0, ``drift_cov``).
+
+IR latency state (docs/localization.md, "The latency state"): kappa's last entry ``d_tau`` [s]
+is the readings' true age minus the stated one (``LocalizerConfig.ir_latency``), a constant of
+the unit like the drift. The odometry does not depend on it (its column of ``drift_input`` is
+zero); the fix does: moved forward from the sample time over the estimated latency, it is off by
+about ``-d_tau`` times the motion's rate then, so the update's H is ``[I 0 h]`` with
+``h = d fix / d d_tau`` [m/s, m/s, rad/s] (``lat_col`` of :func:`ekf_update`). With a prior of
+0 (no latency, or no stated spread) it stays 0 and H is ``[I 0]``: the pose alone is measured.
 """
 
 from __future__ import annotations
@@ -51,8 +59,11 @@ from .kinematics import motion_jacobian, motion_jacobian_delta, motion_model, wr
 
 __all__ = [
     "CALIBRATED_STATES",
+    "CALIBRATION_NAMES",
+    "CALIBRATION_STATES",
     "DRIFT_NAMES",
     "DRIFT_STATES",
+    "LATENCY_STATE",
     "OdometryNoise",
     "PoseEKF",
     "drift_correction",
@@ -70,7 +81,11 @@ __all__ = [
 # -], then its translation block [-]
 DRIFT_NAMES = ("k_x", "k_y", "k_th", "t_xx", "t_xy", "t_yx", "t_yy")
 DRIFT_STATES = len(DRIFT_NAMES)
-CALIBRATED_STATES = 3 + DRIFT_STATES  # the calibrated filter's state: the pose, then kappa
+# kappa: the drift states, then the IR latency offset d_tau [s] (module docstring)
+CALIBRATION_NAMES = (*DRIFT_NAMES, "d_tau")
+CALIBRATION_STATES = len(CALIBRATION_NAMES)
+LATENCY_STATE = DRIFT_STATES  # d_tau's index in kappa
+CALIBRATED_STATES = 3 + CALIBRATION_STATES  # the calibrated filter's state: the pose, then kappa
 
 
 @dataclass(frozen=True)
@@ -124,8 +139,8 @@ def process_noise(
 
 
 def drift_matrix(kappa: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) ``K = A - I`` from the calibration states ``kappa`` (..., 7)
-    (:data:`DRIFT_NAMES`): rows ``(t_xx, t_xy, 0)``, ``(t_yx, t_yy, 0)``, ``(k_x, k_y, k_th)``."""
+    """(..., 3, 3) ``K = A - I`` from the calibration states ``kappa`` (..., 7 or 8; the drift
+    states :data:`DRIFT_NAMES` first): rows ``(t_xx, t_xy, 0)``, ``(t_yx, t_yy, 0)``, ``(k_x, k_y, k_th)``."""
     k = np.asarray(kappa, dtype=np.float64)
     K = np.zeros(k.shape[:-1] + (3, 3))
     K[..., 2, :] = k[..., 0:3]
@@ -139,7 +154,8 @@ def drift_correction(delta: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, 
 
     Args:
         delta: (..., 3) robot-frame odometry displacement (dx, dy, dth) [m, m, rad].
-        kappa: (..., 7) calibration states (:data:`DRIFT_NAMES`).
+        kappa: (..., 8) calibration states (:data:`CALIBRATION_NAMES`; the drift states
+            are read).
 
     Returns ``(delta', J)``: ``delta' = (I + K) delta`` (..., 3) with ``K = drift_matrix(kappa)``,
     that is ``(dx + t_xx dx + t_xy dy, dy + t_yx dx + t_yy dy, dth + k_x dx + k_y dy +
@@ -154,11 +170,11 @@ def drift_correction(delta: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, 
 
 
 def drift_input(delta: np.ndarray) -> np.ndarray:
-    """(..., 3, 7) ``D = d delta' / d kappa`` at the odometry as measured ``delta`` (..., 3)
+    """(..., 3, 8) ``D = d delta' / d kappa`` at the odometry as measured ``delta`` (..., 3)
     (``delta'`` is linear in kappa): the heading row ``delta`` in the k columns, ``(dx, dy)``
-    in the t columns of the x and y rows."""
+    in the t columns of the x and y rows, zeros in d_tau's (the odometry is on time)."""
     d = np.asarray(delta, dtype=np.float64)
-    D = np.zeros(d.shape[:-1] + (3, DRIFT_STATES))
+    D = np.zeros(d.shape[:-1] + (3, CALIBRATION_STATES))
     D[..., 2, 0:3] = d
     D[..., 0, 3], D[..., 0, 4] = d[..., 0], d[..., 1]
     D[..., 1, 5], D[..., 1, 6] = d[..., 0], d[..., 1]
@@ -166,7 +182,7 @@ def drift_input(delta: np.ndarray) -> np.ndarray:
 
 
 def drift_jacobian(pose: np.ndarray, delta: np.ndarray, corrected: np.ndarray) -> np.ndarray:
-    """(..., 10, 10) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
+    """(..., 11, 11) Jacobian of the calibrated motion model ``(x, kappa) -> (motion_model(x,
     delta'), kappa)`` with respect to the state ``(x, y, theta, kappa)``, from the odometry as
     measured ``delta`` and ``corrected`` = delta' (:func:`drift_correction`): the pose block is
     eq. 15-17's ``motion_jacobian`` at ``delta'``, the kappa block the chain rule
@@ -177,7 +193,7 @@ def drift_jacobian(pose: np.ndarray, delta: np.ndarray, corrected: np.ndarray) -
     F = np.zeros(dc.shape[:-1] + (n, n))
     F[..., :3, :3] = motion_jacobian(pose, dc)
     F[..., :3, 3:] = motion_jacobian_delta(pose, dc) @ drift_input(delta)
-    F[..., 3:, 3:] = np.eye(DRIFT_STATES)
+    F[..., 3:, 3:] = np.eye(CALIBRATION_STATES)
     return F
 
 
@@ -212,7 +228,7 @@ def ekf_predict(
         x: (N, 3) states [m, m, rad]; P: (N, 3, 3); delta: (N, 3) robot-frame odometry displacement
         [m, m, rad]; Q: (N, 3, 3) process noise. Leading dimensions broadcast.
 
-    With drift calibration x is (N, 10) (pose and kappa), P (N, 10, 10), ``delta`` the odometry
+    With drift calibration x is (N, 11) (pose and kappa), P (N, 11, 11), ``delta`` the odometry
     as measured (corrected here, :func:`drift_correction`) and Q the pose's process noise
     (N, 3, 3) of the corrected displacement (kappa has none).
     """
@@ -232,7 +248,7 @@ def ekf_predict(
 
 
 def ekf_update(
-    x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray, lat_col: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Batched EKF update (eq. 19-21) with H = I restricted to the components with finite ``r``.
 
@@ -246,7 +262,9 @@ def ekf_update(
     Equivalent to the update with the shrunk H (m x 3) and R (m x m): the selection M = diag(mask)
     embeds it in 3 x 3 form, ``S~ = M (P + R) M + (I - M)``, ``K = P M S~^-1 M``; the skipped rows
     get zero gain. Joseph form, heading innovation and result wrapped, P symmetrized. With drift
-    calibration (x (N, 10), P (N, 10, 10)) the measurement is of the pose, H = [M 0] (3 x 10).
+    calibration (x (N, 11), P (N, 11, 11)) the measurement is of the pose and, with ``lat_col``
+    (N, 3) (``h = d z / d d_tau`` [m/s, m/s, rad/s], module docstring), of the latency offset:
+    H = [M 0 M h] (3 x 11); without it H = [M 0].
     """
     x, P = _check_state(x, P)
     z = np.asarray(z, dtype=np.float64)
@@ -257,10 +275,15 @@ def ekf_update(
     M = m[..., :, None] * eye
     R = np.where(mask[..., :, None] & mask[..., None, :], Rin, 0.0)
     n = x.shape[-1]
-    if n > 3:  # H = [M 0]: the pose block of P is measured, the kappa rows get their gain
-        H = np.concatenate([M, np.zeros(M.shape[:-1] + (n - 3,))], axis=-1)
-        S = M @ (P[..., :3, :3] + R) @ M + (eye - M)  # eq. 19 (embedded)
-        K = P[..., :, :3] @ M @ inv3(S) @ M  # eq. 19, (N, n, 3)
+    if n > 3:  # H = [I 0 h] on the measured rows; the kappa rows get their gain
+        H = np.zeros(M.shape[:-1] + (n,))
+        H[..., :, :3] = eye
+        if lat_col is not None:
+            H[..., :, 3 + LATENCY_STATE] = lat_col
+        H = M @ H
+        HP = H @ P
+        S = HP @ np.swapaxes(H, -1, -2) + M @ R @ M + (eye - M)  # eq. 19 (embedded)
+        K = np.swapaxes(HP, -1, -2) @ inv3(S) @ M  # eq. 19, (N, n, 3)
         IKH = np.eye(n) - K @ H
     else:
         S = M @ (P + R) @ M + (eye - M)  # eq. 19 (H P H^T + R, embedded)
@@ -348,9 +371,9 @@ class PoseEKF:
     correction ``K @ y`` broadcasts silently to (3, 3); we overwrite it with a (3,) array and check
     the shape after every step.
 
-    With ``drift_cov`` (7, 7) (the prior covariance of the odometry drift calibration states,
-    module docstring) the filter is the 10-state one, ``(x, y, theta, kappa)``, kappa starting
-    at 0; :attr:`x` and :attr:`P` stay the pose's (3,) and (3, 3), :attr:`kappa`,
+    With ``drift_cov`` (8, 8) (the prior covariance of the calibration states, the odometry
+    drift and the IR latency offset, module docstring) the filter is the 11-state one,
+    ``(x, y, theta, kappa)``, kappa starting at 0; :attr:`x` and :attr:`P` stay the pose's (3,) and (3, 3), :attr:`kappa`,
     :attr:`kappa_cov` and :attr:`cross_cov` hold the rest.
     """
 
@@ -358,10 +381,10 @@ class PoseEKF:
                  ) -> None:
         if drift_cov is not None:
             drift_cov = np.asarray(drift_cov, dtype=np.float64)
-            k = DRIFT_STATES
+            k = CALIBRATION_STATES
             if drift_cov.shape != (k, k) or not np.all(np.isfinite(drift_cov)):
                 raise ValueError(f"drift_cov must be a finite ({k}, {k}) covariance of "
-                                 f"{', '.join(DRIFT_NAMES)}, got {drift_cov.shape}")
+                                 f"{', '.join(CALIBRATION_NAMES)}, got {drift_cov.shape}")
         self._drift_cov = drift_cov
         self._n = 3 if drift_cov is None else CALIBRATED_STATES
         self._f = _MotionFilter(dim_x=self._n, dim_z=3)
@@ -382,12 +405,12 @@ class PoseEKF:
         else:
             P = np.zeros((self._n, self._n))
             P[:3, :3], P[3:, 3:] = P0, self._drift_cov
-            self._f.x, self._f.P = np.concatenate([pose, np.zeros(DRIFT_STATES)]), _sym(P)
+            self._f.x, self._f.P = np.concatenate([pose, np.zeros(CALIBRATION_STATES)]), _sym(P)
         self._check()
 
     @property
     def calibrated(self) -> bool:
-        """Whether the filter estimates the odometry drift (the 10-state filter)."""
+        """Whether the filter estimates the calibration states (the 11-state filter)."""
         return self._n == CALIBRATED_STATES
 
     @property
@@ -402,20 +425,20 @@ class PoseEKF:
 
     @property
     def kappa(self) -> np.ndarray:
-        """Odometry drift estimate (7,) (:data:`DRIFT_NAMES`), a copy (zeros without
-        calibration)."""
-        return self._f.x[3:].copy() if self.calibrated else np.zeros(DRIFT_STATES)
+        """Calibration estimate (8,) (:data:`CALIBRATION_NAMES`: the odometry drift, then the IR
+        latency offset [s]), a copy (zeros without calibration)."""
+        return self._f.x[3:].copy() if self.calibrated else np.zeros(CALIBRATION_STATES)
 
     @property
     def kappa_cov(self) -> np.ndarray:
-        """Covariance (7, 7) of :attr:`kappa` (zeros without calibration)."""
-        k = DRIFT_STATES
+        """Covariance (8, 8) of :attr:`kappa` (zeros without calibration)."""
+        k = CALIBRATION_STATES
         return self._f.P[3:, 3:].copy() if self.calibrated else np.zeros((k, k))
 
     @property
     def cross_cov(self) -> np.ndarray:
-        """Cross covariance (3, 7) of the pose (rows) and kappa (columns)."""
-        return self._f.P[:3, 3:].copy() if self.calibrated else np.zeros((3, DRIFT_STATES))
+        """Cross covariance (3, 8) of the pose (rows) and kappa (columns)."""
+        return self._f.P[:3, 3:].copy() if self.calibrated else np.zeros((3, CALIBRATION_STATES))
 
     @property
     def filter(self) -> ExtendedKalmanFilter:
@@ -448,7 +471,7 @@ class PoseEKF:
     def predict_prepared(
         self, F: np.ndarray, Q: np.ndarray, delta: np.ndarray, x_new: np.ndarray | None
     ) -> None:
-        """:meth:`predict` with F (n, n) (the motion Jacobian at the prior; n = 3, or 10 when
+        """:meth:`predict` with F (n, n) (the motion Jacobian at the prior; n = 3, or 11 when
         calibrated), Q (n, n), the displacement ``delta`` the pose moves by (corrected) and
         optionally the predicted state ``x_new`` (n,) already evaluated (the localizer's
         kernel does both); filterpy then computes ``P = F P F^T + Q`` (eq. 18)."""
@@ -460,16 +483,19 @@ class PoseEKF:
         f.P = _sym33(f.P)
         self._check()
 
-    def update(self, z: np.ndarray, r: np.ndarray) -> bool:
+    def update(self, z: np.ndarray, r: np.ndarray, lat_col: np.ndarray | None = None) -> bool:
         """Eq. 19-21 with the fused absolute pose ``z`` (3,) and its variances ``r`` (3,) or
         covariance (3, 3); components with infinite variance are left out (H and R shrink to the
-        others). Returns False if nothing was updated."""
+        others). ``lat_col`` (3,) when calibrated: the fix's sensitivity to the latency offset
+        d_tau [m/s, m/s, rad/s] (H's d_tau column, module docstring). Returns False if nothing
+        was updated."""
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (3,):
             raise ValueError(f"z must be (3,), got {z.shape}")
-        return self.update_cov(z, _as_covariance(r, (3,)))
+        return self.update_cov(z, _as_covariance(r, (3,)), lat_col)
 
-    def update_cov(self, z: np.ndarray, R: np.ndarray) -> bool:
+    def update_cov(self, z: np.ndarray, R: np.ndarray, lat_col: np.ndarray | None = None
+                   ) -> bool:
         """:meth:`update` with z (3,) float64 and the full covariance R (3, 3) float64."""
         var = R.diagonal().tolist()
         code = math.isfinite(var[0]) | (math.isfinite(var[1]) << 1) | (math.isfinite(var[2]) << 2)
@@ -487,6 +513,10 @@ class PoseEKF:
         f = self._f
         # filterpy: K = P H^T (H P H^T + R)^-1 (eq. 19), x += K residual(z, H x) (eq. 21),
         # P = (I - K H) P (I - K H)^T + K R K^T (eq. 20 in Joseph form)
+        if lat_col is not None and self.calibrated:  # H = [I 0 h] on the measured rows
+            H = HJ(None).copy()
+            H[:, 3 + LATENCY_STATE] = np.asarray(lat_col, dtype=np.float64)[idx]
+            HJ = lambda _x: H  # noqa: E731 (filterpy takes a function of the state)
         f.update(zm, HJacobian=HJ, Hx=hx, R=Rm, residual=residual)
         f.x[2] = wrap_angle(f.x[2])
         f.P = _sym33(f.P)
