@@ -200,7 +200,8 @@ def _predict_row(i, x, P, enc, npp, x_out, P_out, delta_out, Q_out, origins, ang
              w0[2] * r0 + w1[2] * r1 + w2[2] * r2)  # W D^T = D Pkk D^T
         FuG = _mmt(_mm(F, u), G)
         Pn = _add(_add(Pn, _add(FuG, _tr(FuG))), _mmt(_mm(G, q), G))
-        w7 = _dpkk(Pkk, i, 7, r0, r1, r2)  # d_tau's column (D's is zero: u and q have none)
+        # d_tau's column (D's own is zero: u and q have none)
+        w7 = _dpkk(Pkk, i, LATENCY_STATE, r0, r1, r2)
         for j, w in ((0, w0), (1, w1), (2, w2), (3, w3), (4, w4), (5, w5), (6, w6), (7, w7)):
             X0, X1, X2 = Pxk[i, 0, j], Pxk[i, 1, j], Pxk[i, 2, j]  # Pxk = F Pxk + G W
             Pxk[i, 0, j] = X0 + ex * X2 + (G[0] * w[0] + G[1] * w[1] + G[2] * w[2])
@@ -435,9 +436,9 @@ def _update_one(x, P, i, z, Rin, x_out, P_out, drift, kap, Pxk, Pkk, h0, h1, h2)
     Pi = _load(P, i)
     lat = drift & ((h0 != 0.0) | (h1 != 0.0) | (h2 != 0.0))
     L = LATENCY_STATE
+    d_tau = kap[i, L]  # the prior's estimate (stays 0 without the latency state)
     if lat:  # into p' = p + h (d_tau - d_tau^)
         Pi = _to_latency_frame(Pi, Pxk, Pkk, i, h0, h1, h2, 1.0)
-        d_tau = kap[i, L]
     IM = (0.0 if m0 else 1.0, 0.0, 0.0, 0.0, 0.0 if m1 else 1.0, 0.0, 0.0, 0.0,
           0.0 if m2 else 1.0)
     S = _add(_cols(_rows(_add(Pi, R), m0, m1, m2), m0, m1, m2), IM)  # eq. 19 (embedded)

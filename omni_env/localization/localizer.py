@@ -59,6 +59,7 @@ BIAS_PERIODS = 4.0
 MAX_LATENCY_PERIODS = 4
 
 __all__ = [
+    "BIAS_PERIODS",
     "INNOVATION_GATE",
     "MAX_LATENCY_PERIODS",
     "AbsoluteFix",
@@ -184,7 +185,8 @@ class LocalizerConfig:
         - ``range_std``: the mount position along the beam and the offset k1 (a k1 error e k1
           shifts a reading by e k1 / k2, eq. 2); ``range_rel``: the gain k2 and the beam angle
           at a wall 45 deg oblique (the error d tan(45 deg) dphi);
-        - ``ir_latency`` the middle of the latency range and ``ir_latency_std`` its spread;
+        - ``ir_latency`` the middle of the latency range and ``ir_latency_std`` its spread (the
+          latency state's prior, ``latency_state`` on by default);
         - ``slip``: the top of the slip range per loop tick, per period (ticks independent);
           kept at the default when the ranges keep the file's slip;
         - ``bias_periods`` 4: these errors are per unit, constant over an episode, but the
@@ -192,8 +194,9 @@ class LocalizerConfig:
           while the bias stays, and a per-period bias summed over N periods grows as N, not
           sqrt(N); scaling the margins' variances by N makes them honest over N periods. 4
           periods (0.16 s) is the smallest power of two that keeps the mean NEES inside its
-          95 % band on the "realistic" preset with the drift states on, which model the wheel
-          errors' biases themselves (docs/localization.md, "Stated margins");
+          95 % band under the "realistic" and "harsh" presets with the calibration states on,
+          which model the wheel errors' and the latency's biases themselves
+          (docs/localization.md, "Stated margins");
         - ``drift_std``: the radius, axis angle and centre distance tolerances propagated to
           first order through the wheel errors' map (:func:`drift_prior_std`);
         - ``gates``: the default gates with the innovation gate at 3 sigma
